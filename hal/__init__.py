@@ -1,0 +1,1 @@
+"""Hardware abstraction layer: the lifecycle contract (interface.py) and the UMAC backend (umac/)."""

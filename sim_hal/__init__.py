@@ -1,0 +1,1 @@
+"""Simulated hardware: the manipulator's plant, the sim backend and the UMAC card emulator."""
