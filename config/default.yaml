@@ -1,0 +1,220 @@
+# rtctl default configuration: the paper's machine (Sec. 5) in simulation.
+#
+# Every key of the schema (rtctl/config/schema.py) is stated here with its unit in [brackets],
+# its meaning and its source: "paper Sec. 5" (or another section / equation of the paper) for
+# values taken from the paper, "assumption" for values the paper does not give. Keys with no
+# source are software settings. Units are SI (m, rad, kg, N, N m, s).
+#
+# This file equals the schema defaults except for the simulated plant's uncertainty, which is
+# off here (see config/disturbed.yaml for +20 % masses, tau_d and friction):
+#   plant.friction.viscous, plant.friction.coulomb, plant.disturbance.amplitude = 0
+#
+# Check a file:   rtctl check-config config/default.yaml --set controller.type=smc
+
+# --- The manipulator's model as the controller sees it (paper Sec. 5).
+machine:
+  # Rigid-body masses.
+  masses:
+    platform: 8.103   # [kg] moving platform mass m_p (paper Sec. 5); > 0
+    # [kg] slider masses m_b1..m_b4 (paper Sec. 5); each >= 0
+    sliders: [11.815, 11.815, 16.401, 70.318]
+    legs: [10.875, 10.875, 8.525]   # [kg] leg masses m_l1..m_l3 (paper Sec. 5); each >= 0
+  # [kg m^2] platform inertia about the beta axis I_p = 1/2 m_p r1^2 (assumption: the paper gives
+  # none); >= 0
+  platform_inertia: 0.039046
+  leg_lengths: [0.269, 0.269, 0.216]   # [m] leg lengths L1..L3 (paper Sec. 5); each > 0
+  # [m] platform joint radii r1..r3 = |P_i O'| (paper Sec. 5); each > 0
+  platform_radii: [0.09817, 0.09817, 0.14]
+  # [m] base joint radii R1..R3 = |B_i O| (paper Sec. 5); each > 0
+  base_radii: [0.21391, 0.21391, 0.2078]
+  gravity: 9.81   # [m/s^2] gravitational acceleration along -Z (paper eq. 20); >= 0
+
+# --- The control law and its options.
+controller:
+  # asmc: the paper's synchronized adaptive SMC; smc: conventional SMC; pd_gravity: PD + gravity
+  # compensation; computed_torque: computed-torque PD; one of: asmc, smc, pd_gravity,
+  # computed_torque
+  type: asmc
+  # printed: eq. (35) as printed; reaching: the form that enforces the reaching law (33) (see
+  # docs/model.md); one of: printed, reaching
+  law: printed
+  # paper: eq. (29) as printed; projector: n n^T (corrected eq. 27); one of: paper, projector
+  sigma: paper
+  switching: sgn   # sgn(s) as in eq. (35), or sat(s/phi) with boundary layer phi; one of: sgn, sat
+  # norm2: k_w ||rho||_2 sgn(s) as printed; per_axis: k_w |rho_i| sgn(s_i); one of: norm2, per_axis
+  rho_norm: norm2
+  # diagonal: the paper's (I + Gamma sigma)_ii s_i; full: (I + Gamma sigma)^T s; one of: diagonal,
+  # full
+  adaptation: diagonal
+  # Controller gains, per axis [y, z, beta].
+  gains:
+    Gamma: [0.3, 0.3, 0.3]   # synchronisation (contour) error weight (paper Sec. 5); each in [0, 1]
+    Lambda: [600.0, 600.0, 600.0]   # [1/s] sliding-surface slope (paper Sec. 5); each > 0
+    k: [400.0, 400.0, 400.0]   # [N s/m, N m s/rad] reaching gain (paper Sec. 5); each >= 0
+    # [N/m, N m/rad] weighted-integral switching gain (paper Sec. 5); each >= 0
+    k_w: [10.0, 10.0, 10.0]
+    k_f: [-5.0, -5.0, -5.0]   # [1/s] rho leak, < 0 (paper Sec. 5); each < 0
+    # [N/m, N m/rad] adaptation rate of tau_hat (assumption: the paper gives none); each >= 0
+    gamma: [2000.0, 2000.0, 20.0]
+    # [m/s, rad/s] boundary-layer width of sat(s/phi) (assumption); each > 0
+    phi: [0.005, 0.005, 0.005]
+    # [N, N m] switching gain of the conventional SMC (assumption); each >= 0
+    k_sw: [200.0, 200.0, 5.0]
+    # [N/m, N m/rad] PD baselines: proportional gain (assumption); each >= 0
+    kp: [400000.0, 400000.0, 2000.0]
+    # [N s/m, N m s/rad] PD baselines: derivative gain (assumption); each >= 0
+    kd: [4000.0, 4000.0, 40.0]
+    # [N, N m] |tau_hat| clamp, anti-windup (assumption); each >= 0
+    tau_hat_max: [500.0, 1500.0, 50.0]
+  # Task-space velocity from the measured pose.
+  velocity_estimator:
+    # dirty: first-order filtered difference; difference: raw backward difference; one of: dirty,
+    # difference
+    kind: dirty
+    cutoff_hz: 400.0   # [Hz] dirty-derivative cutoff frequency (assumption); > 0
+  # Pose from the slider encoders.
+  forward_kinematics:
+    exclude_slider: 0   # 0: FK from all four sliders; n in 1..4: from the other three; in [0, 4]
+    tolerance: 1e-12   # [m] convergence tolerance on the pose step (assumption); > 0
+    max_iterations: 10   # Newton iteration cap (assumption); in [1, 1000]
+
+# --- Task-space command tau -> four slider forces F (J^T F = tau).
+allocation:
+  # min_norm: F = J (J^T J)^-1 tau (eq. 24), no limits; bounded: minimum-norm F inside [force_min,
+  # force_max] (+ preload); one of: min_norm, bounded
+  kind: bounded
+  force_max: [3000.0, 3000.0, 3000.0, 3000.0]   # [N] upper force bound per slider (assumption)
+  force_min: [-3000.0, -3000.0, -3000.0, -3000.0]   # [N] lower force bound per slider (assumption)
+  # [N] signed preload per slider: +p keeps F >= p, -p keeps F <= -p, 0 none
+  preload: [0.0, 0.0, 0.0, 0.0]
+
+# --- The reference trajectory.
+trajectory:
+  # circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the start pose); one
+  # of: circle, points, hold
+  kind: circle
+  center: [0.0, 0.0]   # [m] circle centre (y, z) (paper Sec. 5)
+  radius: 0.05   # [m] circle radius (paper Sec. 5); >= 0
+  frequency: 1.0   # [Hz] revolutions per second (paper Sec. 5: 2 pi t); >= 0
+  phase: 0.0   # [rad] angle at t = 0 (the paper's circle starts at (r, 0))
+  beta: 0.0   # [rad] constant beta reference (paper Sec. 5); in [-1.5, 1.5]
+  # Test points on the circle (paper Sec. 6).
+  points:
+    count: 12   # number of test points (12 in paper Sec. 6); in [1, 1000]
+    move_time: 0.5   # [s] time between neighbouring points (assumption); > 0
+    dwell_time: 0.5   # [s] dwell at each point (assumption); >= 0
+  # Smooth move from the start pose onto the trajectory.
+  lead_in:
+    enabled: true   # false reproduces the paper's raw start
+    max_slider_speed: 0.2   # [m/s] slider speed limit during the lead-in (paper Sec. 6); > 0
+    # [m/s^2] slider acceleration limit during the lead-in (paper Sec. 6); > 0
+    max_slider_accel: 100.0
+    min_duration: 0.2   # [s] shortest lead-in (assumption); >= 0
+
+# --- The fixed-rate control loop.
+loop:
+  # [Hz] control rate; the printed law needs > ~1.0 kHz, > ~2.3 kHz with a one-cycle delay
+  # (docs/model.md, sampling); in [10, 20000]
+  rate_hz: 2000.0
+  duration_s: 5.0   # [s] run length, .inf = until stopped (assumption); > 0
+  # fast: as fast as possible on the simulated clock; realtime: wall-clock deadlines; one of: fast,
+  # realtime
+  mode: fast
+  # [us] sleep until deadline - window, then spin (ur_rtde uses 300 us); in [0, 10000]
+  spin_window_us: 300.0
+  # Overrun policy: too many overruns in a window trips a safe stop.
+  overrun:
+    max_in_window: 20   # overruns allowed in the window (assumption); >= 0
+    window_cycles: 2000   # window length in cycles; >= 1
+  # Best-effort real-time setup (each step logged).
+  realtime:
+    fifo_priority: 0   # SCHED_FIFO priority; 0 = off; in [0, 99]
+    cpu: -1   # CPU to pin the loop to; -1 = none; >= -1
+    mlockall: false   # lock all memory (MCL_CURRENT | MCL_FUTURE)
+    timer_slack_ns: 1   # [ns] PR_SET_TIMERSLACK; 0 = leave as is; >= 0
+    # garbage collector after start-up: freeze (collect, freeze, disable), disable, none; one of:
+    # freeze, disable, none
+    gc: freeze
+  status_interval_s: 0.5   # [s] period of the live status line; > 0
+
+# --- Limits and safe stop.
+supervisor:
+  # [N] trip when |F_i| exceeds this (assumption); each > 0
+  force_trip: [3500.0, 3500.0, 3500.0, 3500.0]
+  # [m, m, rad] pose lower limit; legs 1-2 reach |y| < 0.153 m (assumption)
+  position_min: [-0.13, -0.12, -0.5]
+  position_max: [0.13, 0.12, 0.5]   # [m, m, rad] pose upper limit (assumption)
+  velocity_max: [1.0, 1.0, 5.0]   # [m/s, m/s, rad/s] task-space speed limit (assumption); each > 0
+  # [m, m, rad] |q_d - q| limit per axis (assumption); each > 0
+  following_error_max: [0.01, 0.01, 0.1]
+  # [m] redundant-encoder consistency residual limit (assumption); > 0
+  encoder_residual_max: 0.0005
+  margin_min: 0.02   # minimum normalised root argument S_i / L_i^2 (assumption); in [0, 1]
+  cond_max: 200.0   # maximum condition number of J (assumption); >= 1
+  # How the forces are removed on a trip.
+  stop:
+    mode: zero   # zero at once, or ramp to zero; one of: zero, ramp
+    ramp_time_s: 0.02   # [s] ramp length for mode ramp (assumption); >= 0
+  ignore: []   # status names that do not trip (rtctl.layout.STATUS_NAMES)
+  hal_stale_max_cycles: 3   # consecutive stale reads tolerated (assumption); >= 0
+
+# --- The simulated machine (its own model may differ from the controller's).
+plant:
+  mass_scale: 1.0   # multiplies every mass and inertia; in [0.1, 10]
+  payload_kg: 0.0   # [kg] added to m_p; its inertia 1/2 m r1^2 (disc of radius r1) to I_p; >= 0
+  inertia_scale: 1.0   # multiplies I_p (after mass_scale); in [0.1, 10]
+  leg_rotation: false   # include the legs' rotational inertia (not in the paper)
+  gravity: 9.81   # [m/s^2] plant gravity along -Z (paper eq. 20); >= 0
+  # Slider friction F_v v + F_c tanh(v / v_eps).
+  friction:
+    # [N s/m] viscous coefficient (assumption; off here, schema default 20); each >= 0
+    viscous: [0.0, 0.0, 0.0, 0.0]
+    coulomb: [0.0, 0.0, 0.0, 0.0]   # [N] Coulomb level (assumption; off here, schema default 5); each >= 0
+    smoothing_speed: 0.001   # [m/s] tanh smoothing speed v_eps (assumption); > 0
+  # Task-space disturbance tau_d = bias + amplitude sin(2 pi f t + phase).
+  disturbance:
+    # [N, N, N m] sine amplitude (assumption; off here, schema default [5, 5, 0.5]); each >= 0
+    amplitude: [0.0, 0.0, 0.0]
+    frequency: [1.0, 1.0, 2.0]   # [Hz] sine frequency (assumption); each >= 0
+    phase: [0.0, 1.5707963267948966, 0.0]   # [rad] sine phase (assumption)
+    bias: [0.0, 0.0, 0.0]   # [N, N, N m] constant part (assumption)
+  # Slider encoders.
+  encoders:
+    # [1/m] quantisation; 0 = none (assumption); each >= 0
+    counts_per_metre: [13107200.0, 13107200.0, 13107200.0, 13107200.0]
+    # noise standard deviation in counts (assumption); each >= 0
+    noise_counts: [0.5, 0.5, 0.5, 0.5]
+    seed: 1   # noise RNG seed; >= 0
+  # [N] actuator force saturation (assumption); each > 0
+  force_saturation: [4000.0, 4000.0, 4000.0, 4000.0]
+  substep_hz: 10000.0   # [Hz] integrator substep rate (assumption); in [10, 1000000]
+  # [m, m, rad] plant pose at t = 0 (paper Sec. 5 starts at [0.02, -0.01, 0])
+  initial_pose: [0.0, 0.0, 0.0]
+
+# --- Hardware backends.
+hal:
+  # The simulated backend.
+  sim:
+    delay_cycles: 0   # measurement/command delay in cycles; in [0, 10]
+    pacing: null   # lockstep or realtime; null follows loop.mode; one of: lockstep, realtime
+  # The UMAC backend: its keys and defaults are declared in hal/umac/settings.py; the
+  # deployment file config/umac.yaml sets them for the real card.
+  umac: {}
+
+# --- Recording of the per-cycle signals.
+telemetry:
+  path: runs/latest.npz   # output .npz; null = no recording
+  csv: false   # also write a CSV next to the .npz
+  block_cycles: 4096   # ring-buffer block length in cycles; in [16, 4194304]
+
+# --- Sampled-data stability check of the gains at the loop rate.
+gain_check:
+  enabled: true   # refuse to run when the check fails
+  poses:   # [m, m, rad] poses at which the linearised loop is checked
+    - [0.0, 0.0, 0.0]
+    - [0.05, 0.0, 0.0]
+    - [-0.05, 0.0, 0.0]
+    - [0.0, 0.05, 0.0]
+    - [0.0, -0.05, 0.0]
+  # largest allowed spectral radius of the sampled loop (assumption); in (0, 1)
+  max_spectral_radius: 0.999

@@ -1,0 +1,343 @@
+"""The one configuration schema of rtctl.
+
+Every key the product reads is declared here (or, for ``hal.umac``, in
+``hal.umac.settings.UMAC_SECTION``) with its kind, default, unit, meaning and allowed values.
+Defaults are the paper's machine (Section 5 of the paper) in simulation; values the paper does
+not give are marked "assumption" in their description. Units are SI throughout.
+
+``SCHEMA`` is the top-level :class:`~rtctl.config.spec.Section`; :func:`check_consistency`
+performs the checks that involve several keys (bounds ordered, preload inside the force
+bounds, start pose inside the position limits).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from rtctl.config.spec import ConfigError, Key, Section
+from rtctl.layout import STATUS_NAMES
+
+__all__ = ["SCHEMA", "check_consistency", "UMAC_SECTION"]
+
+_P5 = "paper Sec. 5"
+_ASSUME = "assumption"
+
+
+def _v(kind, value, n, **kw) -> Key:
+    """A fixed-length vector key."""
+    return Key(kind, list(value) if isinstance(value, (list, tuple)) else [value] * n,
+               shape=(n,), **kw)
+
+
+# ----------------------------------------------------------------------------- machine
+MACHINE = Section("The manipulator's model as the controller sees it (paper Sec. 5).", {
+    "masses": Section("Rigid-body masses.", {
+        "platform": Key(float, 8.103, unit="kg", lo=0, lo_open=True,
+                        doc=f"moving platform mass m_p ({_P5})"),
+        "sliders": _v(float, [11.815, 11.815, 16.401, 70.318], 4, unit="kg", lo=0,
+                      doc=f"slider masses m_b1..m_b4 ({_P5})"),
+        "legs": _v(float, [10.875, 10.875, 8.525], 3, unit="kg", lo=0,
+                   doc=f"leg masses m_l1..m_l3 ({_P5})"),
+    }),
+    "platform_inertia": Key(float, 0.039046, unit="kg m^2", lo=0,
+                            doc="platform inertia about the beta axis I_p = 1/2 m_p r1^2 "
+                                f"({_ASSUME}: the paper gives none)"),
+    "leg_lengths": _v(float, [0.269, 0.269, 0.216], 3, unit="m", lo=0, lo_open=True,
+                      doc=f"leg lengths L1..L3 ({_P5})"),
+    "platform_radii": _v(float, [0.09817, 0.09817, 0.140], 3, unit="m", lo=0, lo_open=True,
+                         doc=f"platform joint radii r1..r3 = |P_i O'| ({_P5})"),
+    "base_radii": _v(float, [0.21391, 0.21391, 0.2078], 3, unit="m", lo=0, lo_open=True,
+                     doc=f"base joint radii R1..R3 = |B_i O| ({_P5})"),
+    "gravity": Key(float, 9.81, unit="m/s^2", lo=0,
+        doc="gravitational acceleration along -Z (paper eq. 20)"),
+})
+
+# ----------------------------------------------------------------------------- controller
+_GAINS = Section("Controller gains, per axis [y, z, beta].", {
+    "Gamma": _v(float, 0.3, 3, lo=0, hi=1, doc=f"synchronisation (contour) error weight ({_P5})"),
+    "Lambda": _v(float, 600.0, 3, unit="1/s", lo=0, lo_open=True,
+                 doc=f"sliding-surface slope ({_P5})"),
+    "k": _v(float, 400.0, 3, unit="N s/m, N m s/rad", lo=0, doc=f"reaching gain ({_P5})"),
+    "k_w": _v(float, 10.0, 3, unit="N/m, N m/rad", lo=0,
+              doc=f"weighted-integral switching gain ({_P5})"),
+    "k_f": _v(float, -5.0, 3, unit="1/s", hi=0, hi_open=True, doc=f"rho leak, < 0 ({_P5})"),
+    "gamma": _v(float, [2000.0, 2000.0, 20.0], 3, unit="N/m, N m/rad", lo=0,
+                doc=f"adaptation rate of tau_hat ({_ASSUME}: the paper gives none)"),
+    "phi": _v(float, 0.005, 3, unit="m/s, rad/s", lo=0, lo_open=True,
+              doc=f"boundary-layer width of sat(s/phi) ({_ASSUME})"),
+    "k_sw": _v(float, [200.0, 200.0, 5.0], 3, unit="N, N m", lo=0,
+               doc=f"switching gain of the conventional SMC ({_ASSUME})"),
+    "kp": _v(float, [4.0e5, 4.0e5, 2.0e3], 3, unit="N/m, N m/rad", lo=0,
+             doc=f"PD baselines: proportional gain ({_ASSUME})"),
+    "kd": _v(float, [4.0e3, 4.0e3, 40.0], 3, unit="N s/m, N m s/rad", lo=0,
+             doc=f"PD baselines: derivative gain ({_ASSUME})"),
+    "tau_hat_max": _v(float, [500.0, 1500.0, 50.0], 3, unit="N, N m", lo=0,
+                      doc=f"|tau_hat| clamp, anti-windup ({_ASSUME})"),
+})
+
+CONTROLLER = Section("The control law and its options.", {
+    "type": Key(str, "asmc", choices=("asmc", "smc", "pd_gravity", "computed_torque"),
+                doc="asmc: the paper's synchronized adaptive SMC; smc: conventional SMC; "
+                    "pd_gravity: PD + gravity compensation; computed_torque: computed-torque PD"),
+    "law": Key(str, "printed", choices=("printed", "reaching"),
+               doc="printed: eq. (35) as printed; reaching: the form that enforces the reaching "
+                   "law (33) (see docs/model.md)"),
+    "sigma": Key(str, "paper", choices=("paper", "projector"),
+                 doc="paper: eq. (29) as printed; projector: n n^T (corrected eq. 27)"),
+    "switching": Key(str, "sgn", choices=("sgn", "sat"),
+                     doc="sgn(s) as in eq. (35), or sat(s/phi) with boundary layer phi"),
+    "rho_norm": Key(str, "norm2", choices=("norm2", "per_axis"),
+                    doc="norm2: k_w ||rho||_2 sgn(s) as printed; per_axis: k_w |rho_i| sgn(s_i)"),
+    "adaptation": Key(str, "diagonal", choices=("diagonal", "full"),
+                      doc="diagonal: the paper's (I + Gamma sigma)_ii s_i; full: (I + Gamma sigma)^T s"),
+    "gains": _GAINS,
+    "velocity_estimator": Section("Task-space velocity from the measured pose.", {
+        "kind": Key(str, "dirty", choices=("dirty", "difference"),
+                    doc="dirty: first-order filtered difference; difference: raw backward difference"),
+        "cutoff_hz": Key(float, 400.0, unit="Hz", lo=0, lo_open=True,
+                         doc=f"dirty-derivative cutoff frequency ({_ASSUME})"),
+    }),
+    "forward_kinematics": Section("Pose from the slider encoders.", {
+        "exclude_slider": Key(int, 0, lo=0, hi=4,
+                              doc="0: FK from all four sliders; n in 1..4: from the other three"),
+        "tolerance": Key(float, 1e-12, unit="m", lo=0, lo_open=True,
+                         doc=f"convergence tolerance on the pose step ({_ASSUME})"),
+        "max_iterations": Key(int, 10, lo=1, hi=1000, doc=f"Newton iteration cap ({_ASSUME})"),
+    }),
+})
+
+# ----------------------------------------------------------------------------- allocation
+ALLOCATION = Section("Task-space command tau -> four slider forces F (J^T F = tau).", {
+    "kind": Key(str, "bounded", choices=("min_norm", "bounded"),
+                doc="min_norm: F = J (J^T J)^-1 tau (eq. 24), no limits; bounded: minimum-norm F "
+                    "inside [force_min, force_max] (+ preload)"),
+    "force_max": _v(float, 3000.0, 4, unit="N", doc=f"upper force bound per slider ({_ASSUME})"),
+    "force_min": _v(float, -3000.0, 4, unit="N", doc=f"lower force bound per slider ({_ASSUME})"),
+    "preload": _v(float, 0.0, 4, unit="N",
+                  doc="signed preload per slider: +p keeps F >= p, -p keeps F <= -p, 0 none"),
+})
+
+# ----------------------------------------------------------------------------- trajectory
+TRAJECTORY = Section("The reference trajectory.", {
+    "kind": Key(str, "circle", choices=("circle", "points", "hold"),
+                doc="circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the "
+                    "start pose)"),
+    "center": _v(float, [0.0, 0.0], 2, unit="m", doc=f"circle centre (y, z) ({_P5})"),
+    "radius": Key(float, 0.05, unit="m", lo=0, doc=f"circle radius ({_P5})"),
+    "frequency": Key(float, 1.0, unit="Hz", lo=0, doc=f"revolutions per second ({_P5}: 2 pi t)"),
+    "phase": Key(float, 0.0, unit="rad",
+        doc="angle at t = 0 (the paper's circle starts at (r, 0))"),
+    "beta": Key(float, 0.0, unit="rad", lo=-1.5, hi=1.5, doc=f"constant beta reference ({_P5})"),
+    "points": Section("Test points on the circle (paper Sec. 6).", {
+        "count": Key(int, 12, lo=1, hi=1000, doc="number of test points (12 in paper Sec. 6)"),
+        "move_time": Key(float, 0.5, unit="s", lo=0, lo_open=True,
+                         doc=f"time between neighbouring points ({_ASSUME})"),
+        "dwell_time": Key(float, 0.5, unit="s", lo=0, doc=f"dwell at each point ({_ASSUME})"),
+    }),
+    "lead_in": Section("Smooth move from the start pose onto the trajectory.", {
+        "enabled": Key(bool, True, doc="false reproduces the paper's raw start"),
+        "max_slider_speed": Key(float, 0.2, unit="m/s", lo=0, lo_open=True,
+                                doc="slider speed limit during the lead-in (paper Sec. 6)"),
+        "max_slider_accel": Key(float, 100.0, unit="m/s^2", lo=0, lo_open=True,
+                                doc="slider acceleration limit during the lead-in (paper Sec. 6)"),
+        "min_duration": Key(float, 0.2, unit="s", lo=0, doc=f"shortest lead-in ({_ASSUME})"),
+    }),
+})
+
+# ----------------------------------------------------------------------------- loop
+LOOP = Section("The fixed-rate control loop.", {
+    "rate_hz": Key(float, 2000.0, unit="Hz", lo=10, hi=20000,
+        doc="control rate; the printed law needs > ~1.0 kHz, > ~2.3 kHz with a one-cycle delay "
+            "(docs/model.md, sampling)"),
+    "duration_s": Key(float, 5.0, unit="s", lo=0, lo_open=True,
+        doc=f"run length, .inf = until stopped ({_ASSUME})"),
+    "mode": Key(str, "fast", choices=("fast", "realtime"),
+                doc="fast: as fast as possible on the simulated clock; realtime: wall-clock deadlines"),
+    "spin_window_us": Key(float, 300.0, unit="us", lo=0, hi=10000,
+                          doc="sleep until deadline - window, then spin (ur_rtde uses 300 us)"),
+    "overrun": Section("Overrun policy: too many overruns in a window trips a safe stop.", {
+        "max_in_window": Key(int, 20, lo=0, doc=f"overruns allowed in the window ({_ASSUME})"),
+        "window_cycles": Key(int, 2000, lo=1, doc="window length in cycles"),
+    }),
+    "realtime": Section("Best-effort real-time setup (each step logged).", {
+        "fifo_priority": Key(int, 0, lo=0, hi=99, doc="SCHED_FIFO priority; 0 = off"),
+        "cpu": Key(int, -1, lo=-1, doc="CPU to pin the loop to; -1 = none"),
+        "mlockall": Key(bool, False, doc="lock all memory (MCL_CURRENT | MCL_FUTURE)"),
+        "timer_slack_ns": Key(int, 1, unit="ns", lo=0, doc="PR_SET_TIMERSLACK; 0 = leave as is"),
+        "gc": Key(str, "freeze", choices=("freeze", "disable", "none"),
+                  doc="garbage collector after start-up: freeze (collect, freeze, disable), "
+                      "disable, none"),
+    }),
+    "status_interval_s": Key(float, 0.5, unit="s", lo=0, lo_open=True,
+                             doc="period of the live status line"),
+})
+
+# ----------------------------------------------------------------------------- supervisor
+SUPERVISOR = Section("Limits and safe stop.", {
+    "force_trip": _v(float, 3500.0, 4, unit="N", lo=0, lo_open=True,
+                     doc=f"trip when |F_i| exceeds this ({_ASSUME})"),
+    "position_min": _v(float, [-0.13, -0.12, -0.5], 3, unit="m, m, rad",
+        doc=f"pose lower limit; legs 1-2 reach |y| < 0.153 m ({_ASSUME})"),
+    "position_max": _v(float, [0.13, 0.12, 0.5], 3, unit="m, m, rad",
+        doc=f"pose upper limit ({_ASSUME})"),
+    "velocity_max": _v(float, [1.0, 1.0, 5.0], 3, unit="m/s, m/s, rad/s", lo=0, lo_open=True,
+                       doc=f"task-space speed limit ({_ASSUME})"),
+    "following_error_max": _v(float, [0.01, 0.01, 0.1], 3, unit="m, m, rad", lo=0, lo_open=True,
+                              doc=f"|q_d - q| limit per axis ({_ASSUME})"),
+    "encoder_residual_max": Key(float, 5e-4, unit="m", lo=0, lo_open=True,
+                                doc=f"redundant-encoder consistency residual limit ({_ASSUME})"),
+    "margin_min": Key(float, 0.02, lo=0, hi=1,
+        doc=f"minimum normalised root argument S_i / L_i^2 ({_ASSUME})"),
+    "cond_max": Key(float, 200.0, lo=1, doc=f"maximum condition number of J ({_ASSUME})"),
+    "stop": Section("How the forces are removed on a trip.", {
+        "mode": Key(str, "zero", choices=("zero", "ramp"), doc="zero at once, or ramp to zero"),
+        "ramp_time_s": Key(float, 0.02, unit="s", lo=0,
+            doc=f"ramp length for mode ramp ({_ASSUME})"),
+    }),
+    "ignore": Key(str, [], shape=(None,), choices=tuple(STATUS_NAMES.values()),
+                  doc="status names that do not trip (rtctl.layout.STATUS_NAMES)"),
+    "hal_stale_max_cycles": Key(int, 3, lo=0, doc=f"consecutive stale reads tolerated ({_ASSUME})"),
+})
+
+# ----------------------------------------------------------------------------- plant
+PLANT = Section("The simulated machine (its own model may differ from the controller's).", {
+    "mass_scale": Key(float, 1.0, lo=0.1, hi=10, doc="multiplies every mass and inertia"),
+    "payload_kg": Key(float, 0.0, unit="kg", lo=0,
+                      doc="added to m_p; its inertia 1/2 m r1^2 (disc of radius r1) to I_p"),
+    "inertia_scale": Key(float, 1.0, lo=0.1, hi=10, doc="multiplies I_p (after mass_scale)"),
+    "leg_rotation": Key(bool, False, doc="include the legs' rotational inertia (not in the paper)"),
+    "gravity": Key(float, 9.81, unit="m/s^2", lo=0, doc="plant gravity along -Z (paper eq. 20)"),
+    "friction": Section("Slider friction F_v v + F_c tanh(v / v_eps).", {
+        "viscous": _v(float, 20.0, 4, unit="N s/m", lo=0, doc=f"viscous coefficient ({_ASSUME})"),
+        "coulomb": _v(float, 5.0, 4, unit="N", lo=0, doc=f"Coulomb level ({_ASSUME})"),
+        "smoothing_speed": Key(float, 1e-3, unit="m/s", lo=0, lo_open=True,
+                               doc=f"tanh smoothing speed v_eps ({_ASSUME})"),
+    }),
+    "disturbance": Section("Task-space disturbance tau_d = bias + amplitude sin(2 pi f t + phase).", {
+        "amplitude": _v(float, [5.0, 5.0, 0.5], 3, unit="N, N, N m", lo=0,
+            doc=f"sine amplitude ({_ASSUME})"),
+        "frequency": _v(float, [1.0, 1.0, 2.0], 3, unit="Hz", lo=0,
+            doc=f"sine frequency ({_ASSUME})"),
+        "phase": _v(float, [0.0, 1.5707963267948966, 0.0], 3, unit="rad",
+            doc=f"sine phase ({_ASSUME})"),
+        "bias": _v(float, 0.0, 3, unit="N, N, N m", doc=f"constant part ({_ASSUME})"),
+    }),
+    "encoders": Section("Slider encoders.", {
+        "counts_per_metre": _v(float, 13107200.0, 4, unit="1/m", lo=0,
+                               doc=f"quantisation; 0 = none ({_ASSUME})"),
+        "noise_counts": _v(float, 0.5, 4, lo=0,
+            doc=f"noise standard deviation in counts ({_ASSUME})"),
+        "seed": Key(int, 1, lo=0, doc="noise RNG seed"),
+    }),
+    "force_saturation": _v(float, 4000.0, 4, unit="N", lo=0, lo_open=True,
+                           doc=f"actuator force saturation ({_ASSUME})"),
+    "substep_hz": Key(float, 10000.0, unit="Hz", lo=10, hi=1e6,
+        doc=f"integrator substep rate ({_ASSUME})"),
+    "initial_pose": _v(float, 0.0, 3, unit="m, m, rad",
+        doc="plant pose at t = 0 (paper Sec. 5 starts at [0.02, -0.01, 0])"),
+})
+
+
+# ----------------------------------------------------------------------------- hal
+def _umac_section() -> Section:
+    try:
+        module = importlib.import_module("hal.umac.settings")
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("hal.umac.settings", "hal.umac", "hal"):
+            raise
+        return Section("UMAC backend settings (not available in this installation).", {})
+    section = getattr(module, "UMAC_SECTION", None)
+    if not isinstance(section, Section):
+        return Section("UMAC backend settings (not available in this installation).", {})
+    return section
+
+
+UMAC_SECTION = _umac_section()
+
+HAL = Section("Hardware backends.", {
+    "sim": Section("The simulated backend.", {
+        "delay_cycles": Key(int, 0, lo=0, hi=10, doc="measurement/command delay in cycles"),
+        "pacing": Key(str, None, nullable=True, choices=("lockstep", "realtime"),
+                      doc="lockstep or realtime; null follows loop.mode"),
+    }),
+    "umac": UMAC_SECTION,
+})
+
+# ----------------------------------------------------------------------------- telemetry, gain check
+TELEMETRY = Section("Recording of the per-cycle signals.", {
+    "path": Key("path", "runs/latest.npz", nullable=True, doc="output .npz; null = no recording"),
+    "csv": Key(bool, False, doc="also write a CSV next to the .npz"),
+    "block_cycles": Key(int, 4096, lo=16, hi=1 << 22, doc="ring-buffer block length in cycles"),
+})
+
+GAIN_CHECK = Section("Sampled-data stability check of the gains at the loop rate.", {
+    "enabled": Key(bool, True, doc="refuse to run when the check fails"),
+    "poses": Key(float, [[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [-0.05, 0.0, 0.0],
+                         [0.0, 0.05, 0.0], [0.0, -0.05, 0.0]], shape=(None, 3),
+                 unit="m, m, rad", doc="poses at which the linearised loop is checked"),
+    "max_spectral_radius": Key(float, 0.999, lo=0, lo_open=True, hi=1, hi_open=True,
+                               doc=f"largest allowed spectral radius of the sampled loop ({_ASSUME})"),
+})
+
+SCHEMA = Section("rtctl configuration.", {
+    "machine": MACHINE,
+    "controller": CONTROLLER,
+    "allocation": ALLOCATION,
+    "trajectory": TRAJECTORY,
+    "loop": LOOP,
+    "supervisor": SUPERVISOR,
+    "plant": PLANT,
+    "hal": HAL,
+    "telemetry": TELEMETRY,
+    "gain_check": GAIN_CHECK,
+})
+
+
+def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:
+    """Checks that involve several keys of a resolved configuration.
+
+    Parameters
+    ----------
+    cfg : dict
+        A configuration resolved by :func:`rtctl.config.spec.validate` against ``SCHEMA``.
+    source : str
+        Named in the errors.
+
+    Returns
+    -------
+    list of ConfigError
+    """
+    errors: list[ConfigError] = []
+    alloc, sup = cfg["allocation"], cfg["supervisor"]
+    for i, (lo, hi, p) in enumerate(zip(alloc["force_min"], alloc["force_max"], alloc["preload"])):
+        if not lo < hi:
+            errors.append(ConfigError(source, f"allocation.force_min[{i}]", "must be < "
+                                      f"allocation.force_max[{i}] = {hi:g} (unit N)", lo))
+        elif not lo <= p <= hi:
+            errors.append(ConfigError(source, f"allocation.preload[{i}]", "must be in "
+                                      f"[allocation.force_min[{i}], allocation.force_max[{i}]] = "
+                                      f"[{lo:g}, {hi:g}] (unit N)", p))
+    qmin, qmax = sup["position_min"], sup["position_max"]
+    for i, (lo, hi) in enumerate(zip(qmin, qmax)):
+        if not lo < hi:
+            errors.append(ConfigError(source, f"supervisor.position_min[{i}]", "must be < "
+                                      f"supervisor.position_max[{i}] = {hi:g}", lo))
+    for i, x in enumerate(cfg["plant"]["initial_pose"]):
+        if qmin[i] < qmax[i] and not qmin[i] <= x <= qmax[i]:
+            errors.append(ConfigError(source, f"plant.initial_pose[{i}]", "must be inside the "
+                                      f"supervisor position limits [{qmin[i]:g}, {qmax[i]:g}]", x))
+    traj = cfg["trajectory"]
+    if traj["kind"] in ("circle", "points"):
+        for i, axis in enumerate("yz"):
+            c, r = traj["center"][i], traj["radius"]
+            if qmin[i] < qmax[i] and not (qmin[i] <= c - r and c + r <= qmax[i]):
+                errors.append(ConfigError(
+                    source, "trajectory.radius", f"the circle spans {axis} in [{c - r:g}, {c + r:g}]"
+                    f", outside the supervisor position limits [{qmin[i]:g}, {qmax[i]:g}] (unit m)", r))
+    if sup["stop"]["mode"] == "ramp" and sup["stop"]["ramp_time_s"] <= 0:
+        errors.append(ConfigError(source, "supervisor.stop.ramp_time_s", "must be > 0 when "
+                                  "supervisor.stop.mode is ramp (unit s)", sup["stop"]["ramp_time_s"]))
+    if cfg["plant"]["substep_hz"] < cfg["loop"]["rate_hz"]:
+        errors.append(ConfigError(source, "plant.substep_hz", "must be >= loop.rate_hz = "
+                                  f"{cfg['loop']['rate_hz']:g} (unit Hz)", cfg["plant"]["substep_hz"]))
+    return errors
