@@ -1,0 +1,560 @@
+"""Redundant force allocation: four slider forces for a three-component task-space command.
+
+The manipulator has four actuated sliders and three degrees of freedom, so ``tau = J^T F``
+(eq. 23, ``J`` (4, 3) with ``zs_dot = J qd``) has a one-parameter family of solutions. With
+``n`` the unit vector spanning the null space of ``J^T`` (``J^T n = 0``) and ``F0`` the
+minimum-norm solution (eq. 24)::
+
+    F0 = J (J^T J)^-1 tau,        every solution: F = F0 + lam n,   F0 . n = 0
+
+so ``||F||^2 = ||F0||^2 + lam^2``.
+
+Bounded allocation (``allocate_bounded``). Slider ``i`` has the box ``[lo_i, hi_i]``::
+
+    preload p_i > 0:  lo_i = max(fmin_i, p_i),  hi_i = fmax_i        (F_i >= p_i)
+    preload p_i < 0:  lo_i = fmin_i,            hi_i = min(fmax_i, p_i)   (F_i <= p_i)
+    preload p_i = 0:  lo_i = fmin_i,            hi_i = fmax_i
+
+1. Each slider with ``n_i != 0`` restricts ``lam`` to an interval; a slider with ``n_i = 0``
+   (slider 3 on this machine: the null space has no slider-3 component) must already satisfy
+   ``lo_i <= F0_i <= hi_i``. If the intersection is non-empty, ``lam`` is the point of it
+   nearest to 0: the exact minimum-norm ``F`` inside the limits, ``J^T F = tau``. Status
+   ``ST_OK``, or ``ST_FORCE_SATURATED`` when a force sits on a bound.
+2. Otherwise no force in the box produces ``tau``. ``F`` minimises ``||J^T F - tau||_2`` over
+   the box by exact enumeration of the 3^4 = 81 active-set patterns (each slider free, at
+   ``lo`` or at ``hi``): each pattern is a closed-form least-squares solve of at most 3
+   unknowns, accepted if its free forces lie in the box. A free set containing the support of
+   ``n`` has dependent columns: one slider is dropped from the solve and the resulting line of
+   solutions (along ``n``) is intersected with the box. All minimisers share ``J^T F`` and
+   differ along ``n``, so the tie is broken exactly by moving the best one along ``n`` to the
+   smallest ``||F||`` inside the box. Status
+   ``ST_ALLOC_INFEASIBLE``. Runtime is bounded (81 tiny solves, no iteration).
+
+``out_info`` (2,) = ``[||J^T F - tau||_2, lam]`` with ``lam = n . F`` (the null-space coordinate
+of ``F``; equal to ``lam`` of step 1 in the feasible case).
+
+Kernels take ``ws``, a 1-D float64 scratch of at least :data:`ALLOC_WS_SIZE` elements
+(overwritten). Units: F in N, tau in [N, N, N m], J in [1, 1, m].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rtctl._jit import kernel
+from rtctl.layout import (
+    ST_ALLOC_INFEASIBLE, ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK, ST_SINGULAR,
+)
+
+ALLOC_WS_SIZE = 64      # float64 scratch needed by the kernels of this module
+SINGULAR_RTOL = 1e-12   # det(J^T J) <= SINGULAR_RTOL * prod(diag(J^T J)) means rank(J) < 3
+_N_ZERO = 1e-14         # |n_i| below this: slider i does not move along the null space
+_SIGN_RTOL = 1e-6       # components below this fraction of max|n_i| do not fix the sign
+_FEAS_RTOL = 1e-12      # slack when testing a bound (absorbs rounding of F0 and n)
+
+# ws carving (offsets into ws)
+_W_F0, _W_N, _W_LO, _W_HI, _W_BEST, _W_TRY, _W_G, _W_X, _W_R = 0, 4, 8, 12, 16, 20, 24, 33, 36
+_W_GR = 39              # 20 slots: Gram of the rows of J (16) and J tau (4); ends at 59
+
+
+@kernel
+def _solve3(g, rhs, out_x):
+    """Solve the symmetric 3x3 ``g x = rhs`` (g flat (9,), row-major) by Cramer's rule.
+
+    Returns False (out_x untouched) when ``det(g) <= SINGULAR_RTOL * g00 g11 g22``
+    (Hadamard's bound makes this a scale-free rank test for a Gram matrix).
+    """
+    c00 = g[4] * g[8] - g[5] * g[7]
+    c01 = g[5] * g[6] - g[3] * g[8]
+    c02 = g[3] * g[7] - g[4] * g[6]
+    det = g[0] * c00 + g[1] * c01 + g[2] * c02
+    if not det > SINGULAR_RTOL * abs(g[0] * g[4] * g[8]):
+        return False
+    c10 = g[2] * g[7] - g[1] * g[8]
+    c11 = g[0] * g[8] - g[2] * g[6]
+    c12 = g[1] * g[6] - g[0] * g[7]
+    c20 = g[1] * g[5] - g[2] * g[4]
+    c21 = g[2] * g[3] - g[0] * g[5]
+    c22 = g[0] * g[4] - g[1] * g[3]
+    out_x[0] = (c00 * rhs[0] + c10 * rhs[1] + c20 * rhs[2]) / det
+    out_x[1] = (c01 * rhs[0] + c11 * rhs[1] + c21 * rhs[2]) / det
+    out_x[2] = (c02 * rhs[0] + c12 * rhs[1] + c22 * rhs[2]) / det
+    return True
+
+
+@kernel
+def _residual_norm(J, F, tau):
+    """``||J^T F - tau||_2`` (scalar loops)."""
+    acc = 0.0
+    for k in range(3):
+        r = -tau[k]
+        for i in range(4):
+            r += J[i, k] * F[i]
+        acc += r * r
+    return np.sqrt(acc)
+
+
+@kernel
+def _all_finite(a):
+    for v in a.flat:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@kernel
+def null_vector(J, out_n):
+    """Unit vector spanning the null space of ``J^T`` (the internal-force direction).
+
+    Parameters
+    ----------
+    J : (4, 3) float64
+        Velocity Jacobian, ``zs_dot = J qd`` [1, 1, m].
+    out_n : (4,) float64, modified in place
+        ``n`` with ``J^T n = 0``, ``||n|| = 1``, sign fixed so that the first component
+        larger than ``1e-6 max|n_i|`` is positive. Zero when singular.
+
+    Returns
+    -------
+    int
+        ``ST_OK``; ``ST_SINGULAR`` if ``rank(J) < 3``; ``ST_NONFINITE`` for NaN/inf in ``J``.
+
+    Notes
+    -----
+    ``n_i = (-1)^i det(J without row i)`` (a 4-D cross product of the columns of ``J``);
+    by Cauchy-Binet ``||n||^2 = det(J^T J)``, which gives the rank test. On this machine
+    ``n ~ [1, -1, 0, D2 - D1]``: ``n_1 = -n_2`` always tie in magnitude and ``|D2 - D1|``
+    crosses 1 inside the workspace, so a largest-component rule would flip the sign with
+    rounding or pose; ``n_1 > 0`` is continuous over the whole workspace.
+    """
+    for i in range(4):
+        out_n[i] = 0.0
+    if not _all_finite(J):
+        return ST_NONFINITE
+    g00 = 0.0
+    g11 = 0.0
+    g22 = 0.0
+    for i in range(4):
+        g00 += J[i, 0] * J[i, 0]
+        g11 += J[i, 1] * J[i, 1]
+        g22 += J[i, 2] * J[i, 2]
+    nn = 0.0
+    for i in range(4):
+        r0 = 1 if i == 0 else 0           # the three rows other than i
+        r1 = 2 if i <= 1 else 1
+        r2 = 3 if i <= 2 else 2
+        d = (J[r0, 0] * (J[r1, 1] * J[r2, 2] - J[r1, 2] * J[r2, 1])
+             - J[r0, 1] * (J[r1, 0] * J[r2, 2] - J[r1, 2] * J[r2, 0])
+             + J[r0, 2] * (J[r1, 0] * J[r2, 1] - J[r1, 1] * J[r2, 0]))
+        out_n[i] = d if i % 2 == 0 else -d
+        nn += d * d
+    if not nn > SINGULAR_RTOL * g00 * g11 * g22:
+        for i in range(4):
+            out_n[i] = 0.0
+        return ST_SINGULAR
+    scale = 1.0 / np.sqrt(nn)
+    amax = max(max(abs(out_n[0]), abs(out_n[1])), max(abs(out_n[2]), abs(out_n[3])))
+    for i in range(4):                    # the first non-negligible component is positive
+        if abs(out_n[i]) > _SIGN_RTOL * amax:
+            if out_n[i] < 0.0:
+                scale = -scale
+            break
+    for i in range(4):
+        out_n[i] *= scale
+    return ST_OK
+
+
+@kernel
+def allocate_min_norm(J, tau, ws, out_F):
+    """Minimum-norm slider forces ``F = J (J^T J)^-1 tau`` (eq. 24), no limits.
+
+    Parameters
+    ----------
+    J : (4, 3) float64
+        Velocity Jacobian [1, 1, m].
+    tau : (3,) float64
+        Task-space generalised force [N, N, N m].
+    ws : (>= ALLOC_WS_SIZE,) float64
+        Scratch, overwritten.
+    out_F : (4,) float64, modified in place
+        Slider forces [N]; zero on ``ST_SINGULAR`` / ``ST_NONFINITE``.
+
+    Returns
+    -------
+    int
+        ``ST_OK``, ``ST_SINGULAR`` (rank(J) < 3) or ``ST_NONFINITE`` (NaN/inf input).
+
+    Notes
+    -----
+    Explicit 3x3 solve of the normal equations (Cramer), then one step of iterative
+    refinement on the residual ``tau - J^T F``.
+    """
+    for i in range(4):
+        out_F[i] = 0.0
+    if not (_all_finite(J) and _all_finite(tau)):
+        return ST_NONFINITE
+    g = ws[_W_G:_W_G + 9]
+    x = ws[_W_X:_W_X + 3]
+    r = ws[_W_R:_W_R + 3]
+    for j in range(3):
+        for k in range(3):
+            acc = 0.0
+            for i in range(4):
+                acc += J[i, j] * J[i, k]
+            g[3 * j + k] = acc
+        r[j] = tau[j]
+    for _ in range(2):                      # solve, then refine once on the residual
+        if not _solve3(g, r, x):
+            for i in range(4):
+                out_F[i] = 0.0
+            return ST_SINGULAR
+        for i in range(4):
+            out_F[i] += J[i, 0] * x[0] + J[i, 1] * x[1] + J[i, 2] * x[2]
+        for k in range(3):
+            acc = tau[k]
+            for i in range(4):
+                acc -= J[i, k] * out_F[i]
+            r[k] = acc
+    return ST_OK
+
+
+@kernel
+def _effective_bounds(fmin, fmax, preload, out_lo, out_hi):
+    """Per-slider box ``[lo, hi]`` from limits and signed preload; False if any lo > hi."""
+    ok = True
+    for i in range(4):
+        lo = fmin[i]
+        hi = fmax[i]
+        p = preload[i]
+        if p > 0.0 and p > lo:
+            lo = p
+        elif p < 0.0 and p < hi:
+            hi = p
+        out_lo[i] = lo
+        out_hi[i] = hi
+        if not lo <= hi:
+            ok = False
+    return ok
+
+
+@kernel
+def _line_interval(F, n, lo, hi):
+    """Interval ``[a, b]`` of ``lam`` with ``lo <= F + lam n <= hi`` (a > b: empty)."""
+    a = -np.inf
+    b = np.inf
+    for i in range(4):
+        tol = _FEAS_RTOL * (1.0 + abs(F[i]))
+        if abs(n[i]) <= _N_ZERO:
+            if F[i] < lo[i] - tol or F[i] > hi[i] + tol:
+                return 1.0, -1.0
+            continue
+        t1 = (lo[i] - tol - F[i]) / n[i]
+        t2 = (hi[i] + tol - F[i]) / n[i]
+        if t1 > t2:
+            t1, t2 = t2, t1
+        if t1 > a:
+            a = t1
+        if t2 < b:
+            b = t2
+    return a, b
+
+
+@kernel
+def _move_along_null(F, n, lo, hi, target):
+    """``F += lam n`` with ``lam`` the point of the box's interval nearest ``target``, clipped."""
+    a, b = _line_interval(F, n, lo, hi)
+    lam = target
+    if lam < a:
+        lam = a
+    if lam > b:
+        lam = b
+    if not a <= b:
+        lam = 0.0
+    for i in range(4):
+        v = F[i] + lam * n[i]
+        F[i] = min(max(v, lo[i]), hi[i])
+
+
+@kernel
+def _pattern_free_set(lo, hi, n, code, out_F):
+    """Fixed forces of pattern ``code`` (base 3 per slider: 0 free, 1 at lo, 2 at hi).
+
+    Returns ``(mask, drop)``: the bit mask of the free sliders whose least-squares problem is
+    solved, and ``drop``, a free slider left out because the free set contains the support of
+    ``n`` (its columns are then dependent; ``-1`` otherwise). ``mask = -1``: the pattern puts a
+    slider on an infinite bound.
+    """
+    mask = 0
+    c = code
+    for i in range(4):
+        d = c % 3
+        c //= 3
+        if d == 0:
+            mask |= 1 << i
+            out_F[i] = 0.0
+        else:
+            v = lo[i] if d == 1 else hi[i]
+            if not np.isfinite(v):
+                return -1, -1
+            out_F[i] = v
+    for i in range(4):
+        if abs(n[i]) > _N_ZERO and not (mask >> i) & 1:
+            return mask, -1
+    drop = -1
+    big = 0.0
+    for i in range(4):                  # drop the free slider with the largest |n_i|
+        if (mask >> i) & 1 and abs(n[i]) > big:
+            big = abs(n[i])
+            drop = i
+    return mask & ~(1 << drop), drop
+
+
+@kernel
+def _pattern_solve(J, tau, lo, hi, n, code, gr, g, x, rhs, out_F):
+    """Least squares of one active-set pattern (see :func:`_pattern_free_set`).
+
+    Returns the residual, or ``inf`` when the pattern is not admissible (infinite bound,
+    dependent free columns, or no solution of the pattern inside the box). When the free set
+    contains the support of ``n`` its solutions form a line along ``n``: the point of the line
+    inside the box with the smallest norm is taken. ``gr`` (20,) holds the Gram matrix of the
+    rows of ``J`` (16, row-major) then ``J tau`` (4); ``g`` (9,), ``x`` (3,), ``rhs`` (3,) are
+    scratch.
+    """
+    mask, drop = _pattern_free_set(lo, hi, n, code, out_F)
+    if mask < 0:
+        return np.inf
+    i0 = -1
+    i1 = -1
+    i2 = -1
+    for i in range(4):
+        if (mask >> i) & 1:
+            if i0 < 0:
+                i0 = i
+            elif i1 < 0:
+                i1 = i
+            else:
+                i2 = i
+    idx = (i0, i1, i2)
+    for j in range(3):                  # normal equations of the free columns, padded with I
+        rj = idx[j]
+        if rj < 0:
+            rhs[j] = 0.0
+            for k in range(3):
+                g[3 * j + k] = 1.0 if j == k else 0.0
+            continue
+        acc = gr[16 + rj]               # J_rj . (tau - sum over fixed sliders of J_i F_i)
+        for i in range(4):
+            if not (mask >> i) & 1:
+                acc -= gr[4 * rj + i] * out_F[i]
+        rhs[j] = acc
+        for k in range(3):
+            rk = idx[k]
+            g[3 * j + k] = 0.0 if rk < 0 else gr[4 * rj + rk]
+    if not _solve3(g, rhs, x):
+        return np.inf
+    for j in range(3):
+        if idx[j] >= 0:
+            out_F[idx[j]] = x[j]
+    if drop >= 0:                       # a line of solutions: move along n into the box
+        a, b = _line_interval(out_F, n, lo, hi)
+        if not a <= b:
+            return np.inf
+        fn = 0.0
+        for i in range(4):
+            fn += out_F[i] * n[i]
+        _move_along_null(out_F, n, lo, hi, -fn)
+    else:
+        for i in range(4):
+            tol = 1e-9 * (1.0 + abs(out_F[i]))
+            if out_F[i] < lo[i] - tol or out_F[i] > hi[i] + tol:
+                return np.inf
+            out_F[i] = min(max(out_F[i], lo[i]), hi[i])
+    return _residual_norm(J, out_F, tau)
+
+
+@kernel
+def _box_least_squares(J, tau, lo, hi, n, ws, out_F):
+    """Minimise ``||J^T F - tau||`` over the box by active-set enumeration (smallest ``||F||``
+    among near-equal residuals). Returns False if no pattern was admissible."""
+    best = ws[_W_BEST:_W_BEST + 4]
+    trial = ws[_W_TRY:_W_TRY + 4]
+    g = ws[_W_G:_W_G + 9]
+    x = ws[_W_X:_W_X + 3]
+    rhs = ws[_W_R:_W_R + 3]
+    gr = ws[_W_GR:_W_GR + 20]
+    for i in range(4):
+        for j in range(4):
+            gr[4 * i + j] = J[i, 0] * J[j, 0] + J[i, 1] * J[j, 1] + J[i, 2] * J[j, 2]
+        gr[16 + i] = J[i, 0] * tau[0] + J[i, 1] * tau[1] + J[i, 2] * tau[2]
+    best_r = np.inf
+    best_nrm = np.inf
+    for code in range(81):
+        r = _pattern_solve(J, tau, lo, hi, n, code, gr, g, x, rhs, trial)
+        if not r < np.inf:
+            continue
+        nrm = 0.0
+        for i in range(4):
+            nrm += trial[i] * trial[i]
+        tie = 1e-12 * (1.0 + best_r) if best_r < np.inf else 0.0
+        if r < best_r - tie or (r <= best_r + tie and nrm < best_nrm):
+            best_r = r
+            best_nrm = nrm
+            for i in range(4):
+                best[i] = trial[i]
+    if best_nrm == np.inf:
+        return False
+    for i in range(4):
+        out_F[i] = best[i]
+    return True
+
+
+@kernel
+def allocate_bounded(J, tau, fmin, fmax, preload, ws, out_F, out_info):
+    """Minimum-norm slider forces inside per-slider limits, else the least task-space error.
+
+    Parameters
+    ----------
+    J : (4, 3) float64
+        Velocity Jacobian [1, 1, m].
+    tau : (3,) float64
+        Task-space generalised force [N, N, N m].
+    fmin, fmax : (4,) float64
+        Force limits per slider [N] (``-inf`` / ``inf`` allowed: no limit).
+    preload : (4,) float64
+        Signed preload per slider [N]: ``p > 0`` keeps ``F_i >= p``, ``p < 0`` keeps
+        ``F_i <= p``, 0 none.
+    ws : (>= ALLOC_WS_SIZE,) float64
+        Scratch, overwritten.
+    out_F : (4,) float64, modified in place
+        Slider forces [N], always inside the box unless the status is ``ST_BAD_INPUT``,
+        ``ST_NONFINITE`` or ``ST_SINGULAR`` (then zero).
+    out_info : (2,) float64, modified in place
+        ``[||J^T F - tau||_2, lam = n . F]``; ``[-1, 0]`` (not computed) on ``ST_NONFINITE``
+        and ``ST_BAD_INPUT``.
+
+    Returns
+    -------
+    int
+        ``ST_OK``, ``ST_FORCE_SATURATED`` (tau met exactly, a force on a bound),
+        ``ST_ALLOC_INFEASIBLE`` (least task-space error used), ``ST_SINGULAR``,
+        ``ST_NONFINITE`` (NaN/inf in J or tau, NaN in the limits, non-finite preload) or
+        ``ST_BAD_INPUT`` (some ``lo_i > hi_i``).
+    """
+    for i in range(4):
+        out_F[i] = 0.0
+    out_info[0] = -1.0
+    out_info[1] = 0.0
+    if not (_all_finite(J) and _all_finite(tau) and _all_finite(preload)):
+        return ST_NONFINITE
+    for i in range(4):
+        if np.isnan(fmin[i]) or np.isnan(fmax[i]):
+            return ST_NONFINITE
+    f0 = ws[_W_F0:_W_F0 + 4]
+    n = ws[_W_N:_W_N + 4]
+    lo = ws[_W_LO:_W_LO + 4]
+    hi = ws[_W_HI:_W_HI + 4]
+    if not _effective_bounds(fmin, fmax, preload, lo, hi):
+        return ST_BAD_INPUT
+    st = allocate_min_norm(J, tau, ws, f0) | null_vector(J, n)
+    if st != ST_OK:
+        for i in range(4):
+            out_F[i] = 0.0
+        out_info[0] = _residual_norm(J, out_F, tau)
+        return st
+    a, b = _line_interval(f0, n, lo, hi)
+    if a <= b:
+        for i in range(4):
+            out_F[i] = f0[i]
+        _move_along_null(out_F, n, lo, hi, 0.0)
+        st = ST_OK
+        for i in range(4):
+            if out_F[i] <= lo[i] or out_F[i] >= hi[i]:
+                st = ST_FORCE_SATURATED
+    else:
+        if not _box_least_squares(J, tau, lo, hi, n, ws, out_F):
+            for i in range(4):
+                out_F[i] = min(max(f0[i], lo[i]), hi[i])
+        fn = 0.0
+        for i in range(4):
+            fn += out_F[i] * n[i]
+        _move_along_null(out_F, n, lo, hi, -fn)
+        st = ST_ALLOC_INFEASIBLE
+    lam = 0.0
+    for i in range(4):
+        lam += out_F[i] * n[i]
+    out_info[0] = _residual_norm(J, out_F, tau)
+    out_info[1] = lam
+    return st
+
+
+# ----------------------------------------------------------------------------- Python wrappers
+def _as_array(name, value, shape, allow_inf=False):
+    arr = np.array(value, dtype=np.float64, copy=True)
+    if arr.shape != shape:
+        raise ValueError(f"{name}: shape {arr.shape}, expected {shape}")
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if bad.any():
+        kind = "NaN" if allow_inf else "NaN or inf"
+        raise ValueError(f"{name}: {arr.tolist()} contains {kind}; allowed: finite values"
+                         + (" or +-inf" if allow_inf else ""))
+    return np.ascontiguousarray(arr)
+
+
+def allocate_forces(J, tau, fmin=None, fmax=None, preload=None):
+    """Slider forces for a task-space command (validating wrapper of the kernels).
+
+    Parameters
+    ----------
+    J : array_like (4, 3)
+        Velocity Jacobian, ``zs_dot = J qd`` [1, 1, m], finite.
+    tau : array_like (3,)
+        Task-space generalised force [N, N, N m], finite.
+    fmin, fmax : array_like (4,) or None
+        Force limits [N] (``None``: ``-inf`` / ``inf``); ``fmin <= fmax``.
+    preload : array_like (4,) or None
+        Signed preload [N] (``None``: zero), see :func:`allocate_bounded`.
+
+    Returns
+    -------
+    F : ndarray (4,)
+        Slider forces [N].
+    status : int
+        ``ST_OK``, ``ST_FORCE_SATURATED`` or ``ST_ALLOC_INFEASIBLE`` (rtctl.layout).
+
+    Raises
+    ------
+    ValueError
+        Bad shape or non-finite value, ``fmin > fmax``, a preload outside its slider's limits,
+        or a rank-deficient ``J``.
+
+    Notes
+    -----
+    With no limit and no preload given this is :func:`allocate_min_norm` (eq. 24), otherwise
+    :func:`allocate_bounded`.
+    """
+    J = _as_array("J", J, (4, 3))
+    tau = _as_array("tau", tau, (3,))
+    F = np.zeros(4)
+    ws = np.zeros(ALLOC_WS_SIZE)
+    if fmin is None and fmax is None and preload is None:
+        status = int(allocate_min_norm(J, tau, ws, F))
+    else:
+        lo = np.full(4, -np.inf) if fmin is None else _as_array("fmin", fmin, (4,), True)
+        hi = np.full(4, np.inf) if fmax is None else _as_array("fmax", fmax, (4,), True)
+        p = np.zeros(4) if preload is None else _as_array("preload", preload, (4,))
+        for i in range(4):
+            if lo[i] > hi[i]:
+                raise ValueError(f"fmin[{i}] = {lo[i]} > fmax[{i}] = {hi[i]}; "
+                                 "allowed: fmin <= fmax")
+            if p[i] > 0 and p[i] > hi[i]:
+                raise ValueError(f"preload[{i}] = {p[i]} N; allowed for a positive preload: "
+                                 f"<= fmax[{i}] = {hi[i]}")
+            if p[i] < 0 and p[i] < lo[i]:
+                raise ValueError(f"preload[{i}] = {p[i]} N; allowed for a negative preload: "
+                                 f">= fmin[{i}] = {lo[i]}")
+        info = np.zeros(2)
+        status = int(allocate_bounded(J, tau, lo, hi, p, ws, F, info))
+    if status & ST_SINGULAR:
+        raise ValueError(f"J: rank < 3 (det(J^T J) <= {SINGULAR_RTOL} * prod(diag)); "
+                         f"J = {J.tolist()}")
+    return F, status
