@@ -447,7 +447,7 @@ def _distinct_config():
                       "k_f": [-x for x in v(3)], "gamma": v(3), "phi": v(3), "k_sw": v(3),
                       "kp": v(3), "kd": v(3), "tau_hat_max": v(3)},
             "velocity_estimator": {"kind": "difference", "cutoff_hz": 100 + next(u)},
-            "forward_kinematics": {"exclude_slider": 3, "tolerance": next(u) * 1e-9,
+            "forward_kinematics": {"exclude_slider": 2, "tolerance": next(u) * 1e-9,
                                    "max_iterations": 17}},
         "allocation": {"kind": "min_norm", "force_max": [1000 + x for x in v(4)],
                        "force_min": [-1000 - x for x in v(4)], "preload": v(4)},
@@ -558,7 +558,7 @@ def test_core_opts_trip_mask_and_rate(distinct):
     assert core.opts.dtype == np.int64 and core.opts.shape == (L.OPT_SIZE,)
     assert list(core.opts) == [
         L.CTRL_CTPD, L.LAW_REACHING, L.SIGMA_PROJECTOR, L.SWITCH_SAT, L.RHO_PER_AXIS,
-        L.ALLOC_MIN_NORM, L.TRAJ_KIND_POINTS, 3, L.VEL_DIFF, L.ADAPT_FULL]
+        L.ALLOC_MIN_NORM, L.TRAJ_KIND_POINTS, 2, L.VEL_DIFF, L.ADAPT_FULL]
     assert core.trip_mask == L.ST_TRIP_DEFAULT & ~L.ST_NEAR_SINGULAR
     assert core.rate_hz == 1234.0 and core.dt == pytest.approx(1 / 1234.0, rel=1e-15)
 

@@ -98,8 +98,9 @@ CONTROLLER = Section("The control law and its options.", {
                          doc=f"dirty-derivative cutoff frequency ({_ASSUME})"),
     }),
     "forward_kinematics": Section("Pose from the slider encoders.", {
-        "exclude_slider": Key(int, 0, lo=0, hi=4,
-                              doc="0: FK from all four sliders; n in 1..4: from the other three"),
+        "exclude_slider": Key(int, 0, choices=(0, 1, 2, 4),
+                              doc="0: FK from all four sliders; n in 1, 2, 4: from the other three "
+                                  "(slider 3 is the only one that sees beta, so it cannot be left out)"),
         "tolerance": Key(float, 1e-12, unit="m", lo=0, lo_open=True,
                          doc=f"convergence tolerance on the pose step ({_ASSUME})"),
         "max_iterations": Key(int, 10, lo=1, hi=1000, doc=f"Newton iteration cap ({_ASSUME})"),
