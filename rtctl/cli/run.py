@@ -1,0 +1,104 @@
+"""``rtctl run``: run the controller against the simulated plant or the UMAC card.
+
+Usage::
+
+    rtctl run --hal sim|umac [--config FILE] [--duration S] [--controller NAME]
+              [--trajectory NAME] [--record PATH] [--realtime|--fast] [--set KEY=VALUE ...]
+              [--status] [--csv] [--log-json]
+
+The default configuration is config/default.yaml. The record is written to ``--record`` (or
+``telemetry.path``); the summary table (tracking, timing, faults) goes to stdout, the log to
+stderr. Exit code 0: the run ended (or was stopped by Ctrl-C / SIGTERM) without a fault;
+1: a fault tripped the safe stop, or the hardware failed; 2: bad arguments or configuration,
+or the gain check refused the gains.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from rtctl.cli import EXIT_FAULT, EXIT_OK, EXIT_USAGE, write_err, write_out
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``run`` subcommand."""
+    p = subparsers.add_parser(
+        "run", help="run the controller (simulated plant or UMAC card)",
+        description="Run the controller against the simulated plant or the UMAC card; "
+        "the summary table goes to stdout, the log to stderr.",
+        epilog="exit codes: 0 ended (or stopped by Ctrl-C / SIGTERM) without a fault, "
+        "1 a fault tripped the safe stop or the hardware failed, 2 bad arguments, "
+        "configuration or gains")
+    p.add_argument("--hal", choices=("sim", "umac"), default="sim",
+                   help="backend: the simulated plant (default) or the UMAC card")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="YAML configuration (default: config/default.yaml)")
+    p.add_argument("--duration", metavar="S", type=float, default=None,
+                   help="run length in seconds, lead-in included (default: loop.duration_s)")
+    p.add_argument("--controller", metavar="NAME", default=None,
+                   help="controller.type: asmc, smc, pd_gravity or computed_torque")
+    p.add_argument("--trajectory", metavar="NAME", default=None,
+                   help="trajectory.kind: circle, points or hold")
+    p.add_argument("--record", metavar="PATH", default=None,
+                   help="record file (.npz; default: telemetry.path)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                      default=None, help="pace the loop on the wall clock")
+    pace.add_argument("--fast", dest="mode", action="store_const", const="fast",
+                      help="no waiting: the simulated plant runs in lockstep")
+    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
+                   help="override a key, e.g. --set controller.type=smc (repeatable)")
+    p.add_argument("--status", action="store_true", default=None,
+                   help="live status line on stderr in real-time mode even if not a TTY")
+    p.add_argument("--csv", action="store_true", default=None,
+                   help="also write the record as CSV (default: telemetry.csv)")
+    # same destination as the top-level option, without overwriting it when absent
+    p.add_argument("--log-json", dest="log_json", action="store_true", default=argparse.SUPPRESS,
+                   help="log one JSON object per line")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the configuration, run, print the summary; returns the exit code."""
+    from rtctl.config.loader import load_config, load_default
+    from rtctl.config.spec import ConfigErrors
+
+    # logging is configured by rtctl.cli.main (``--log-json`` here sets the same option)
+    if args.duration is not None and not (args.duration > 0 and args.duration < float("inf")):
+        write_err(f"rtctl run: --duration = {args.duration!r}: must be > 0 and finite (unit s)")
+        return EXIT_USAGE
+    try:
+        cfg = (load_default(args.overrides) if args.config is None
+               else load_config(args.config, args.overrides))
+    except ConfigErrors as exc:
+        write_err(str(exc))
+        return EXIT_USAGE
+    try:
+        from rtctl.control.gaincheck import GainCheckError
+    except ImportError:
+        GainCheckError = ()            # noqa: N806 - no gain check installed: nothing to catch
+    from hal.interface import HalError
+    from rtctl.runner import format_summary
+    from rtctl.runner import run as run_controller
+
+    try:
+        result = run_controller(cfg, hal=args.hal, duration=args.duration,
+                                controller=args.controller, trajectory=args.trajectory,
+                                record_path=args.record, mode=args.mode, status=args.status,
+                                csv=args.csv)
+    except ConfigErrors as exc:
+        write_err(str(exc))
+        return EXIT_USAGE
+    except GainCheckError as exc:
+        write_err(f"rtctl run: gain check failed: {exc}")
+        return EXIT_USAGE
+    except HalError as exc:
+        write_err(f"rtctl run: hardware: {exc}")
+        return EXIT_FAULT
+    except ValueError as exc:
+        write_err(f"rtctl run: {exc}")
+        return EXIT_USAGE
+    write_out(format_summary(result.summary))
+    return EXIT_OK if result.exit_code == 0 else EXIT_FAULT

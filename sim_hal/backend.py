@@ -1,0 +1,343 @@
+"""``SimHardware``: the HAL lifecycle on the simulated plant, on the plant's own clock.
+
+The plant (:mod:`sim_hal.plant`) integrates the manipulator's closed-chain dynamics in fixed
+substeps; this backend wraps it in the :class:`hal.interface.Hardware` contract:
+
+* ``configure()`` copies the initial plant state, seeds the encoder-noise generator, compiles
+  the plant kernels (on scratch copies, so the run itself starts from the seeded state) and
+  fills the measurement pipeline with the first reading. Reads work, writes are refused.
+* ``activate()`` enables the (simulated) amplifiers with zero output.
+* ``read(t_ns, out_zs)`` returns the encoder reading as of the plant's time, delayed by
+  ``delay_cycles`` cycles (a ring of past readings; 0 = the current one).
+* ``write(t_ns, forces)`` holds ``forces`` (saturated to ``plant.force_saturation``) and
+  integrates the plant from its time to the next cycle's time, then takes the next reading.
+  With ``pacing="lockstep"`` (fast mode) every write advances exactly one period; with
+  ``pacing="realtime"`` the plant advances to ``(t_ns - t_first) + period`` after the first
+  write of the activation, so cycles the loop skipped are integrated with the forces held, as
+  the real machine would. The plant's clock advances on every write call, ACTIVE or not (time
+  passes for the machine); outside ACTIVE, or after a fault, the forces applied are zero.
+* ``deactivate()`` zeroes the outputs and disables; ``close()`` finalises. Neither raises.
+
+``read`` and ``write`` never raise and allocate nothing on the normal path; problems are
+returned as ``HAL_*`` bits and latched (``ERROR``: zero forces until ``deactivate``).
+
+Fault injection (tests): :class:`SimFaults` adds, from a given cycle (the k-th read after
+``activate``, from 0), an encoder jump or a NaN on one slider (passed through unflagged, as an
+encoder glitch the link does not see: the core's checks must catch it), a HAL fault status
+(latched, as a lost link), or a run of HAL_STALE reads (the reading does not change).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.interface import (HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_FAULT_MASK, HAL_IO_ERROR,
+                           HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, Hardware, HalError, HalState,
+                           hal_status_names)
+from rtctl import layout as L
+from rtctl._jit import kernel
+from sim_hal.plant import plant_measure, plant_step, rng_seed
+
+__all__ = ["SimHardware", "SimFaults", "saturate_forces"]
+
+
+@dataclass(frozen=True)
+class SimFaults:
+    """Faults to inject; cycles count reads since ``activate()`` (0-based); -1 = never.
+
+    Attributes
+    ----------
+    jump_slider, jump_cycle, jump_m : int, int, float
+        From ``jump_cycle`` on, slider ``jump_slider`` (1..4) reads ``jump_m`` metres more.
+    nan_slider, nan_cycle : int, int
+        From ``nan_cycle`` on, slider ``nan_slider`` (1..4) reads NaN.
+    hal_fault_cycle, hal_fault_status : int, int
+        The read of cycle ``hal_fault_cycle`` returns ``hal_fault_status`` (HAL_* bits within
+        HAL_FAULT_MASK) and the backend latches ERROR.
+    stale_cycle, stale_cycles : int, int
+        Reads ``stale_cycle .. stale_cycle + stale_cycles - 1`` return HAL_STALE and repeat the
+        previous reading.
+    """
+
+    jump_slider: int = 0
+    jump_cycle: int = -1
+    jump_m: float = 1e-3
+    nan_slider: int = 0
+    nan_cycle: int = -1
+    hal_fault_cycle: int = -1
+    hal_fault_status: int = HAL_IO_ERROR
+    stale_cycle: int = -1
+    stale_cycles: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("jump_slider", "nan_slider"):
+            v = getattr(self, name)
+            if not 0 <= v <= 4:
+                raise ValueError(f"{name} = {v!r}: must be 1..4 (0 = none)")
+        if not (self.hal_fault_status & HAL_FAULT_MASK) or self.hal_fault_status & ~HAL_FAULT_MASK:
+            raise ValueError(f"hal_fault_status = {self.hal_fault_status!r}: must be HAL_* bits "
+                             f"within HAL_FAULT_MASK ({HAL_FAULT_MASK:#x})")
+        if self.stale_cycles < 0:
+            raise ValueError(f"stale_cycles = {self.stale_cycles!r}: must be >= 0")
+        if not np.isfinite(self.jump_m):
+            raise ValueError(f"jump_m = {self.jump_m!r}: must be finite (unit m)")
+
+
+NO_FAULTS = SimFaults()
+
+
+@kernel
+def saturate_forces(plant, forces, out_f):
+    """Clip ``forces`` to +-``plant[PL_FSAT..]`` into ``out_f``; a NaN/inf zeroes all four.
+
+    Parameters
+    ----------
+    plant : (PL_SIZE,) float64
+    forces : (4,) float64
+        Commanded slider forces [N].
+    out_f : (4,) float64
+        Applied forces [N], modified in place.
+
+    Returns
+    -------
+    int
+        ST_OK, ST_FORCE_SATURATED if a force was clipped, ST_NONFINITE (all zero) if any
+        force is NaN or infinite.
+    """
+    for i in range(4):
+        if not np.isfinite(forces[i]):
+            for j in range(4):
+                out_f[j] = 0.0
+            return L.ST_NONFINITE
+    st = L.ST_OK
+    for i in range(4):
+        lim = plant[L.PL_FSAT + i]
+        f = forces[i]
+        if f > lim:
+            f = lim
+            st |= L.ST_FORCE_SATURATED
+        elif f < -lim:
+            f = -lim
+            st |= L.ST_FORCE_SATURATED
+        out_f[i] = f
+    return st
+
+
+class SimHardware(Hardware):
+    """The simulated machine behind the HAL interface.
+
+    Parameters
+    ----------
+    model : (MODEL_SIZE,) float64
+        The plant's model (``build_plant_arrays(cfg).model``).
+    plant : (PL_SIZE,) float64
+        Plant extras (friction, disturbance, encoders, saturation, substep).
+    pstate0 : (PS_SIZE,) float64
+        Initial plant state (copied at ``configure``).
+    seed : int
+        Encoder-noise seed.
+    period_s : float
+        Control period [s] (> 0).
+    delay_cycles : int
+        Measurement delay in cycles, 0..10.
+    pacing : str
+        ``lockstep`` (one period per write) or ``realtime`` (follow ``t_ns``).
+    faults : SimFaults, optional
+    """
+
+    def __init__(self, model, plant, pstate0, seed: int, *, period_s: float,
+                 delay_cycles: int = 0, pacing: str = "lockstep",
+                 faults: SimFaults | None = None) -> None:
+        super().__init__()
+        model = np.asarray(model, dtype=np.float64)
+        plant = np.asarray(plant, dtype=np.float64)
+        pstate0 = np.asarray(pstate0, dtype=np.float64)
+        for name, arr, size in (("model", model, L.MODEL_SIZE), ("plant", plant, L.PL_SIZE),
+                                ("pstate0", pstate0, L.PS_SIZE)):
+            if arr.shape != (size,):
+                raise ValueError(f"{name} shape = {arr.shape}: must be ({size},)")
+        if not (np.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period_s = {period_s!r}: must be > 0 (unit s)")
+        if not (isinstance(delay_cycles, (int, np.integer)) and 0 <= delay_cycles <= 10):
+            raise ValueError(f"delay_cycles = {delay_cycles!r}: must be an integer in 0..10")
+        if pacing not in ("lockstep", "realtime"):
+            raise ValueError(f"pacing = {pacing!r}: must be one of lockstep, realtime")
+        self.model, self.plant, self._pstate0 = model, plant, pstate0.copy()
+        self.seed = int(seed)
+        self.period_s = float(period_s)
+        self.period_ns = max(1, int(round(period_s * 1e9)))
+        self.delay_cycles = int(delay_cycles)
+        self.measurement_delay_cycles = int(delay_cycles)
+        self.pacing = pacing
+        self.faults = faults if faults is not None else NO_FAULTS
+        self.pstate = self._pstate0.copy()
+        self.applied = np.zeros(4)          # forces applied to the plant by the last write
+        self.writes = 0
+        self.cycle = -1                     # reads since activate() - 1
+        self._cmd = np.zeros(4)
+        self._zero = np.zeros(4)
+        self._ws = np.zeros(L.WS_SIZE)
+        self._rng = np.zeros(2, dtype=np.uint64)
+        n = self.delay_cycles + 1
+        self._ring = np.zeros((n, 4))
+        self._rows = [self._ring[i] for i in range(n)]
+        self._head = 0
+        self._t_base = 0.0
+        self._tick = 0
+        self._origin_ns = -1
+
+    @classmethod
+    def from_config(cls, cfg, period_s: float | None = None, *, faults: SimFaults | None = None,
+                    pacing: str | None = None) -> "SimHardware":
+        """Build from a configuration (``plant.*`` and ``hal.sim.*``).
+
+        ``pacing`` defaults to ``hal.sim.pacing`` or, when that is null, follows ``loop.mode``
+        (fast -> lockstep, realtime -> realtime). ``period_s`` defaults to 1 / ``loop.rate_hz``.
+        """
+        from rtctl.config.build import build_plant_arrays
+        pa = build_plant_arrays(cfg)
+        sim = cfg["hal"]["sim"]
+        if pacing is None:
+            pacing = sim["pacing"]
+        if pacing is None:
+            pacing = "realtime" if cfg["loop"]["mode"] == "realtime" else "lockstep"
+        if period_s is None:
+            period_s = 1.0 / float(cfg["loop"]["rate_hz"])
+        return cls(pa.model, pa.plant, pa.pstate0, pa.seed, period_s=period_s,
+                   delay_cycles=int(sim["delay_cycles"]), pacing=pacing, faults=faults)
+
+    # ------------------------------------------------------------------ lifecycle
+    def configure(self) -> None:
+        """Reset the plant, seed the encoders, compile the kernels, take the first reading."""
+        if self.state not in (HalState.UNCONFIGURED, HalState.INACTIVE):
+            raise HalError(f"configure() in state {self.state.name}: only from UNCONFIGURED "
+                           "or INACTIVE")
+        self.pstate[:] = self._pstate0
+        self._rng[:] = rng_seed(self.seed)
+        # compile on scratch copies (same types), so the seeded stream and state stay intact
+        ps, rng = self.pstate.copy(), self._rng.copy()
+        saturate_forces(self.plant, self._zero, self._cmd)
+        plant_step(self.model, self.plant, ps, self._zero, ps[L.PS_T] + self.period_s, self._ws)
+        plant_measure(self.model, self.plant, ps, rng, self._ws, self._rows[0])
+        st = plant_measure(self.model, self.plant, self.pstate, self._rng, self._ws,
+                           self._rows[0])
+        if st & L.ST_SINGULAR or not np.all(np.isfinite(self._ring[0])):
+            raise HalError(f"plant.initial_pose = {self._pstate0[:3].tolist()}: outside the "
+                           f"workspace (plant_measure status {L.status_names(st)})")
+        for row in self._rows[1:]:
+            row[:] = self._rows[0]
+        self._head = 0
+        self.applied[:] = 0.0
+        self.error, self.error_status = None, HAL_OK
+        self.state = HalState.INACTIVE
+
+    def activate(self) -> None:
+        """Enable with zero output; the cycle counter and the time origin restart."""
+        if self.state != HalState.INACTIVE:
+            raise HalError(f"activate() in state {self.state.name}: configure() first "
+                           "(or deactivate() after a fault)")
+        self.applied[:] = 0.0
+        self.cycle = -1
+        self._origin_ns = -1
+        self._t_base = float(self.pstate[L.PS_T])
+        self._tick = 0
+        self.state = HalState.ACTIVE
+
+    def read(self, t_ns: int, out_zs: np.ndarray) -> int:
+        """Fill ``out_zs`` (4,) with the delayed encoder reading [m]; returns HAL_* bits."""
+        state = self.state
+        if state == HalState.UNCONFIGURED or state == HalState.FINALIZED:
+            return HAL_NOT_ACTIVE
+        status = HAL_OK
+        f = self.faults
+        if state == HalState.ACTIVE:
+            self.cycle += 1
+            k = self.cycle
+            if k == f.hal_fault_cycle:
+                out_zs[:] = self._rows[self._head]
+                return self._latch(f.hal_fault_status, f"injected HAL fault at cycle {k}: "
+                                   f"{', '.join(hal_status_names(f.hal_fault_status))}")
+            if 0 <= f.stale_cycle <= k < f.stale_cycle + f.stale_cycles:
+                return HAL_STALE              # out_zs keeps the previous reading
+        elif state == HalState.ERROR:
+            status = self.error_status
+        idx = self._head - self.delay_cycles
+        if idx < 0:
+            idx += self.delay_cycles + 1
+        out_zs[:] = self._rows[idx]
+        k = self.cycle
+        if state == HalState.ACTIVE:
+            if f.jump_slider and 0 <= f.jump_cycle <= k:
+                out_zs[f.jump_slider - 1] += f.jump_m
+            if f.nan_slider and 0 <= f.nan_cycle <= k:
+                out_zs[f.nan_slider - 1] = np.nan
+        return status
+
+    def write(self, t_ns: int, forces: np.ndarray) -> int:
+        """Hold ``forces`` (4,) [N] and integrate the plant to the next cycle's time."""
+        state = self.state
+        if state == HalState.UNCONFIGURED or state == HalState.FINALIZED:
+            return HAL_NOT_ACTIVE
+        status = HAL_OK
+        if state == HalState.ACTIVE:
+            sat = saturate_forces(self.plant, forces, self.applied)
+            if sat & L.ST_NONFINITE:
+                status = self._latch(HAL_BAD_VALUE, "non-finite force commanded")
+        else:
+            self.applied[:] = 0.0
+            status = HAL_NOT_ACTIVE if state == HalState.INACTIVE else self.error_status
+        # the plant's clock: one period per write (lockstep) or follow the loop's time
+        if self.pacing == "realtime" and state == HalState.ACTIVE:
+            if self._origin_ns < 0:
+                self._origin_ns = t_ns
+            tick = (t_ns - self._origin_ns) // self.period_ns + 1
+            self._tick = tick if tick > self._tick else self._tick + 1
+        else:
+            self._tick += 1
+        t_end = self._t_base + self._tick * self.period_s
+        ps = self.pstate
+        st = plant_step(self.model, self.plant, ps, self.applied, t_end, self._ws)
+        if st:
+            ps[L.PS_T] = t_end                # the clock goes on; the pose stays the last good
+            if self.state == HalState.ACTIVE:
+                status |= self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
+                                      f"({', '.join(L.status_names(st))}) at t = {t_end:.6f} s")
+        head = self._head + 1
+        if head > self.delay_cycles:
+            head = 0
+        plant_measure(self.model, self.plant, ps, self._rng, self._ws, self._rows[head])
+        self._head = head
+        self.writes += 1
+        return status
+
+    def deactivate(self) -> None:
+        """Zero the outputs and disable; callable in any state, idempotent, never raises."""
+        self.applied[:] = 0.0
+        if self.state in (HalState.ACTIVE, HalState.ERROR):
+            self.state = HalState.INACTIVE
+
+    def close(self) -> None:
+        """Finalise; idempotent, never raises."""
+        self.applied[:] = 0.0
+        self.state = HalState.FINALIZED
+
+    # ------------------------------------------------------------------ extras
+    @property
+    def plant_time(self) -> float:
+        """The plant's time [s]."""
+        return float(self.pstate[L.PS_T])
+
+    @property
+    def plant_pose(self) -> np.ndarray:
+        """The plant's true pose (3,) [m, m, rad] (a copy)."""
+        return self.pstate[L.PS_Q:L.PS_Q + 3].copy()
+
+    def info(self) -> dict:
+        d = super().info()
+        d.update(pacing=self.pacing, delay_cycles=self.delay_cycles, period_s=self.period_s,
+                 seed=self.seed, writes=self.writes, plant_time_s=self.plant_time,
+                 faults={k: v for k, v in self.faults.__dict__.items()},
+                 error=self.error, error_status=hal_status_names(self.error_status))
+        return d
