@@ -1,0 +1,431 @@
+"""The fused per-cycle kernel ``control_step`` and its Python holder :class:`Core`.
+
+One compiled call per cycle does, in order (arrays and slots of :mod:`rtctl.layout`):
+
+1. **Inputs**: ``dt <= 0``, non-finite ``t``/``dt`` or an unknown option -> ``ST_BAD_INPUT``;
+   a non-finite slider reading -> ``ST_NONFINITE``. Either gives zero forces at once.
+2. **Pose**: forward kinematics from the four sliders (or the three left when
+   ``opts[OPT_FK_EXCLUDE] = n``), warm-started from ``cstate[CS_QFK]``, capped at
+   ``LIM_FK_ITER`` iterations with tolerance ``LIM_FK_TOL``. The encoder-consistency residual
+   ``||IK(q) - zs||`` above ``LIM_ENC_RES`` -> ``ST_ENCODER_FAULT``.
+3. **Velocity**: ``VEL_DIRTY``: ``qdot+ = a qdot + (1 - a) (q - q_prev) / dt`` with
+   ``a = exp(-2 pi f_c dt)`` (the exact discretisation of a first-order low pass of cutoff
+   ``f_c = GAIN_VEL_CUTOFF`` on the backward difference); ``VEL_DIFF``: the raw backward
+   difference. The first cycle after a reset has zero velocity.
+4. **Workspace**: margins ``S_i / L_i^2`` and ``cond(J)`` (``ST_NEAR_SINGULAR`` below
+   ``LIM_MARGIN_MIN`` / above ``LIM_COND_MAX``).
+5. **Reference** ``q_d, qd_dot, qd_ddot`` at ``t`` and its tangent angle ``alpha``.
+6. **Model** ``M, C, G`` of the controller's model at ``(q, qdot)``.
+7. **Law** (:mod:`rtctl.control.laws`) -> ``tau``; the contour error ``e_c``.
+8. **Allocation** ``J^T F = tau`` by ``opts[OPT_ALLOC]`` (min-norm or bounded with preload).
+9. **Limits**: ``|F_i| > LIM_FTRIP`` -> ``ST_FORCE_LIMIT``; pose outside ``[QMIN, QMAX]`` ->
+   ``ST_POSITION_LIMIT``; ``|qdot_i| > VMAX`` -> ``ST_VELOCITY_LIMIT``; ``|e_i| > FE_MAX`` ->
+   ``ST_FOLLOWING_ERROR``; anything non-finite -> ``ST_NONFINITE``.
+10. **Outputs and state**: forces and every ``SIG_*`` into ``out``; the controller state
+    (``rho``, ``tau_hat``, velocity filter, FK warm start, ``alpha``) advances only when the
+    cycle's values are finite. Non-finite outputs are replaced by 0 (forces then all 0).
+
+The kernel returns the OR of every status; whether a status trips a stop is the supervisor's
+decision (``CoreArrays.trip_mask``). It allocates nothing (every matrix is carved from ``ws``),
+raises nothing and reads no clock.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from rtctl import layout as L
+from rtctl._jit import kernel
+from rtctl.control.allocation import allocate_bounded, allocate_min_norm
+from rtctl.control.laws import advance_integrals, contour_error, control_law, options_valid
+from rtctl.control.trajectory import plan_lead_in, reference, tangent_angle
+from rtctl.dynamics import dynamics_terms
+from rtctl.kinematics import forward_kinematics, inverse_kinematics, jacobian, workspace_margins
+from rtctl.layout import (
+    ALLOC_BOUNDED, ALLOC_MIN_NORM, CS_ALPHA, CS_INIT, CS_QDOT, CS_QFK, CS_QPREV, CS_RHO,
+    CS_TAUHAT, CTRL_ASMC, GAIN_SIZE, GAIN_VEL_CUTOFF, IN_DT, IN_T, IN_ZS, LIM_ENC_RES, LIM_FE_MAX,
+    LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN, LIM_FTRIP, LIM_COND_MAX, LIM_MARGIN_MIN,
+    LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_SIZE, LIM_VMAX, MODEL_SIZE, OFF_GAINS, OFF_LIMITS,
+    OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER, OPT_FK_EXCLUDE, OPT_TRAJ,
+    OPT_VEL_EST, OUT_F, OUT_SIZE, SIG_ALLOC_ERR, SIG_ALPHA, SIG_COND, SIG_E, SIG_EC, SIG_FK_ITER,
+    SIG_FK_RES, SIG_MARGIN, SIG_Q, SIG_QD, SIG_QD_DDOT, SIG_QD_DOT, SIG_QDOT, SIG_RHO, SIG_S,
+    SIG_TAU, SIG_TAUHAT, ST_BAD_INPUT, ST_ENCODER_FAULT, ST_FOLLOWING_ERROR, ST_FORCE_LIMIT,
+    ST_NONFINITE, ST_OK, ST_POSITION_LIMIT, ST_SINGULAR, ST_VELOCITY_LIMIT, TRAJ_KIND_CIRCLE,
+    TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_P0, TRAJ_SIZE, TRAJ_T0, VEL_DIFF,
+    VEL_DIRTY, WS_SIZE,
+)
+
+__all__ = ["control_step", "Core", "LeadIn", "CORE_WS_MIN"]
+
+# scratch layout of control_step: [0, _W_SUB) is lent to the called kernels (FK, margins,
+# allocation: 64 each at most), the rest holds this cycle's intermediate values.
+_W_SUB = 128
+_W_WEIGHTS = _W_SUB          # 4 FK weights
+_W_FKINFO = _W_WEIGHTS + 4   # 2 [residual, iterations]
+_W_MARGIN = _W_FKINFO + 2    # 4 [S1/L1^2, S2/L2^2, S3/L3^2, cond]
+_W_J = _W_MARGIN + 4         # 12 Jacobian (4, 3)
+_W_M = _W_J + 12             # 9 mass matrix
+_W_C = _W_M + 9              # 9 Coriolis matrix
+_W_G = _W_C + 9              # 3 gravity
+_W_A = _W_G + 3              # 9 I + Gamma sigma
+_W_AINFO = _W_A + 9          # 2 allocation info
+_W_LAW = _W_AINFO + 2        # 24 law scratch
+_W_POSE = _W_LAW + 24        # 3 FK output
+CORE_WS_MIN = _W_POSE + 3
+assert CORE_WS_MIN <= WS_SIZE
+
+_FATAL = ST_BAD_INPUT | ST_NONFINITE   # statuses after which no force is computed
+
+
+# ----------------------------------------------------------------------------- cycle stages
+@kernel
+def _check_inputs(opts, cstate, inp):
+    """ST_BAD_INPUT for a bad dt / t / option, ST_NONFINITE for a bad reading or state."""
+    st = ST_OK
+    dt = inp[IN_DT]
+    if not (math.isfinite(dt) and dt > 0.0) or not math.isfinite(inp[IN_T]):
+        st |= ST_BAD_INPUT
+    if options_valid(opts) != ST_OK:
+        st |= ST_BAD_INPUT
+    if opts[OPT_FK_EXCLUDE] < 0 or opts[OPT_FK_EXCLUDE] > 4:
+        st |= ST_BAD_INPUT
+    if not (opts[OPT_ALLOC] == ALLOC_MIN_NORM or opts[OPT_ALLOC] == ALLOC_BOUNDED):
+        st |= ST_BAD_INPUT
+    if not (opts[OPT_VEL_EST] == VEL_DIRTY or opts[OPT_VEL_EST] == VEL_DIFF):
+        st |= ST_BAD_INPUT
+    k = opts[OPT_TRAJ]
+    if not (k == TRAJ_KIND_CIRCLE or k == TRAJ_KIND_POINTS or k == TRAJ_KIND_HOLD):
+        st |= ST_BAD_INPUT
+    for i in range(4):
+        if not math.isfinite(inp[IN_ZS + i]):
+            st |= ST_NONFINITE
+    for i in range(cstate.shape[0]):
+        if not math.isfinite(cstate[i]):
+            st |= ST_NONFINITE
+    return st
+
+
+@kernel
+def _measure(model, gains, lim, opts, cstate, inp, ws, out):
+    """FK, encoder residual and velocity estimate into ``out[SIG_Q]``, ``out[SIG_QDOT]``."""
+    weights = ws[_W_WEIGHTS:_W_WEIGHTS + 4]
+    info = ws[_W_FKINFO:_W_FKINFO + 2]
+    pose = ws[_W_POSE:_W_POSE + 3]
+    excl = opts[OPT_FK_EXCLUDE]
+    for i in range(4):
+        weights[i] = 0.0 if excl == i + 1 else 1.0
+    st = forward_kinematics(model, inp[IN_ZS:IN_ZS + 4], weights, cstate[CS_QFK:CS_QFK + 3],
+                            lim[LIM_FK_ITER], lim[LIM_FK_TOL], ws[0:_W_SUB], pose, info)
+    out[SIG_FK_RES] = info[0]
+    out[SIG_FK_ITER] = info[1]
+    if not info[0] <= lim[LIM_ENC_RES]:
+        st |= ST_ENCODER_FAULT
+    dt = inp[IN_DT]
+    a = math.exp(-2.0 * math.pi * gains[GAIN_VEL_CUTOFF] * dt)
+    for i in range(3):
+        out[SIG_Q + i] = pose[i]
+        if not math.isfinite(pose[i]):
+            st |= ST_NONFINITE
+        if cstate[CS_INIT] == 0.0:
+            out[SIG_QDOT + i] = 0.0
+        else:
+            raw = (pose[i] - cstate[CS_QPREV + i]) / dt
+            if opts[OPT_VEL_EST] == VEL_DIRTY:
+                out[SIG_QDOT + i] = a * cstate[CS_QDOT + i] + (1.0 - a) * raw
+            else:
+                out[SIG_QDOT + i] = raw
+    return st
+
+
+@kernel
+def _allocate(lim, opts, J, tau, ws, out_F, info):
+    """Slider forces for ``tau`` by ``opts[OPT_ALLOC]``; ``info[0] = ||J^T F - tau||``."""
+    if opts[OPT_ALLOC] == ALLOC_BOUNDED:
+        return allocate_bounded(J, tau, lim[LIM_FMIN:LIM_FMIN + 4], lim[LIM_FMAX:LIM_FMAX + 4],
+                                lim[LIM_PRELOAD:LIM_PRELOAD + 4], ws, out_F, info)
+    st = allocate_min_norm(J, tau, ws, out_F)
+    err = 0.0
+    for j in range(3):
+        r = J[0, j] * out_F[0] + J[1, j] * out_F[1] + J[2, j] * out_F[2] + J[3, j] * out_F[3]
+        err += (r - tau[j]) * (r - tau[j])
+    info[0] = math.sqrt(err)
+    return st
+
+
+@kernel
+def _limit_checks(lim, out):
+    """Force trip, pose, velocity and following-error limits on the values in ``out``."""
+    st = ST_OK
+    for i in range(4):
+        if not abs(out[OUT_F + i]) <= lim[LIM_FTRIP + i]:
+            st |= ST_FORCE_LIMIT
+    for i in range(3):
+        q = out[SIG_Q + i]
+        if not (lim[LIM_QMIN + i] <= q <= lim[LIM_QMAX + i]):
+            st |= ST_POSITION_LIMIT
+        if not abs(out[SIG_QDOT + i]) <= lim[LIM_VMAX + i]:
+            st |= ST_VELOCITY_LIMIT
+        if not abs(out[SIG_E + i]) <= lim[LIM_FE_MAX + i]:
+            st |= ST_FOLLOWING_ERROR
+    return st
+
+
+@kernel
+def _sanitize(st, out):
+    """Non-finite signals -> 0 (and ST_NONFINITE); forces -> 0 after a fatal status."""
+    for i in range(OUT_SIZE):
+        if not math.isfinite(out[i]):
+            out[i] = 0.0
+            st |= ST_NONFINITE
+    if st & _FATAL:
+        for i in range(4):
+            out[OUT_F + i] = 0.0
+    return st
+
+
+@kernel
+def _advance_state(gains, opts, cstate, inp, ws, out, alpha):
+    """Carry this cycle's values into ``cstate`` (called only for a finite cycle)."""
+    if opts[OPT_CONTROLLER] == CTRL_ASMC:
+        advance_integrals(gains, opts[OPT_ADAPT], cstate[CS_RHO:CS_RHO + 3],
+                          cstate[CS_TAUHAT:CS_TAUHAT + 3], inp[IN_DT],
+                          ws[_W_A:_W_A + 9].reshape((3, 3)), out[SIG_S:SIG_S + 3])
+    for i in range(3):
+        cstate[CS_QPREV + i] = out[SIG_Q + i]
+        cstate[CS_QDOT + i] = out[SIG_QDOT + i]
+        cstate[CS_QFK + i] = out[SIG_Q + i]
+    cstate[CS_ALPHA] = alpha
+    cstate[CS_INIT] = 1.0
+
+
+# ----------------------------------------------------------------------------- the cycle
+@kernel
+def control_step(params, opts, cstate, inp, ws, out):
+    """One control cycle: measured sliders -> slider forces and every telemetry signal.
+
+    Parameters
+    ----------
+    params : (PARAM_SIZE,) float64, model | gains | limits | traj (``OFF_*`` of rtctl.layout).
+    opts : (OPT_SIZE,) int64, option codes.
+    cstate : (CS_SIZE,) float64, controller state, modified in place.
+    inp : (IN_SIZE,) float64, ``[z1..z4 [m], t [s], dt [s]]``.
+    ws : (>= CORE_WS_MIN,) float64 scratch (WS_SIZE is enough).
+    out : (OUT_SIZE,) float64, modified in place: forces ``F1..F4`` [N] at ``OUT_F`` and the
+        ``SIG_*`` signals.
+
+    Returns
+    -------
+    int : OR of the ``ST_*`` bits met in the cycle (0 = ok). See the module docstring.
+    """
+    model = params[OFF_MODEL:OFF_MODEL + MODEL_SIZE]
+    gains = params[OFF_GAINS:OFF_GAINS + GAIN_SIZE]
+    lim = params[OFF_LIMITS:OFF_LIMITS + LIM_SIZE]
+    traj = params[OFF_TRAJ:OFF_TRAJ + TRAJ_SIZE]
+    for i in range(OUT_SIZE):
+        out[i] = 0.0
+    st = _check_inputs(opts, cstate, inp)
+    if st != ST_OK:
+        return _sanitize(st, out)
+    st |= _measure(model, gains, lim, opts, cstate, inp, ws, out)
+    q = out[SIG_Q:SIG_Q + 3]
+    qdot = out[SIG_QDOT:SIG_QDOT + 3]
+    if st & (ST_NONFINITE | ST_SINGULAR | ST_BAD_INPUT):
+        return _sanitize(st, out)   # forces stay zero: no usable pose
+    margins = ws[_W_MARGIN:_W_MARGIN + 4]
+    st |= workspace_margins(model, q, lim[LIM_MARGIN_MIN], lim[LIM_COND_MAX], ws[0:_W_SUB], margins)
+    out[SIG_MARGIN] = min(margins[0], margins[1], margins[2])
+    out[SIG_COND] = margins[3]
+    qd = out[SIG_QD:SIG_QD + 3]
+    qd_dot = out[SIG_QD_DOT:SIG_QD_DOT + 3]
+    qd_ddot = out[SIG_QD_DDOT:SIG_QD_DDOT + 3]
+    st |= reference(traj, opts[OPT_TRAJ], inp[IN_T], qd, qd_dot, qd_ddot)
+    alpha = tangent_angle(qd_dot, qd_ddot, cstate[CS_ALPHA])
+    out[SIG_ALPHA] = alpha
+    M = ws[_W_M:_W_M + 9].reshape((3, 3))
+    C = ws[_W_C:_W_C + 9].reshape((3, 3))
+    G = ws[_W_G:_W_G + 3]
+    A = ws[_W_A:_W_A + 9].reshape((3, 3))
+    J = ws[_W_J:_W_J + 12].reshape((4, 3))
+    st |= dynamics_terms(model, q, qdot, M, C, G)
+    tau = out[SIG_TAU:SIG_TAU + 3]
+    st |= control_law(gains, opts, cstate[CS_RHO:CS_RHO + 3], cstate[CS_TAUHAT:CS_TAUHAT + 3],
+                      qd, qd_dot, qd_ddot, q, qdot, alpha, M, C, G, ws[_W_LAW:_W_LAW + 24], A,
+                      out[SIG_E:SIG_E + 3], out[SIG_S:SIG_S + 3], tau)
+    out[SIG_EC] = contour_error(out[SIG_E:SIG_E + 3], alpha)
+    st |= jacobian(model, q, J)
+    info = ws[_W_AINFO:_W_AINFO + 2]
+    st |= _allocate(lim, opts, J, tau, ws[0:_W_SUB], out[OUT_F:OUT_F + 4], info)
+    out[SIG_ALLOC_ERR] = info[0]
+    for i in range(3):
+        out[SIG_TAUHAT + i] = cstate[CS_TAUHAT + i]
+        out[SIG_RHO + i] = cstate[CS_RHO + i]
+    st |= _limit_checks(lim, out)
+    st = _sanitize(st, out)
+    if not st & ST_NONFINITE:
+        _advance_state(gains, opts, cstate, inp, ws, out, alpha)
+    return st
+
+
+# ----------------------------------------------------------------------------- Python holder
+@dataclass(frozen=True)
+class LeadIn:
+    """Lead-in settings (``trajectory.lead_in``): enabled, slider limits [m/s, m/s^2], min [s]."""
+
+    enabled: bool = True
+    max_slider_speed: float = 0.2
+    max_slider_accel: float = 100.0
+    min_duration: float = 0.2
+
+    @classmethod
+    def from_config(cls, cfg) -> "LeadIn":
+        """The ``trajectory.lead_in`` section of a loaded configuration."""
+        li = cfg["trajectory"]["lead_in"]
+        return cls(bool(li["enabled"]), float(li["max_slider_speed"]),
+                   float(li["max_slider_accel"]), float(li["min_duration"]))
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "LeadIn":
+        """What ``CoreArrays`` tell: ``params[TRAJ_LEAD_T]`` is the minimum duration when the
+        lead-in is enabled and 0 when it is not; the slider limits are the schema defaults."""
+        lead = float(arrays.params[OFF_TRAJ + TRAJ_LEAD_T])
+        return cls(enabled=lead > 0.0, min_duration=lead if lead > 0.0 else cls.min_duration)
+
+
+def _pose3(name: str, value) -> np.ndarray:
+    arr = np.ascontiguousarray(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} = {value!r}: must be 3 finite numbers [y m, z m, beta rad]")
+    return arr
+
+
+class Core:
+    """The controller as the loop uses it: arrays built once, one compiled call per cycle.
+
+    Parameters
+    ----------
+    arrays : rtctl.config.build.CoreArrays
+        From ``build_core_arrays(cfg)``. ``params`` and ``opts`` are copied into writable
+        arrays owned by this object (activation writes the lead-in slots into ``params``).
+    lead_in : LeadIn, optional
+        Lead-in settings; default :meth:`LeadIn.from_arrays` (enabled and minimum duration as
+        built from the configuration, slider limits of the schema). :meth:`from_config` takes
+        every lead-in key from the configuration.
+    pose_guess : (3,) array_like
+        FK warm start before the first cycle [m, m, rad].
+
+    Attributes
+    ----------
+    params, opts, cstate, inp, ws, out : ndarray
+        The very arrays passed to :func:`control_step` every cycle; ``out[OUT_F:OUT_F + 4]``
+        holds the forces to write [N].
+    trip_mask : int; rate_hz : float; dt : float [s]; lead_time : float [s] (after activate).
+
+    Notes
+    -----
+    Call :meth:`warm_up` (compiles) and :meth:`activate` before the loop; nothing compiles
+    afterwards because every later call uses the same arrays (same numba types).
+    """
+
+    def __init__(self, arrays, lead_in: LeadIn | None = None, pose_guess=(0.0, 0.0, 0.0)):
+        self.params = np.array(arrays.params, dtype=np.float64, copy=True, order="C")
+        self.opts = np.array(arrays.opts, dtype=np.int64, copy=True, order="C")
+        if self.params.shape != (L.PARAM_SIZE,) or self.opts.shape != (L.OPT_SIZE,):
+            raise ValueError(f"arrays: params {self.params.shape} / opts {self.opts.shape}, "
+                             f"expected ({L.PARAM_SIZE},) / ({L.OPT_SIZE},)")
+        self.trip_mask = int(arrays.trip_mask)
+        self.rate_hz = float(arrays.rate_hz)
+        self.dt = float(arrays.dt)
+        self.lead_in = lead_in if lead_in is not None else LeadIn.from_arrays(arrays)
+        self.cstate = np.zeros(L.CS_SIZE)
+        self.inp = np.zeros(L.IN_SIZE)
+        self.ws = np.zeros(WS_SIZE)
+        self.out = np.zeros(OUT_SIZE)
+        self.lead_time = 0.0
+        self.warm_up_s = None
+        self.reset(pose_guess)
+
+    @classmethod
+    def from_config(cls, cfg) -> "Core":
+        """A Core for a loaded configuration (``build_core_arrays`` + ``trajectory.lead_in``)."""
+        from rtctl.config.build import build_core_arrays
+        return cls(build_core_arrays(cfg), LeadIn.from_config(cfg))
+
+    @property
+    def model(self) -> np.ndarray:
+        """View (MODEL_SIZE,) of the controller's model in ``params``."""
+        return self.params[OFF_MODEL:OFF_MODEL + MODEL_SIZE]
+
+    @property
+    def traj(self) -> np.ndarray:
+        """View (TRAJ_SIZE,) of the trajectory parameters in ``params``."""
+        return self.params[OFF_TRAJ:OFF_TRAJ + TRAJ_SIZE]
+
+    @property
+    def forces(self) -> np.ndarray:
+        """View (4,) of the slider forces of the last cycle [N]."""
+        return self.out[OUT_F:OUT_F + 4]
+
+    def reset(self, pose_guess=(0.0, 0.0, 0.0)) -> None:
+        """Zero the controller state; the next cycle starts the velocity estimate afresh."""
+        guess = _pose3("pose_guess", pose_guess)
+        self.cstate[:] = 0.0
+        self.cstate[CS_QFK:CS_QFK + 3] = guess
+        self.out[:] = 0.0
+
+    def warm_up(self) -> float:
+        """Compile :func:`control_step` for these arrays and run it once; returns seconds.
+
+        The call uses the slider positions of the FK warm-start pose, then the state is reset.
+        """
+        guess = self.cstate[CS_QFK:CS_QFK + 3].copy()
+        zs = np.zeros(4)
+        inverse_kinematics(self.model, guess, zs)
+        t0 = time.perf_counter()
+        self.step(zs, 0.0, self.dt)
+        self.warm_up_s = time.perf_counter() - t0
+        self.reset(guess)
+        return self.warm_up_s
+
+    def step(self, zs, t: float, dt: float) -> int:
+        """One cycle: ``zs`` (4,) slider readings [m] at controller time ``t`` [s], ``dt`` [s].
+
+        Returns the kernel's status; forces and signals are in :attr:`out`.
+        """
+        inp = self.inp
+        inp[0:4] = zs
+        inp[IN_T] = t
+        inp[IN_DT] = dt
+        return control_step(self.params, self.opts, self.cstate, inp, self.ws, self.out)
+
+    def activate(self, p0, t0: float = 0.0) -> float:
+        """Start the trajectory at ``t0`` [s] from the measured pose ``p0`` (3,).
+
+        Writes ``TRAJ_P0``, ``TRAJ_T0`` and the planned ``TRAJ_LEAD_T`` (0 when the lead-in
+        is disabled: the paper's raw start) into :attr:`params`, resets the state with the FK
+        warm start ``p0`` and returns the lead-in duration [s].
+
+        Raises
+        ------
+        ValueError
+            For a bad ``p0`` / ``t0``, or when the trajectory planner refuses the lead-in.
+        """
+        p0 = _pose3("p0", p0)
+        if not math.isfinite(t0):
+            raise ValueError(f"t0 = {t0!r}: must be a finite time [s]")
+        traj = self.traj
+        traj[TRAJ_P0:TRAJ_P0 + 3] = p0
+        traj[TRAJ_T0] = t0
+        traj[TRAJ_LEAD_T] = 0.0
+        lead = 0.0
+        if self.lead_in.enabled:
+            li = self.lead_in
+            lead = float(plan_lead_in(self.model, traj, int(self.opts[OPT_TRAJ]), p0, float(t0),
+                                      li.max_slider_speed, li.max_slider_accel, li.min_duration))
+        traj[TRAJ_LEAD_T] = lead
+        self.lead_time = lead
+        self.reset(p0)
+        return lead

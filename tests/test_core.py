@@ -1,0 +1,239 @@
+"""The fused per-cycle kernel and its holder: a twin of the cycle, statuses, no recompiling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from asserts import assert_close, assert_status
+from reference.law_twin import advance_twin, dirty_derivative_twin, law_twin
+from reference.model_twin import (
+    coriolis_twin, gravity_twin, ik_twin, jacobian_twin, mass_matrix_twin,
+)
+from rtctl import layout as L
+from rtctl.core import Core, LeadIn, control_step
+
+HOME = np.zeros(3)
+HARD_FAULTS = (L.ST_NONFINITE | L.ST_BAD_INPUT | L.ST_SINGULAR | L.ST_NOT_CONVERGED
+               | L.ST_ENCODER_FAULT)
+
+
+@pytest.fixture(scope="module")
+def arrays(default_arrays):
+    return default_arrays
+
+
+@pytest.fixture(scope="module")
+def warm_core(arrays):
+    core = Core(arrays)
+    core.warm_up()
+    return core
+
+
+def _core(arrays, **opts):
+    """A fresh Core sharing the compiled kernel (same array types), options overridden."""
+    core = Core(arrays, LeadIn(enabled=False))
+    for slot, value in opts.items():
+        core.opts[getattr(L, slot)] = value
+    return core
+
+
+def _hold(core, p0=HOME, t0=0.0):
+    core.opts[L.OPT_TRAJ] = L.TRAJ_KIND_HOLD
+    core.activate(p0, t0)
+
+
+def test_warm_up_compiles_once_and_the_loop_adds_nothing(warm_core, arrays):
+    if not hasattr(control_step, "signatures"):
+        pytest.skip("NUMBA_DISABLE_JIT: nothing is compiled")
+    n_sigs = len(control_step.signatures)
+    core = Core(arrays)        # a second holder: same array types, nothing new to compile
+    core.warm_up()
+    core.activate(HOME, 0.0)
+    zs = ik_twin(core.model, HOME)
+    for k in range(200):
+        core.step(zs, k * core.dt, core.dt)
+    assert len(control_step.signatures) == n_sigs
+    assert warm_core.warm_up_s is not None and warm_core.warm_up_s >= 0.0
+    np.testing.assert_array_equal(core.cstate[L.CS_QFK:L.CS_QFK + 3], core.out[L.SIG_Q:L.SIG_Q + 3])
+
+
+@pytest.mark.parametrize("law", [L.LAW_PRINTED, L.LAW_REACHING])
+def test_cycle_matches_a_twin_of_its_stages(arrays, law):
+    """Measured sliders of a known motion -> FK, dirty derivative, model, law, allocation."""
+    core = _core(arrays, OPT_LAW=law, OPT_ALLOC=L.ALLOC_MIN_NORM)
+    core.activate(np.array([0.05, 0.0, 0.0]), 0.0)      # circle from its start point, no lead-in
+    model = core.model
+    gains = core.params[L.OFF_GAINS:L.OFF_GAINS + L.GAIN_SIZE]
+    dt = core.dt
+    n = 40
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(7)
+    amp = rng.uniform(-2e-3, 2e-3, 3)
+    poses = np.array([[0.05, 0.0, 0.0]]) + amp * np.sin(2 * np.pi * 3.0 * t)[:, None]
+    v_twin = dirty_derivative_twin(poses, dt, gains[L.GAIN_VEL_CUTOFF])
+    rho, tau_hat = np.zeros(3), np.zeros(3)
+    for k in range(n):
+        st = core.step(ik_twin(model, poses[k]), t[k], dt)
+        assert_status(st, forbidden=HARD_FAULTS, what=f"cycle {k}")
+        out = core.out
+        q = out[L.SIG_Q:L.SIG_Q + 3]
+        assert_close(q, poses[k], atol=1e-11, what="FK pose")
+        assert_close(out[L.SIG_QDOT:L.SIG_QDOT + 3], v_twin[k], atol=1e-7, rtol=1e-6,
+                     what="velocity estimate")
+        qdot = out[L.SIG_QDOT:L.SIG_QDOT + 3]
+        M, C, G = mass_matrix_twin(model, q), coriolis_twin(model, q, qdot), gravity_twin(model, q)
+        tau, e, s, A = law_twin(gains, core.opts, rho, tau_hat, out[L.SIG_QD:L.SIG_QD + 3],
+                                out[L.SIG_QD_DOT:L.SIG_QD_DOT + 3],
+                                out[L.SIG_QD_DDOT:L.SIG_QD_DDOT + 3], q, qdot,
+                                out[L.SIG_ALPHA], M, C, G)
+        assert_close(out[L.SIG_TAU:L.SIG_TAU + 3], tau, rtol=1e-6, what=f"tau at cycle {k}")
+        assert_close(out[L.SIG_S:L.SIG_S + 3], s, rtol=1e-6, atol=1e-9, what="s")
+        F = out[L.OUT_F:L.OUT_F + 4]
+        J = jacobian_twin(model, q)
+        assert_close(J.T @ F, out[L.SIG_TAU:L.SIG_TAU + 3], rtol=1e-9, what="J^T F = tau")
+        assert_close(F, J @ np.linalg.solve(J.T @ J, tau), rtol=1e-6, what="minimum-norm F")
+        assert_close(out[L.SIG_TAUHAT:L.SIG_TAUHAT + 3], tau_hat, rtol=1e-9, atol=1e-12)
+        assert out[L.SIG_EC] == pytest.approx(-e[0] * np.sin(out[L.SIG_ALPHA])
+                                              + e[1] * np.cos(out[L.SIG_ALPHA]), abs=1e-15)
+        rho, tau_hat = advance_twin(gains, core.opts[L.OPT_ADAPT], rho, tau_hat, dt, A,
+                                    out[L.SIG_S:L.SIG_S + 3])
+    assert np.abs(tau_hat).max() > 0.0       # the adaptation did run
+
+
+def test_raw_difference_velocity(arrays):
+    core = _core(arrays, OPT_VEL_EST=L.VEL_DIFF)
+    _hold(core)
+    q0, q1 = np.array([0.0, 0.001, 0.0]), np.array([1e-4, 0.0011, 2e-4])
+    core.step(ik_twin(core.model, q0), 0.0, 1e-3)
+    assert np.all(core.out[L.SIG_QDOT:L.SIG_QDOT + 3] == 0.0)          # first cycle: zero
+    core.step(ik_twin(core.model, q1), 1e-3, 1e-3)
+    assert_close(core.out[L.SIG_QDOT:L.SIG_QDOT + 3], (q1 - q0) / 1e-3, rtol=1e-8)
+
+
+@pytest.mark.parametrize("dt, t", [(0.0, 0.0), (-5e-4, 0.0), (np.nan, 0.0), (np.inf, 0.0),
+                                   (5e-4, np.nan)])
+def test_bad_timing_gives_bad_input_and_zero_forces(arrays, dt, t):
+    core = _core(arrays)
+    _hold(core)
+    zs = ik_twin(core.model, HOME)
+    core.step(zs, 0.0, core.dt)
+    before = core.cstate.copy()
+    st = core.step(zs, t, dt)
+    assert_status(st, required=L.ST_BAD_INPUT)
+    assert np.all(core.out[0:4] == 0.0) and np.all(np.isfinite(core.out))
+    np.testing.assert_array_equal(core.cstate, before)        # state untouched
+
+
+def test_nonfinite_reading_and_bad_option(arrays):
+    core = _core(arrays)
+    _hold(core)
+    zs = ik_twin(core.model, HOME)
+    zs[2] = np.nan
+    st = core.step(zs, 0.0, core.dt)
+    assert_status(st, required=L.ST_NONFINITE)
+    assert np.all(core.out[0:4] == 0.0) and np.all(np.isfinite(core.out))
+    for slot in ("OPT_CONTROLLER", "OPT_ALLOC", "OPT_VEL_EST", "OPT_TRAJ", "OPT_FK_EXCLUDE"):
+        core = _core(arrays, **{slot: 9})
+        st = core.step(ik_twin(core.model, HOME), 0.0, core.dt)
+        assert_status(st, required=L.ST_BAD_INPUT, what=slot)
+        assert np.all(core.out[0:4] == 0.0)
+
+
+def test_encoder_consistency_residual(arrays):
+    core = _core(arrays)
+    _hold(core)
+    lim = core.params[L.OFF_LIMITS + L.LIM_ENC_RES]
+    zs = ik_twin(core.model, HOME)
+    assert_status(core.step(zs, 0.0, core.dt), forbidden=L.ST_ENCODER_FAULT)
+    assert core.out[L.SIG_FK_RES] < 1e-12
+    for slider in (0, 1, 3):
+        bad = zs.copy()
+        bad[slider] += 3 * lim
+        core.reset(HOME)
+        st = core.step(bad, 0.0, core.dt)
+        assert_status(st, required=L.ST_ENCODER_FAULT, what=f"offset on slider {slider + 1}")
+        assert core.out[L.SIG_FK_RES] > lim
+    # FK from the other three sliders: an offset on the excluded one is the residual
+    core = _core(arrays, OPT_FK_EXCLUDE=4)
+    _hold(core)
+    q = np.array([0.01, -0.02, 0.05])
+    bad = ik_twin(core.model, q)
+    bad[3] += 1e-4
+    core.step(bad, 0.0, core.dt)
+    assert_close(core.out[L.SIG_Q:L.SIG_Q + 3], q, atol=1e-11, what="three-slider FK")
+    assert core.out[L.SIG_FK_RES] == pytest.approx(1e-4, rel=1e-6)
+
+
+def test_limit_statuses(arrays):
+    # following error: hold the home pose, measure 20 mm away (limit 10 mm)
+    core = _core(arrays)
+    _hold(core)
+    zs_home = ik_twin(core.model, HOME)
+    st = core.step(ik_twin(core.model, np.array([0.02, 0.0, 0.0])), 0.0, core.dt)
+    assert_status(st, required=L.ST_FOLLOWING_ERROR, forbidden=L.ST_POSITION_LIMIT)
+    # position limit: y = 0.135 m is inside the workspace but outside [-0.13, 0.13]
+    core = _core(arrays)
+    _hold(core, np.array([0.135, 0.0, 0.0]))
+    st = core.step(ik_twin(core.model, np.array([0.135, 0.0, 0.0])), 0.0, core.dt)
+    assert_status(st, required=L.ST_POSITION_LIMIT)
+    # velocity limit: 1 mm in one 0.5 ms cycle is 2 m/s (> 1 m/s), raw difference
+    core = _core(arrays, OPT_VEL_EST=L.VEL_DIFF)
+    _hold(core)
+    core.step(zs_home, 0.0, core.dt)
+    st = core.step(ik_twin(core.model, np.array([0.0, 0.001, 0.0])), core.dt, core.dt)
+    assert_status(st, required=L.ST_VELOCITY_LIMIT)
+    # force trip: 1 N trip level, gravity alone needs more
+    core = _core(arrays)
+    core.params[L.OFF_LIMITS + L.LIM_FTRIP:L.OFF_LIMITS + L.LIM_FTRIP + 4] = 1.0
+    _hold(core)
+    st = core.step(zs_home, 0.0, core.dt)
+    assert_status(st, required=L.ST_FORCE_LIMIT)
+    assert np.abs(core.out[0:4]).max() > 1.0          # the command is still written (finite)
+    # a reading outside the workspace: FK fails, no force at all
+    core = _core(arrays)
+    _hold(core)
+    st = core.step(np.array([0.5, 0.5, 0.5, -0.3]), 0.0, core.dt)
+    assert st & (L.ST_SINGULAR | L.ST_NOT_CONVERGED | L.ST_ENCODER_FAULT)
+    assert np.all(np.isfinite(core.out))
+
+
+def test_bounded_allocation_keeps_forces_inside(arrays):
+    core = _core(arrays, OPT_ALLOC=L.ALLOC_BOUNDED)
+    lim = L.OFF_LIMITS
+    core.params[lim + L.LIM_FMAX:lim + L.LIM_FMAX + 4] = 200.0
+    core.params[lim + L.LIM_FMIN:lim + L.LIM_FMIN + 4] = -200.0
+    _hold(core)
+    st = core.step(ik_twin(core.model, HOME), 0.0, core.dt)   # gravity needs ~260 N per slider
+    assert_status(st, required=L.ST_ALLOC_INFEASIBLE,
+                  forbidden=L.ST_TRIP_DEFAULT)
+    assert np.abs(core.out[0:4]).max() <= 200.0
+    assert core.out[L.SIG_ALLOC_ERR] > 0.0
+
+
+def test_activate_writes_the_lead_in(arrays):
+    core = Core(arrays, LeadIn(enabled=True, max_slider_speed=0.2, max_slider_accel=100.0,
+                               min_duration=0.2))
+    p0 = np.array([0.02, -0.01, 0.0])
+    lead = core.activate(p0, 1.5)
+    traj = core.params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE]
+    np.testing.assert_array_equal(traj[L.TRAJ_P0:L.TRAJ_P0 + 3], p0)
+    assert traj[L.TRAJ_T0] == 1.5 and traj[L.TRAJ_LEAD_T] == lead >= 0.2
+    np.testing.assert_array_equal(core.cstate[L.CS_QFK:L.CS_QFK + 3], p0)
+    core.step(ik_twin(core.model, p0), 1.0, core.dt)        # before t0: hold p0
+    assert_close(core.out[L.SIG_QD:L.SIG_QD + 3], p0, atol=1e-15)
+    off = Core(arrays, LeadIn(enabled=False))
+    assert off.activate(p0, 0.0) == 0.0
+    # without explicit settings the arrays decide: the raw-start configuration has no lead-in
+    from rtctl.config.build import build_core_arrays
+    from rtctl.config.loader import load_default
+    raw = Core(build_core_arrays(load_default(["trajectory.lead_in.enabled=false"])))
+    assert raw.lead_in.enabled is False and raw.activate(p0, 0.0) == 0.0
+    assert Core(arrays).lead_in == LeadIn(min_duration=0.2)
+    assert off.params[L.OFF_TRAJ + L.TRAJ_LEAD_T] == 0.0
+    with pytest.raises(ValueError, match="p0"):
+        core.activate([0.0, np.nan, 0.0], 0.0)
+    with pytest.raises(ValueError, match="t0"):
+        core.activate(p0, np.inf)
+    with pytest.raises(ValueError, match="pose_guess"):
+        core.reset([0.0, 0.0])
