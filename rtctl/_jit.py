@@ -14,11 +14,54 @@ uniform and can be checked by a test:
 
 Set ``NUMBA_DISABLE_JIT=1`` to run every kernel as plain Python (slow, but visible to
 coverage and debuggers).
+
+Cache location. numba's on-disk cache checks only the source file of the kernel it compiled,
+not the files of the kernels it calls (a kernel in ``core.py`` inlines kernels from
+``kinematics.py``; editing the latter leaves a stale ``control_step`` in the cache). So the
+cache lives in a directory named by a digest of every kernel module's source and the numba and
+numpy versions: ``$NUMBA_CACHE_DIR/<digest>`` when that variable is set, else
+``$XDG_CACHE_HOME/rtctl/numba/<digest>`` (``~/.cache/rtctl/numba/<digest>``). Any edit to a
+kernel module therefore starts a fresh cache, and an unchanged tree never recompiles.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
 import numba
+import numpy as np
+
+_ROOT = Path(__file__).resolve().parents[1]
+_PACKAGES = ("rtctl", "hal", "sim_hal")
+
+
+def source_digest() -> str:
+    """Digest of the kernel modules' sources and the compiler versions (names the cache)."""
+    h = hashlib.sha256()
+    h.update(f"numba {numba.__version__} numpy {np.__version__}".encode())
+    for pkg in _PACKAGES:
+        for path in sorted((_ROOT / pkg).rglob("*.py")):
+            data = path.read_bytes()
+            if b"kernel" in data or b"numba" in data:
+                h.update(path.relative_to(_ROOT).as_posix().encode())
+                h.update(data)
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """The directory numba caches this tree's kernels in (see the module docstring)."""
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    if not base:
+        xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        base = os.path.join(xdg, "rtctl", "numba")
+    return Path(base) / source_digest()
+
+
+# must happen before any kernel is decorated: numba reads CACHE_DIR when a cached
+# dispatcher is created
+numba.config.CACHE_DIR = str(cache_dir())
 
 JIT_FLAGS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False)
 
