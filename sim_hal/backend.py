@@ -14,7 +14,8 @@ substeps; this backend wraps it in the :class:`hal.interface.Hardware` contract:
   With ``pacing="lockstep"`` (fast mode) every write advances exactly one period; with
   ``pacing="realtime"`` the plant advances to ``(t_ns - t_first) + period`` after the first
   write of the activation, so cycles the loop skipped are integrated with the forces held, as
-  the real machine would. The plant's clock advances on every write call, ACTIVE or not (time
+  the real machine would; a ``read`` after skipped cycles first catches the plant up to its own
+  grid time, so the reading is as old as the loop's ``dt`` says. The plant's clock advances on every write call, ACTIVE or not (time
   passes for the machine); outside ACTIVE, or after a fault, the forces applied are zero.
 * ``deactivate()`` zeroes the outputs and disables; ``close()`` finalises. Neither raises.
 
@@ -261,6 +262,8 @@ class SimHardware(Hardware):
                                    f"{', '.join(hal_status_names(f.hal_fault_status))}")
             if 0 <= f.stale_cycle <= k < f.stale_cycle + f.stale_cycles:
                 return HAL_STALE              # out_zs keeps the previous reading
+            if self.pacing == "realtime" and self._origin_ns >= 0:
+                self._catch_up(t_ns)
         elif state == HalState.ERROR:
             status = self.error_status
         idx = self._head - self.delay_cycles
@@ -296,20 +299,35 @@ class SimHardware(Hardware):
             self._tick = tick if tick > self._tick else self._tick + 1
         else:
             self._tick += 1
-        t_end = self._t_base + self._tick * self.period_s
+        status |= self._advance(self._t_base + self._tick * self.period_s)
+        self.writes += 1
+        return status
+
+    def _catch_up(self, t_ns: int) -> None:
+        """Real-time pacing: when the loop skipped grid cycles, the machine went on moving with
+        the forces held; integrate it up to the grid point of ``t_ns`` and take a fresh reading,
+        so that the reading and the loop's ``dt`` describe the same time span."""
+        tick = (t_ns - self._origin_ns) // self.period_ns
+        if tick <= self._tick:
+            return
+        self._tick = tick
+        self._advance(self._t_base + tick * self.period_s)
+
+    def _advance(self, t_end: float) -> int:
+        """Integrate the plant to ``t_end`` with the applied forces and push the next reading."""
+        status = HAL_OK
         ps = self.pstate
         st = plant_step(self.model, self.plant, ps, self.applied, t_end, self._ws)
         if st:
             ps[L.PS_T] = t_end                # the clock goes on; the pose stays the last good
             if self.state == HalState.ACTIVE:
-                status |= self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
-                                      f"({', '.join(L.status_names(st))}) at t = {t_end:.6f} s")
+                status = self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
+                                     f"({', '.join(L.status_names(st))}) at t = {t_end:.6f} s")
         head = self._head + 1
         if head > self.delay_cycles:
             head = 0
         plant_measure(self.model, self.plant, ps, self._rng, self._ws, self._rows[head])
         self._head = head
-        self.writes += 1
         return status
 
     def deactivate(self) -> None:

@@ -10,7 +10,7 @@ from hal.interface import (HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_IO_ERROR, HAL_NO
 from rtctl import layout as L
 from rtctl.config.build import build_plant_arrays
 from rtctl.config.loader import load_default
-from rtctl.kinematics import inverse_kinematics_checked
+from rtctl.kinematics import inverse_kinematics, inverse_kinematics_checked
 from sim_hal.backend import SimFaults, SimHardware, saturate_forces
 from sim_hal.plant import plant_step
 
@@ -108,6 +108,28 @@ def test_realtime_pacing_integrates_skipped_cycles_with_forces_held(quiet_cfg):
         plant_step(pa.model, pa.plant, ps, f, t_end_cycles * DT, ws)
         assert hw.plant_time == pytest.approx(t_end_cycles * DT, abs=1e-12)
         np.testing.assert_array_equal(hw.pstate, ps)
+
+
+def test_realtime_read_after_skipped_cycles_is_as_old_as_the_gap(quiet_cfg):
+    """After the loop skipped cycles, the reading describes the plant at the loop's time, so
+    the controller's dt (the gap) and the motion seen in the reading cover the same span."""
+    hw = active(quiet_cfg, pacing="realtime")
+    pa = build_plant_arrays(quiet_cfg)
+    ps, ws = pa.pstate0.copy(), np.zeros(L.WS_SIZE)
+    f = hold_forces() + np.array([40.0, -40.0, 0.0, 25.0])   # not in equilibrium: it moves
+    zs, twin = np.zeros(4), np.zeros(4)
+    t0 = 10**12
+    hw.read(t0, zs)
+    hw.write(t0, f)                                          # plant -> 1 period
+    plant_step(pa.model, pa.plant, ps, f, 1 * DT, ws)
+    assert hw.read(t0 + 17 * NS, zs) == 0                    # 16 grid cycles skipped
+    plant_step(pa.model, pa.plant, ps, f, 17 * DT, ws)       # the machine went on moving
+    assert hw.plant_time == pytest.approx(17 * DT, abs=1e-12)
+    np.testing.assert_array_equal(hw.pstate, ps)
+    inverse_kinematics(pa.model, ps[L.PS_Q:L.PS_Q + 3], twin)
+    np.testing.assert_allclose(zs, twin, atol=2.0 / pa.plant[L.PL_CPM])   # quiet: quantisation only
+    hw.write(t0 + 17 * NS, f)                                # and one period on from there
+    assert hw.plant_time == pytest.approx(18 * DT, abs=1e-12)
 
 
 def test_measurement_delay_is_a_shift_of_the_undelayed_readings():
