@@ -1,0 +1,88 @@
+# rtctl on the real machine: the Delta Tau UMAC (Turbo PMAC2) card over TCP.
+#
+#   rtctl run --hal umac --config config/umac.yaml
+#   rtctl emulate --config config/umac.yaml --port 1025      # the same card, emulated
+#
+# Sections not given here take the schema defaults (the paper's machine, see
+# config/default.yaml). Every hal.umac key is listed below with its unit in [brackets].
+# Lines marked "VERIFY" are assumptions (UNCONFIRMED in the sources, see docs/umac.md):
+# check each one on the machine before the first run with power on the amplifiers.
+#
+# Before the first run: load hal/umac/heartbeat.plc into the card (and SAVE), set the
+# protections (Ixx11, Ixx13, Ixx14, Ixx57, Ixx58) and Ixx69, and measure the round trip
+# (docs/umac.md, "Measuring the link") to choose loop.rate_hz.
+
+loop:
+  mode: realtime        # the card runs on the wall clock
+  # rate_hz: choose from the measured round trip: one exchange per cycle must fit in
+  # hal.umac.exchange_timeout_fraction of the period (the default 2000 Hz suits the emulator)
+
+hal:
+  umac:
+    host: 127.0.0.1            # card address; the factory default is 192.6.94.5
+    port: 1025                 # card TCP port (every known client uses 1025)
+    connect_timeout_s: 2.0     # [s] bound on one connection attempt
+    setup_timeout_s: 1.0       # [s] deadline of each start-up and shut-down exchange
+    exchange_timeout_fraction: 0.8   # per-cycle reply deadline as a fraction of the loop period
+    read_status: true          # read '#n?' of the four motors every cycle (amp enabled / faults)
+    max_line_chars: 255        # VERIFY: longest command line the card accepts (>= 255 assumed)
+    wvalue_byteorder: big      # VERIFY: byte order of wValue/wIndex (only CTRL_RESPONSE uses it)
+    error_reply_ends_with_ack: false   # VERIFY: does an ACK follow <BELL>ERRnnn<CR> on Ethernet?
+
+    motors:
+      numbers: [1, 2, 3, 4]    # Turbo PMAC motor (#n) of sliders 1..4
+      # [1/m] VERIFY: encoder counts per metre of slider travel (encoder resolution / lead)
+      counts_per_metre: [13107200.0, 13107200.0, 13107200.0, 13107200.0]
+      sign: [1, 1, 1, 1]       # +1: positive counts move the slider along +z_i (a +O must give +counts)
+      offset_m: [0.0, 0.0, 0.0, 0.0]   # [m] VERIFY: slider coordinate at count 0 (measure)
+
+    drive:
+      screw_lead_m: [0.01, 0.01, 0.01, 0.01]    # [m] VERIFY: slider travel per motor revolution
+      screw_efficiency: [0.9, 0.9, 0.9, 0.9]    # VERIFY: eta in T = F lead / (2 pi eta)
+      motor_max_torque_nm: [7.2, 7.2, 7.2, 7.2] # [N m] VERIFY: HF-KP73 maximum torque
+      amplifier_max_torque_at_volts: 8.0        # [V] VERIFY: MR-J3-A gives its maximum torque at +-8 V
+      amplifier_torque_percent_at_max_volts: 100.0   # [%] VERIFY: amplifier parameter PC13
+      # VERIFY: the card's Ixx69 (26214 = 8.0 V: O100 = maximum torque); must equal the card
+      ixx69: [26214, 26214, 26214, 26214]
+
+    card:
+      i3: 2                    # written at start-up: acknowledge with ACK, no LF
+      i6: 1                    # written at start-up: errors as <BELL>ERRnnn<CR>
+      i4: 0                    # VERIFY: written at start-up (no checksums); null = leave as is
+      firmware_regex: '^\d+\.\d+'   # the answer to 'ver' must match
+      allowed_cids: []         # VERIFY: put the card ID 'cid' reports (empty = accept any)
+      expected_i10: null       # refuse if the servo period I10 differs; null = any
+      require_protection: true # refuse when Ixx11 = 0, Ixx13/Ixx14 = 0, Ixx57/Ixx58 = 0 or no heartbeat PLC
+      allow_unprotected: false # override the above (bench tests without load only)
+      kill_command: motor_k    # VERIFY: motor_k ('#1K#2K#3K#4K'), ctrl_k (Ctrl-K in a line), ctrl_response
+      servo_counter: M0        # defined on the card as M0->X:$0,0,24,U
+
+    heartbeat:                 # keep in step with hal/umac/heartbeat.plc
+      variable: P100           # a new value in every cycle's line
+      tripped_variable: P101   # 1 after the PLC killed the motors
+      scan_variable: P102      # PLC scan counter (must advance: the PLC is running)
+      timeout_variable: P103   # the PLC's timeout, written at start-up
+      timeout_servo_cycles: 226   # kill after this many servo cycles without a change (100 ms at 2.2588 kHz)
+
+    emulator:                  # used only by 'rtctl emulate' / sim_hal.emulator
+      bind: 127.0.0.1          # listen address (loopback only unless allow_non_loopback)
+      allow_non_loopback: false
+      i10: 3713707             # servo period [1/8388608 ms] (2.2588 kHz)
+      firmware_version: '1.947'
+      cid: 602413
+      card_type: TURBO2
+      wvalue_byteorder: big
+      error_reply_ends_with_ack: false
+      latency_us: 0.0          # [us] extra delay of every reply
+      jitter_us: 0.0           # [us] uniform random extra delay
+      seed: 1
+      ixx11: 32000             # initial protections of the emulated motors
+      ixx13: 1.0e8
+      ixx14: -1.0e8
+      ixx57: 16384
+      ixx58: 4000
+      hold_kp: 2.0e6           # [N/m] closed-loop hold (J/, A)
+      hold_kd: 8.0e3           # [N s/m]
+      plc_file: null           # null = hal/umac/heartbeat.plc
+      run_plc: true
+      inject: []               # faults, e.g. [amp_fault:2@1.5] (docs/umac.md)

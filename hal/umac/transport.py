@@ -1,0 +1,348 @@
+"""TCP link to the card: one socket, deadlines, a latched error and resynchronisation.
+
+The transport moves bytes; framing is :mod:`hal.umac.protocol`'s job. Rules:
+
+* ``TCP_NODELAY`` (no Nagle delay on the short per-cycle requests), non-blocking socket,
+  every wait bounded by an absolute deadline on the monotonic clock (``deadline_ns``).
+* The first failure (socket error, closed link, missed deadline, garbage, stale bytes before a
+  request) is **latched**: from then on no byte is sent or read until :meth:`reset`. The only
+  exception is :meth:`send_now`, the best-effort path of a safe stop.
+* :meth:`reset` resynchronises: reconnects if the link is down (only when ``allow_reconnect``,
+  i.e. the backend is not ACTIVE), drains stale input, sends FLUSH, waits for the stream to go
+  quiet and checks the link with a sync command line (``sync_command``), which must answer a
+  bare ACK.
+* Long text replies continue with GETBUFFER automatically.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from typing import Callable
+
+import numpy as np
+import structlog
+
+from hal.interface import HAL_IO_ERROR, HAL_OK, HAL_PROTOCOL, HAL_TIMEOUT, HalError
+from hal.umac import protocol as proto
+
+__all__ = ["Transport", "FLUSH_ACKS"]
+
+log = structlog.get_logger("hal.umac.transport")
+
+FLUSH_ACKS = (proto.FLUSH_ACK, proto.CTRL_X)   # bytes accepted as the FLUSH answer
+RTT_RING = 4096                                # round trips kept for statistics
+
+
+class Transport:
+    """A TCP client for the card's Ethernet port.
+
+    Parameters
+    ----------
+    host : str
+        Card address.
+    port : int
+        TCP port (1025 on the card).
+    connect_timeout_s : float
+        Bound on one connection attempt [s].
+    clock : callable
+        Monotonic clock in integer nanoseconds (``time.monotonic_ns``); deadlines use it.
+    recv_size : int
+        Size of the preallocated receive buffer [bytes].
+    sync_command : str
+        The command line of the sync probe in :meth:`reset`; it must answer a bare ACK. The
+        backend uses its start-up settings (``I3=2 I6=1 I4=0``), which also restore the
+        framing the parser needs.
+
+    Attributes
+    ----------
+    latched : int
+        ``HAL_*`` bits of the latched failure (0 = healthy).
+    latch_reason : str
+        What went wrong first, for people.
+    allow_reconnect : bool
+        Whether :meth:`reset` may open a new connection (the backend clears it while ACTIVE).
+    rtt_ns : numpy.ndarray, int64 (RTT_RING,)
+        Ring of exchange round-trip times [ns]; ``n_exchanges`` counts every entry written.
+    """
+
+    def __init__(self, host: str, port: int, *, connect_timeout_s: float = 1.0,
+                 clock: Callable[[], int] = time.monotonic_ns, recv_size: int = 8192,
+                 sync_command: str = "") -> None:
+        self.host = host
+        self.port = int(port)
+        self.connect_timeout_s = float(connect_timeout_s)
+        self.clock = clock
+        self.sock: socket.socket | None = None
+        self.latched = HAL_OK
+        self.latch_reason = ""
+        self.allow_reconnect = True
+        self._buf = bytearray(recv_size)
+        self._view = memoryview(self._buf)
+        self._getbuffer = proto.getbuffer_request()
+        self._sync = proto.getresponse_request(sync_command)
+        self.rtt_ns = np.zeros(RTT_RING, dtype=np.int64)
+        self.n_exchanges = 0
+        self.n_timeouts = 0
+        self.n_resyncs = 0
+        self.n_reconnects = 0
+        self.n_drained = 0
+        self._t_sent = 0
+
+    # ------------------------------------------------------------------ link
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    def connect(self) -> None:
+        """Open the connection (closing any previous one).
+
+        Raises
+        ------
+        HalError
+            If the card cannot be reached within ``connect_timeout_s``.
+        """
+        self.close()
+        try:
+            sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout_s)
+        except OSError as exc:
+            raise HalError(f"cannot connect to the card at {self.host}:{self.port} "
+                           f"(timeout {self.connect_timeout_s} s): {exc}") from exc
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+        self.sock = sock
+        log.debug("umac_connected", host=self.host, port=self.port)
+
+    def close(self) -> None:
+        """Close the socket. Never raises; idempotent."""
+        sock, self.sock = self.sock, None
+        if sock is not None:
+            try:
+                sock.close()
+            except OSError:
+                pass
+
+    def latch(self, status: int, reason: str) -> int:
+        """Record a failure (the first reason is kept); returns ``status``."""
+        if not self.latched:
+            self.latch_reason = reason
+        self.latched |= status
+        if status & HAL_TIMEOUT:
+            self.n_timeouts += 1
+        return status
+
+    # ------------------------------------------------------------------ traffic
+    def send(self, data: bytes, deadline_ns: int) -> int:
+        """Send every byte of ``data`` before ``deadline_ns``; returns a ``HAL_*`` status."""
+        if self.latched:
+            return self.latched
+        sock = self.sock
+        if sock is None:
+            return self.latch(HAL_IO_ERROR, "not connected")
+        view = memoryview(data)
+        try:
+            while view:
+                try:
+                    sent = sock.send(view)
+                except BlockingIOError:
+                    sent = 0
+                view = view[sent:]
+                if view:
+                    remaining = deadline_ns - self.clock()
+                    if remaining <= 0:
+                        return self.latch(HAL_TIMEOUT, "send missed its deadline")
+                    select.select([], [sock], [], remaining * 1e-9)
+        except OSError as exc:
+            return self.latch(HAL_IO_ERROR, f"send failed: {exc}")
+        return HAL_OK
+
+    def request(self, data: bytes, parser: proto.ReplyParser, deadline_ns: int) -> int:
+        """Check that no stale byte is waiting, then send one request and register its reply.
+
+        Returns a ``HAL_*`` status; the reply is collected by :meth:`receive`.
+        """
+        if self.latched:
+            return self.latched
+        if self.sock is None:
+            return self.latch(HAL_IO_ERROR, "not connected")
+        stale = self._read_available()
+        if stale < 0:
+            return self.latched
+        if stale:
+            return self.latch(HAL_PROTOCOL, f"{stale} stale byte(s) before a request")
+        parser.expect(data[1])
+        self._t_sent = self.clock()
+        return self.send(data, deadline_ns)
+
+    def receive(self, parser: proto.ReplyParser, deadline_ns: int) -> list[proto.Reply] | int:
+        """Wait until every reply ``parser`` expects has arrived.
+
+        Returns
+        -------
+        list of Reply, or int
+            The replies (a long reply continued by GETBUFFER comes back once, complete), or
+            the ``HAL_*`` status of a failure (then latched).
+        """
+        if self.latched:
+            return self.latched
+        sock = self.sock
+        if sock is None:
+            return self.latch(HAL_IO_ERROR, "not connected")
+        replies: list[proto.Reply] = []
+        while parser.pending:
+            remaining = deadline_ns - self.clock()
+            if remaining <= 0:
+                return self.latch(HAL_TIMEOUT, "reply missed its deadline")
+            try:
+                ready, _, _ = select.select([sock], [], [], remaining * 1e-9)
+                if not ready:
+                    continue
+                n = sock.recv_into(self._buf)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                return self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+            if n == 0:
+                return self.latch(HAL_IO_ERROR, "connection closed by the card")
+            for reply in parser.feed(self._view[:n]):
+                if reply.kind == proto.ReplyKind.GARBAGE:
+                    return self.latch(HAL_PROTOCOL, f"garbage from the card: {reply.detail}")
+                if reply.kind == proto.ReplyKind.MORE:
+                    parser.expect(proto.VR_PMAC_GETBUFFER)
+                    status = self.send(self._getbuffer, deadline_ns)
+                    if status:
+                        return status
+                    continue
+                replies.append(reply)
+        rtt = self.clock() - self._t_sent
+        self.rtt_ns[self.n_exchanges % RTT_RING] = rtt
+        self.n_exchanges += 1
+        return replies
+
+    def exchange(self, data: bytes, parser: proto.ReplyParser,
+                 deadline_ns: int) -> list[proto.Reply] | int:
+        """Send one request and wait for its reply (see :meth:`request`, :meth:`receive`)."""
+        status = self.request(data, parser, deadline_ns)
+        if status:
+            return status
+        return self.receive(parser, deadline_ns)
+
+    def send_now(self, data: bytes) -> bool:
+        """Best-effort send that ignores the latch (the safe-stop path); True if all sent."""
+        sock = self.sock
+        if sock is None:
+            return False
+        try:
+            return sock.send(data) == len(data)
+        except OSError:
+            return False
+
+    def _read_available(self) -> int:
+        """Read and discard what is already received; bytes read, or -1 on a failure."""
+        sock = self.sock
+        total = 0
+        while sock is not None:
+            try:
+                n = sock.recv_into(self._buf)
+            except BlockingIOError:
+                return total
+            except OSError as exc:
+                self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+                return -1
+            if n == 0:
+                self.latch(HAL_IO_ERROR, "connection closed by the card")
+                return -1
+            total += n
+        return total
+
+    # ------------------------------------------------------------------ recovery
+    def reset(self, parser: proto.ReplyParser, timeout_s: float = 0.5,
+              quiet_s: float = 0.005) -> int:
+        """Clear the latch and resynchronise the stream; returns a ``HAL_*`` status.
+
+        Reconnects when the link is down and ``allow_reconnect`` is set; drains stale input;
+        sends FLUSH and reads until the stream has been quiet for ``quiet_s``; the last byte
+        must be a FLUSH answer; finally the sync command line must answer a bare ACK.
+        On failure the transport stays latched.
+        """
+        parser.reset()
+        self.n_resyncs += 1
+        reason = self.latch_reason
+        link_down = self.sock is None or bool(self.latched & HAL_IO_ERROR)
+        self.latched, self.latch_reason = HAL_OK, ""
+        if link_down:
+            if not self.allow_reconnect:
+                return self.latch(HAL_IO_ERROR, "link down and reconnecting is not allowed now")
+            try:
+                self.connect()
+            except HalError as exc:
+                return self.latch(HAL_IO_ERROR, str(exc))
+            self.n_reconnects += 1
+        deadline = self.clock() + int(timeout_s * 1e9)
+        drained = self._read_available()
+        if drained < 0:
+            return self.latched
+        status = self.send(proto.flush_request(), deadline)
+        if status:
+            return status
+        last, count = self._read_until_quiet(deadline, int(quiet_s * 1e9))
+        if last < 0:
+            return self.latched
+        self.n_drained += drained + max(count - 1, 0)
+        if last not in FLUSH_ACKS:
+            return self.latch(HAL_PROTOCOL, f"FLUSH answered 0x{max(last, 0):02x} "
+                              f"after {count} byte(s)")
+        replies = self.exchange(self._sync, parser, deadline)
+        if isinstance(replies, int):
+            return replies
+        if len(replies) != 1 or replies[0].kind != proto.ReplyKind.OK or replies[0].lines:
+            parser.reset()
+            return self.latch(HAL_PROTOCOL, f"sync probe answered {replies!r}")
+        log.info("umac_resynchronised", drained=drained + max(count - 1, 0), reason=reason)
+        return HAL_OK
+
+    def _read_until_quiet(self, deadline_ns: int, quiet_ns: int) -> tuple[int, int]:
+        """Read until nothing arrives for ``quiet_ns`` after at least one byte.
+
+        Returns (last byte or -1 on failure/timeout, bytes read).
+        """
+        sock = self.sock
+        last, count = -1, 0
+        while sock is not None:
+            now = self.clock()
+            if now >= deadline_ns:
+                if count == 0:
+                    self.latch(HAL_TIMEOUT, "no answer to FLUSH")
+                    return -1, 0
+                return last, count
+            wait = min(deadline_ns - now, quiet_ns) if count else deadline_ns - now
+            try:
+                ready, _, _ = select.select([sock], [], [], wait * 1e-9)
+                if not ready:
+                    if count:
+                        return last, count
+                    continue
+                n = sock.recv_into(self._buf)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+                return -1, count
+            if n == 0:
+                self.latch(HAL_IO_ERROR, "connection closed by the card")
+                return -1, count
+            last, count = self._buf[n - 1], count + n
+        return -1, count
+
+    def stats(self) -> dict:
+        """Counters and round-trip statistics (median, p99, max) [µs] of the last exchanges."""
+        n = min(self.n_exchanges, RTT_RING)
+        out = {"exchanges": self.n_exchanges, "timeouts": self.n_timeouts,
+               "resyncs": self.n_resyncs, "reconnects": self.n_reconnects,
+               "drained_bytes": self.n_drained}
+        if n:
+            rtt = self.rtt_ns[:n] * 1e-3
+            out.update(rtt_median_us=float(np.median(rtt)),
+                       rtt_p99_us=float(np.percentile(rtt, 99)), rtt_max_us=float(rtt.max()))
+        return out

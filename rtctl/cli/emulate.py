@@ -1,0 +1,65 @@
+"""``rtctl emulate [--config FILE] [--port N] [--bind ADDR] [--inject SPEC ...]``: the card emulator.
+
+Serves the Turbo PMAC Ethernet protocol on loopback TCP with the simulated plant behind it
+(``plant``, ``machine``) and the card described by ``hal.umac`` (its ``emulator`` section:
+servo rate, identity, latency, faults). Runs until Ctrl-C / SIGTERM. Point the controller at
+it with ``rtctl run --hal umac --set hal.umac.port=N``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+
+from rtctl.cli import EXIT_OK, EXIT_USAGE, write_err
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``emulate`` subcommand."""
+    parser = subparsers.add_parser(
+        "emulate", help="run the UMAC card emulator on loopback TCP",
+        description=__doc__.split("\n\n")[1] if __doc__ else None)
+    parser.add_argument("--config", metavar="FILE", default=None,
+                        help="YAML configuration (default: config/default.yaml)")
+    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
+                        default=[], help="override a key (repeatable)")
+    parser.add_argument("--port", type=int, default=None,
+                        help="TCP port (default hal.umac.port; 0 = any free port)")
+    parser.add_argument("--bind", default=None,
+                        help="listen address (default hal.umac.emulator.bind, loopback only "
+                             "unless hal.umac.emulator.allow_non_loopback)")
+    parser.add_argument("--inject", metavar="SPEC", action="append", default=[],
+                        help="fault kind[:arg...][@t_s], e.g. amp_fault:2@1.5 (repeatable; see "
+                             "docs/umac.md)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the emulator and serve until interrupted. Returns 0, or 2 on a bad argument."""
+    from rtctl.config.loader import load_config, load_default
+    from sim_hal.emulator import Emulator, parse_fault
+
+    cfg = (load_default(args.overrides) if args.config is None
+           else load_config(args.config, args.overrides))
+    if args.port is not None and not 0 <= args.port <= 65535:
+        write_err(f"--port = {args.port}: must be in 0..65535")
+        return EXIT_USAGE
+    try:
+        for spec in args.inject:
+            parse_fault(spec)
+        emu = Emulator(cfg, host=args.bind, port=args.port, inject=args.inject)
+    except ValueError as exc:
+        write_err(f"rtctl emulate: {exc}")
+        return EXIT_USAGE
+    emu.start()
+    previous = {sig: signal.signal(sig, lambda *a: emu.stop())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        emu.serve_forever()
+    finally:
+        emu.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return EXIT_OK

@@ -1,0 +1,406 @@
+"""A Turbo PMAC2 (UMAC) card on loopback TCP, with the simulated plant behind it.
+
+The server speaks the PMAC Ethernet protocol through :mod:`hal.umac.protocol` (the codec the
+backend uses): GETRESPONSE, GETBUFFER (replies longer than 1400 bytes continue there),
+READREADY, FLUSH, CTRL_RESPONSE and SENDLINE, from any split or coalescing of TCP segments.
+Commands are interpreted by :class:`sim_hal.emulator_card.Card` (see its docstring for the
+model); the PLC file ``hal/umac/heartbeat.plc`` is downloaded into the card at start, so the
+heartbeat watchdog the machine runs is the one the tests exercise.
+
+Use it as a separate process (:func:`start_emulator_process`, or ``rtctl emulate``), or in
+the same process (:class:`Emulator`, for codec tests).
+
+Faults (``hal.umac.emulator.inject``, ``rtctl emulate --inject``, or at run time with the
+control command ``EMU INJECT <spec>``); a spec is ``kind[:arg[:arg]][@t_s]`` with ``t_s``
+seconds after start (at run time: after the command)::
+
+    drop                      close every client connection (the card resets the link)
+    stall[:s]                 stop answering for s seconds (default: until EMU CLEAR)
+    garbage[:n]               put n bytes 0xFF before the next reply (default 3)
+    err[:code]                answer the next command line <BELL>ERRcode<CR>, unexecuted
+    amp_fault:motor           the motor's amplifier faults: killed, fault bit set
+    encoder_jump:motor[:cnt]  the motor's position jumps by cnt counts (default 1000)
+    count_mismatch[:delta]    the next reply has delta data lines more (default -1: fewer)
+
+Faults that act on "the next" reply skip empty command lines (the link's sync probe).
+
+Control commands (a GETRESPONSE line starting with ``EMU``, any connection): ``EMU STATE``
+(one JSON line: servo cycle, outputs, amplifiers, heartbeat kill, ...), ``EMU INJECT spec``,
+``EMU CLEAR`` (clear faults, stalls and the heartbeat-kill record), ``EMU SHUTDOWN``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import structlog
+
+import hal.umac
+from hal.umac import protocol as proto
+from sim_hal.emulator_card import Card, Port
+
+__all__ = ["Emulator", "EmulatorHandle", "Fault", "parse_fault", "start_emulator_process",
+           "control_command", "DEFAULT_PLC_FILE", "FAULT_KINDS"]
+
+log = structlog.get_logger("sim_hal.emulator")
+
+DEFAULT_PLC_FILE = Path(hal.umac.__file__).resolve().parent / "heartbeat.plc"
+FAULT_KINDS = {  # kind: (min args, max args, defaults)
+    "drop": (0, 0, ()), "stall": (0, 1, (float("inf"),)), "garbage": (0, 1, (3,)),
+    "err": (0, 1, (3,)), "amp_fault": (1, 1, ()), "encoder_jump": (1, 2, (None, 1000.0)),
+    "count_mismatch": (0, 1, (-1,)),
+}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A parsed fault spec: ``kind``, numeric ``args``, ``at_s`` (None = now)."""
+
+    kind: str
+    args: tuple
+    at_s: float | None = None
+
+
+def parse_fault(spec: str) -> Fault:
+    """Parse ``kind[:arg[:arg]][@t_s]``; ValueError naming the spec and what is allowed."""
+    text, _, at = str(spec).strip().partition("@")
+    kind, *raw = text.split(":")
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"fault {spec!r}: kind must be one of {', '.join(FAULT_KINDS)}")
+    lo, hi, defaults = FAULT_KINDS[kind]
+    if not lo <= len(raw) <= hi:
+        raise ValueError(f"fault {spec!r}: {kind} takes {lo}..{hi} argument(s)")
+    try:
+        args = [float(a) for a in raw]
+        at_s = float(at) if at else None
+    except ValueError:
+        raise ValueError(f"fault {spec!r}: arguments and @time must be numbers") from None
+    if at_s is not None and not at_s >= 0:
+        raise ValueError(f"fault {spec!r}: @time must be >= 0 s")
+    args += list(defaults[len(args):])
+    if kind in ("amp_fault", "encoder_jump") and not 1 <= args[0] <= 32:
+        raise ValueError(f"fault {spec!r}: motor must be in 1..32")
+    return Fault(kind, tuple(args), at_s)
+
+
+class _Client:
+    def __init__(self, sock: socket.socket, name: str, byteorder: str) -> None:
+        self.sock, self.port = sock, Port(name)
+        self.parser = proto.RequestParser(byteorder=byteorder)
+        self.pending = bytearray()           # reply text beyond the first chunk
+
+
+class Emulator:
+    """The card server in this process (threads: accept, servo clock, one per client).
+
+    Parameters
+    ----------
+    cfg : Config
+        The whole configuration (``hal.umac`` with its ``emulator`` section, ``plant``).
+    host : str, optional
+        Bind address (default ``hal.umac.emulator.bind``); non-loopback only with
+        ``allow_non_loopback``.
+    port : int, optional
+        TCP port (default ``hal.umac.port``; 0 = any free port).
+    inject : sequence of str
+        Fault specs added to ``hal.umac.emulator.inject``.
+
+    Raises
+    ------
+    ValueError
+        For a non-loopback bind that is not allowed, or a bad fault spec.
+    """
+
+    def __init__(self, cfg, *, host: str | None = None, port: int | None = None,
+                 inject=(), clock=time.monotonic_ns) -> None:
+        u = cfg["hal"]["umac"]
+        emu = u["emulator"]
+        self.host = emu["bind"] if host is None else host
+        try:
+            loopback = ipaddress.ip_address(socket.gethostbyname(self.host)).is_loopback
+        except (OSError, ValueError):
+            loopback = False
+        if not loopback and not emu["allow_non_loopback"]:
+            raise ValueError(f"emulator bind = {self.host!r}: only loopback addresses are allowed "
+                             "(set hal.umac.emulator.allow_non_loopback: true to override)")
+        self.requested_port = int(u["port"] if port is None else port)
+        self.clock = clock
+        self.card = Card(cfg, clock)
+        if emu["run_plc"]:
+            plc = Path(emu["plc_file"]) if emu["plc_file"] else DEFAULT_PLC_FILE
+            self.card.download(plc.read_text(encoding="ascii"))
+        self.byteorder = emu["wvalue_byteorder"]
+        self.error_ack = bool(emu["error_reply_ends_with_ack"])
+        self.latency_s, self.jitter_s = emu["latency_us"] * 1e-6, emu["jitter_us"] * 1e-6
+        self._rng = np.random.default_rng(int(emu["seed"]))
+        self._timed = [parse_fault(s) for s in list(emu["inject"]) + list(inject)]
+        self._lock = threading.Lock()
+        self._next = {"err": 0, "garbage": 0, "count_mismatch": 0}
+        self._stall_until = 0.0
+        self._clients: set[_Client] = set()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._server: socket.socket | None = None
+        self.port = 0
+        self.t_start = 0.0
+        self.requests = self.protocol_errors = self.connections = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> int:
+        """Bind, listen and start the threads; returns the bound port."""
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((self.host, self.requested_port))
+        srv.listen(8)
+        srv.settimeout(0.2)
+        self._server, self.port = srv, srv.getsockname()[1]
+        self.t_start = time.monotonic()
+        self._timed = [Fault(f.kind, f.args, 0.0 if f.at_s is None else f.at_s)
+                       for f in self._timed]
+        for target in (self._accept_loop, self._servo_loop):
+            t = threading.Thread(target=target, daemon=True, name=f"emulator-{target.__name__}")
+            t.start()
+            self._threads.append(t)
+        log.info("emulator_listening", host=self.host, port=self.port)
+        return self.port
+
+    def serve_forever(self) -> None:
+        """Block until :meth:`stop` (or ``EMU SHUTDOWN``)."""
+        while not self._stop.wait(0.2):
+            pass
+        self._close_all()
+
+    def stop(self) -> None:
+        """Stop serving and close every socket (idempotent)."""
+        self._stop.set()
+        self._close_all()
+        for t in self._threads:
+            if t is not threading.current_thread():
+                t.join(timeout=2.0)
+
+    def __enter__(self) -> "Emulator":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _close_all(self) -> None:
+        if self._server is not None:
+            try:
+                self._server.close()
+            except OSError:
+                pass
+        self.drop_clients()
+
+    def drop_clients(self, keep: _Client | None = None) -> None:
+        """Close every client connection but ``keep`` (the ``drop`` fault)."""
+        with self._lock:
+            clients = [c for c in self._clients if c is not keep]
+            self._clients = {keep} if keep in self._clients else set()
+        for c in clients:
+            try:
+                c.sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            c.sock.close()
+
+    # ------------------------------------------------------------------ threads
+    def _servo_loop(self) -> None:
+        period = self.card.servo_period_s
+        while not self._stop.is_set():
+            self.card.advance()
+            if self._timed:
+                now = time.monotonic() - self.t_start
+                with self._lock:
+                    due = [f for f in self._timed if f.at_s <= now]
+                    self._timed = [f for f in self._timed if f.at_s > now]
+                for f in due:
+                    self.apply_fault(Fault(f.kind, f.args, None))
+            time.sleep(period)
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                sock, addr = self._server.accept()
+            except (socket.timeout, BlockingIOError):
+                continue
+            except OSError:
+                return
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = _Client(sock, f"{addr[0]}:{addr[1]}", self.byteorder)
+            with self._lock:
+                self._clients.add(client)
+                self.connections += 1
+            t = threading.Thread(target=self._client_loop, args=(client,), daemon=True,
+                                 name="emulator-client")
+            t.start()
+
+    def _client_loop(self, c: _Client) -> None:
+        c.sock.settimeout(0.2)
+        try:
+            while not self._stop.is_set():
+                try:
+                    data = c.sock.recv(65536)
+                except socket.timeout:
+                    continue
+                if not data:
+                    break
+                for req in c.parser.feed(data):
+                    reply = self._handle(req, c)
+                    if reply:
+                        self._delay()
+                        c.sock.sendall(reply)
+        except OSError:
+            pass
+        finally:
+            with self._lock:
+                self._clients.discard(c)
+            try:
+                c.sock.close()
+            except OSError:
+                pass
+
+    def _delay(self) -> None:
+        extra = self.latency_s + (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s else 0.0)
+        if extra > 0:
+            time.sleep(extra)
+
+    def _wait_stall(self) -> None:
+        while time.monotonic() < self._stall_until and not self._stop.is_set():
+            time.sleep(0.001)
+
+    # ------------------------------------------------------------------ requests
+    def _handle(self, req: proto.Request, c: _Client) -> bytes | None:
+        self.requests += 1
+        if req.error:
+            self.protocol_errors += 1
+            return None
+        code = req.request
+        if code == proto.VR_PMAC_GETRESPONSE:
+            line = req.payload.decode("ascii", "replace")
+            if line.upper().startswith("EMU"):
+                return self._chunk(self._control(line, c), c)
+            self._wait_stall()
+            return self._chunk(self._command(line, c), c)
+        self._wait_stall()
+        if code == proto.VR_PMAC_FLUSH:
+            c.pending.clear()
+            return bytes((proto.FLUSH_ACK,))
+        if code == proto.VR_PMAC_GETBUFFER:
+            if not c.pending:
+                return b"\x00"
+            size = min(max(req.wlength, 1), proto.MAX_CHUNK)
+            out = bytes(c.pending[:size])
+            del c.pending[:size]
+            return out
+        if code == proto.VR_PMAC_READREADY:
+            return bytes((1 if c.pending else 0, 0))
+        if code == proto.VR_CTRL_RESPONSE:
+            if not 1 <= req.wvalue <= 0x1F:
+                return self.card.format_reply([], 3) + (b"\x06" if self.error_ack else b"")
+            return self._chunk(self._command(chr(req.wvalue), c, oneshots=False), c)
+        if code == proto.VR_PMAC_SENDLINE:
+            c.pending[:] = self._command(req.payload.decode("ascii", "replace"), c)
+            return bytes((proto.FLUSH_ACK,))
+        self.protocol_errors += 1
+        return None
+
+    def _take(self, kind: str) -> int:
+        with self._lock:
+            value, self._next[kind] = self._next[kind], 0
+        return value
+
+    def _command(self, line: str, c: _Client, oneshots: bool = True) -> bytes:
+        live = oneshots and bool(line.strip())
+        err = self._take("err") if live else 0
+        if err:
+            lines = []
+        else:
+            lines, err = self.card.execute(line, c.port)
+        delta = self._take("count_mismatch") if live else 0
+        if delta < 0:
+            lines = lines[:delta]
+        elif delta > 0:
+            lines = lines + ["0"] * delta
+        reply = self.card.format_reply(lines, err)
+        if err and self.error_ack:
+            reply += b"\x06"
+        garbage = self._take("garbage") if live else 0
+        return b"\xff" * garbage + reply
+
+    @staticmethod
+    def _chunk(reply: bytes, c: _Client) -> bytes:
+        c.pending[:] = reply[proto.MAX_CHUNK:]
+        return reply[:proto.MAX_CHUNK]
+
+    def _control(self, line: str, c: _Client) -> bytes:
+        words = line.split(None, 2)
+        verb = words[1].upper() if len(words) > 1 else ""
+        if verb == "STATE":
+            return proto.format_text_reply([json.dumps(self.state(), separators=(",", ":"))])
+        if verb == "INJECT" and len(words) == 3:
+            try:
+                self.apply_fault(parse_fault(words[2]), keep=c)
+            except ValueError:
+                return proto.format_error_reply(3)
+            return proto.format_text_reply([])
+        if verb == "CLEAR":
+            self.clear_faults()
+            return proto.format_text_reply([])
+        if verb == "SHUTDOWN":
+            threading.Timer(0.05, self.stop).start()
+            return proto.format_text_reply([])
+        return proto.format_error_reply(3)
+
+    # ------------------------------------------------------------------ faults and state
+    def apply_fault(self, fault: Fault, keep: _Client | None = None) -> None:
+        """Apply a fault now (or schedule it ``fault.at_s`` seconds from now); ``drop`` spares
+        the connection ``keep`` (the one that asked for it)."""
+        if fault.at_s:
+            with self._lock:
+                at = time.monotonic() - self.t_start + fault.at_s
+                self._timed = self._timed + [Fault(fault.kind, fault.args, at)]
+            return
+        k, a = fault.kind, fault.args
+        log.info("emulator_fault", kind=k, args=a)
+        if k == "drop":
+            self.drop_clients(keep)
+        elif k == "stall":
+            self._stall_until = time.monotonic() + a[0]
+        elif k in self._next:
+            with self._lock:
+                self._next[k] = int(a[0])
+        elif k == "amp_fault":
+            self.card.set_amp_fault(int(a[0]))
+        elif k == "encoder_jump":
+            self.card.add_encoder_jump(int(a[0]), float(a[1]))
+
+    def clear_faults(self) -> None:
+        """Clear pending and latched faults and any stall."""
+        with self._lock:
+            self._next = dict.fromkeys(self._next, 0)
+            self._timed = []
+        self._stall_until = 0.0
+        self.card.clear_faults()
+
+    def state(self) -> dict:
+        """The card's state plus the server's counters."""
+        out = self.card.snapshot()
+        out.update(port=self.port, requests=self.requests, protocol_errors=self.protocol_errors,
+                   connections=self.connections, clients=len(self._clients),
+                   stalled=time.monotonic() < self._stall_until, pid=os.getpid())
+        return out
+
+
+# the process wrapper lives in sim_hal.emulator_process (re-exported here)
+from sim_hal.emulator_process import (EmulatorHandle, control_command,  # noqa: E402
+                                      start_emulator_process)

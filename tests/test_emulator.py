@@ -1,0 +1,412 @@
+"""The card emulator: command interpreter, output chain, protections, the heartbeat PLC (the very
+file the machine runs), the TCP server's request types and faults, the process and the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hal.umac import protocol as P
+from hal.umac.scaling import build_scale, force_from_percent
+from hal.umac.transport import Transport
+from rtctl.config.loader import config_from_dict
+from sim_hal.emulator import (DEFAULT_PLC_FILE, Emulator, parse_fault, start_emulator_process)
+from sim_hal.emulator_card import CLOSED, KILLED, OPEN, Card, Port
+from sim_hal.emulator_plc import PlcError, PlcProgram, parse_condition, parse_expression
+
+QUIET_PLANT = {"gravity": 0.0, "disturbance": {"amplitude": [0.0, 0.0, 0.0]}}
+AMP_ENABLED, OPEN_LOOP = 1 << (24 + 19), 1 << (24 + 18)
+
+
+def _cfg(umac=None, **sections):
+    return config_from_dict({"plant": QUIET_PLANT, "hal": {"umac": umac or {}}, **sections})
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 1_000_000_000
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return _cfg()
+
+
+@pytest.fixture
+def clock():
+    return FakeClock()
+
+
+@pytest.fixture
+def card(cfg, clock):
+    c = Card(cfg, clock)
+    c.download(DEFAULT_PLC_FILE.read_text())
+    return c
+
+
+def run(card, text, port=None):
+    return card.execute(text, port or Port())
+
+
+def tick(card, clock, cycles):
+    clock.t += int(round(cycles * card.servo_period_s * 1e9))
+    card.advance()
+
+
+# ----------------------------------------------------------------------------- interpreter
+def test_identity_and_variables(card):
+    assert run(card, "ver cid type") == (["1.947", "602413", "TURBO2"], 0)
+    assert run(card, "I10 I169") == (["3713707", "26214"], 0)
+    assert run(card, "P1..3=2.5*2 P1..3 P4") == (["5", "5", "5", "0"], 0)
+    assert run(card, "p7=-0.125 P7 q1=$10 Q1") == (["-0.125", "16"], 0)
+    assert run(card, "M5->Y:$78003,8,16,S M5-> M0->") == (["Y:$78003,8,16,S", "X:$0,0,24,U"], 0)
+
+
+def test_servo_counter_follows_the_clock(card, clock):
+    m0 = float(run(card, "M0")[0][0])
+    tick(card, clock, 10)
+    assert float(run(card, "M0")[0][0]) == m0 + 10
+
+
+def test_unknown_command_answers_err003_and_stops_the_line(card):
+    lines, err = run(card, "P1=1 P1 XYZ P1=2")
+    assert (lines, err) == (["1"], 3)
+    assert run(card, "P1") == (["1"], 0)
+    assert run(card, "#99P")[1] == 3 and run(card, "P1..2000")[1] == 3
+
+
+def test_motor_addressing_and_modes(card):
+    port = Port()
+    assert run(card, "#3 #", port) == (["3"], 0)
+    run(card, "#1O20 #2O-150 #3J/", port)
+    m1, m2, m3 = (card.motors[n] for n in (1, 2, 3))
+    assert (m1.mode, m2.mode, m3.mode) == (OPEN, OPEN, CLOSED)
+    assert m1.dac == round(0.2 * 26214) and m2.out_pct == -100.0       # O saturates at 100 %
+    words = [int(w, 16) for w in run(card, "#1?#3?#4?")[0]]
+    assert words[0] & AMP_ENABLED and words[0] & OPEN_LOOP
+    assert words[1] & AMP_ENABLED and not words[1] & OPEN_LOOP
+    assert not words[2] & AMP_ENABLED
+    run(card, "#1K A", port)
+    assert m1.mode == KILLED and m2.mode == CLOSED                   # A closes open loops
+    run(card, "\x0b")
+    assert all(card.motors[n].mode == KILLED for n in range(1, 5))
+    assert len(run(card, "\x02")[0][0].split()) == 8                 # Ctrl-B: 8 status words
+
+
+def test_output_chain_matches_the_scaling_twin(cfg, card):
+    """The emulator's DAC -> volts -> torque -> force chain against hal.umac.scaling."""
+    scale = build_scale(cfg.hal.umac)
+    rng = np.random.default_rng(5)
+    for pct in rng.uniform(-100.0, 100.0, size=(20, 4)):
+        for i, n in enumerate(card.numbers):
+            card.output(card.motors[n], pct[i])
+        got = np.array([card._force_from_dac(card.motors[n]) for n in card.numbers])
+        want = np.zeros(4)
+        force_from_percent(scale, pct, want)
+        one_dac = abs(want / np.where(pct == 0, 1, pct)) * 100.0 / 26214   # N per DAC unit
+        assert np.all(np.abs(got - want) <= 0.51 * one_dac + 1e-9)
+
+
+def test_soft_limit_and_amp_fault_kill_the_motor(card, clock):
+    run(card, "#1O0#2O0#3O0#4O0")
+    pos = card.motors[2].counts
+    run(card, f"I213={pos - 100:.0f}")
+    tick(card, clock, 3)
+    m2 = card.motors[2]
+    assert m2.mode == KILLED and m2.pos_limit
+    assert int(run(card, "#2?")[0][0], 16) & (1 << (24 + 21))
+    card.set_amp_fault(3)
+    assert card.motors[3].mode == KILLED and int(run(card, "#3?")[0][0], 16) & (1 << 3)
+    run(card, "#3O10")
+    assert card.motors[3].mode == KILLED                             # a faulted amp stays off
+    card.clear_faults()
+    run(card, "#3O10")
+    assert card.motors[3].mode == OPEN
+
+
+def test_reply_framing_follows_i3_and_i6(card):
+    assert card.format_reply(["1"], 0) == b"\n1\r"                 # power-on I3=1: LF framing
+    run(card, "I3=2 I6=1")
+    assert card.format_reply(["1", "2"], 0) == b"1\r2\r\x06"
+    assert card.format_reply([], 3) == b"\x07ERR003\r"
+    run(card, "I6=0")
+    assert card.format_reply([], 3) == b"\x07"
+
+
+# ----------------------------------------------------------------------------- PLC
+def test_expressions_against_python():
+    rng = np.random.default_rng(9)
+    fn, end = parse_expression("P1*(P2+3.5)/P3-P4--2 #1P")
+    assert end == len("P1*(P2+3.5)/P3-P4--2")
+
+    class Vars(dict):
+        def get_var(self, letter, n):
+            return self[f"{letter}{n}"]
+    for _ in range(50):
+        v = Vars({f"P{i}": float(x) for i, x in enumerate(rng.uniform(-9, 9, 5))})
+        assert math.isclose(fn(v), v["P1"] * (v["P2"] + 3.5) / v["P3"] - v["P4"] + 2)
+        c = parse_condition("(P1>P2 AND P3!=P4) OR (P1<0)")
+        assert c(v) == ((v["P1"] > v["P2"] and v["P3"] != v["P4"]) or v["P1"] < 0)
+
+
+def test_plc_parse_errors_name_the_line():
+    with pytest.raises(PlcError, match="line 2"):
+        PlcProgram("OPEN PLC 1 CLEAR\nWHILE (P1=0)\nCLOSE")
+    with pytest.raises(PlcError, match="not closed"):
+        PlcProgram("OPEN PLC 1\nP1=1")
+
+
+def _enable_all(card):
+    run(card, "#1O0#2O0#3O0#4O0")
+
+
+def test_heartbeat_plc_kills_after_the_timeout_and_rearms(cfg, card, clock):
+    hb = cfg.hal.umac.heartbeat
+    timeout = hb.timeout_servo_cycles
+    run(card, f"{hb.timeout_variable}={timeout}")
+    _enable_all(card)
+    for k in range(1, 6):
+        run(card, f"{hb.variable}={k}")
+        tick(card, clock, timeout // 2)
+    assert all(card.motors[n].mode == OPEN for n in card.numbers)
+    scans = float(run(card, hb.scan_variable)[0][0])
+    tick(card, clock, 1)
+    assert float(run(card, hb.scan_variable)[0][0]) > scans          # the PLC runs
+    run(card, f"{hb.variable}=6")
+    last_change = card.heartbeat_cycle
+    while all(card.motors[n].mode == OPEN for n in card.numbers):
+        tick(card, clock, 1)
+    assert card.killed_by_plc and card.plc_kill_cycle - last_change in (timeout + 1, timeout + 2)
+    assert run(card, hb.tripped_variable)[0] == ["1"]
+    run(card, f"{hb.variable}=99")
+    tick(card, clock, 1)
+    assert run(card, hb.tripped_variable)[0] == ["0"]                # re-armed by a change
+
+
+def test_heartbeat_plc_survives_the_servo_counter_wrap(cfg, card, clock):
+    hb = cfg.hal.umac.heartbeat
+    period = card.servo_period_s
+    card.t0 = clock.t - int(((1 << 24) - 60) * period * 1e9)        # 60 cycles before the wrap
+    card.advance()
+    run(card, f"{hb.timeout_variable}=200")
+    _enable_all(card)
+    run(card, f"{hb.variable}=7")
+    tick(card, clock, 1)                                             # the PLC sees the change
+    tick(card, clock, 150)                                           # across the wrap
+    assert float(run(card, "M0")[0][0]) < 200
+    assert all(card.motors[n].mode == OPEN for n in card.numbers)
+    tick(card, clock, 60)
+    assert all(card.motors[n].mode == KILLED for n in card.numbers)
+
+
+def test_heartbeat_file_defaults_are_in_step_with_the_settings(cfg):
+    """The PLC file's start-up timeout and variable roles equal the settings' defaults."""
+    program = PlcProgram(DEFAULT_PLC_FILE.read_text())
+    hb = cfg.hal.umac.heartbeat
+    assert f"{hb.timeout_variable}={hb.timeout_servo_cycles}" in program.online
+    used = set(re.findall(r"P\d+", DEFAULT_PLC_FILE.read_text().split("OPEN PLC")[1]))
+    assert {hb.variable, hb.tripped_variable, hb.scan_variable, hb.timeout_variable} <= used
+    assert any(line.upper().startswith("ENABLE PLC") for line in program.online)
+
+
+# ----------------------------------------------------------------------------- fault specs
+def test_fault_specs():
+    assert parse_fault("amp_fault:2@1.5") == parse_fault("amp_fault:2.0@1.5")
+    f = parse_fault("encoder_jump:3")
+    assert f.kind == "encoder_jump" and f.args == (3.0, 1000.0) and f.at_s is None
+    for bad in ("explode", "amp_fault", "stall:x", "amp_fault:40", "drop@-1", "err:1:2"):
+        with pytest.raises(ValueError, match="fault"):
+            parse_fault(bad)
+
+
+# ----------------------------------------------------------------------------- TCP
+@pytest.fixture(scope="module")
+def server(cfg):
+    emu = Emulator(cfg, port=0)
+    emu.start()
+    yield emu
+    emu.stop()
+
+
+@pytest.fixture
+def link(server):
+    tr = Transport("127.0.0.1", server.port, sync_command="I3=2 I6=1")
+    tr.connect()
+    parser = P.ReplyParser()
+    assert tr.reset(parser) == 0
+    yield tr, parser
+    server.clear_faults()
+    tr.close()
+
+
+def ask(link, text, timeout=2.0):
+    tr, parser = link
+    return tr.exchange(P.getresponse_request(text) if isinstance(text, str) else text, parser,
+                       time.monotonic_ns() + int(timeout * 1e9))
+
+
+def test_non_loopback_bind_is_refused(cfg):
+    with pytest.raises(ValueError, match="loopback"):
+        Emulator(cfg, host="0.0.0.0", port=0)
+
+
+def test_servo_rate_on_the_wall_clock(server, link):
+    c0, t0 = float(ask(link, "M0")[0].lines[0]), time.monotonic()
+    deadline = t0 + 0.2
+    while time.monotonic() < deadline:
+        ask(link, "")
+    c1, t1 = float(ask(link, "M0")[0].lines[0]), time.monotonic()
+    rate = (c1 - c0) % (1 << 24) / (t1 - t0)
+    assert rate == pytest.approx(1.0 / server.card.servo_period_s, rel=0.2)
+
+
+def test_long_reply_readready_and_getbuffer(server):
+    sock = socket.create_connection(("127.0.0.1", server.port))
+    try:
+        parser = P.ReplyParser()
+
+        def send(req):
+            parser.expect(req[1])
+            sock.sendall(req)
+            out = []
+            while not out:
+                out = parser.feed(sock.recv(65536))
+            return out[0]
+        send(P.getresponse_request("I3=2 I6=1 P1000..1254=123456789"))
+        first = send(P.getresponse_request("P1000..1254"))
+        assert first.kind == P.ReplyKind.MORE
+        ready = send(P.readready_request())
+        assert ready.kind == P.ReplyKind.BYTES and ready.data[0] != 0
+        rest = send(P.getbuffer_request())
+        while rest.kind == P.ReplyKind.MORE:
+            rest = send(P.getbuffer_request())
+        assert rest.kind == P.ReplyKind.OK and rest.lines == ("123456789",) * 255
+        assert send(P.readready_request()).data[0] == 0
+        assert send(P.flush_request()).data == b"@"
+    finally:
+        sock.close()
+
+
+def test_coalesced_and_split_requests(server):
+    sock = socket.create_connection(("127.0.0.1", server.port))
+    try:
+        parser = P.ReplyParser()
+        data = P.getresponse_request("I3=2 I6=1 ver") + P.flush_request() + \
+            P.getresponse_request("cid") + P.ctrl_response_request(0x02)
+        for r in (P.VR_PMAC_GETRESPONSE, P.VR_PMAC_FLUSH, P.VR_PMAC_GETRESPONSE,
+                  P.VR_CTRL_RESPONSE):
+            parser.expect(r)
+        sock.sendall(data[:3])
+        for i in range(3, len(data), 5):
+            sock.sendall(data[i:i + 5])
+        out = []
+        while len(out) < 4:
+            out += parser.feed(sock.recv(65536))
+        assert out[0].lines == ("1.947",) and out[1].data == b"@" and out[2].lines == ("602413",)
+        assert len(out[3].lines[0].split()) == 8
+    finally:
+        sock.close()
+
+
+def test_ctrl_response_byte_order_matters(link):
+    assert ask(link, P.ctrl_response_request(0x02, byteorder="big"))[0].kind == P.ReplyKind.OK
+    reply = ask(link, P.ctrl_response_request(0x02, byteorder="little"))[0]
+    assert reply.kind == P.ReplyKind.ERROR and reply.error_code == 3
+
+
+def test_runtime_faults(server, link):
+    assert ask(link, "EMU INJECT err:12")[0].kind == P.ReplyKind.OK
+    assert ask(link, "")[0].kind == P.ReplyKind.OK                  # sync probes are spared
+    reply = ask(link, "P1=5 P1")[0]
+    assert reply.kind == P.ReplyKind.ERROR and reply.error_code == 12
+    assert ask(link, "P1")[0].lines != ("5",)                        # it was not executed
+    server.apply_fault(parse_fault("count_mismatch"))
+    assert ask(link, "ver cid")[0].lines == ("1.947",)
+    server.apply_fault(parse_fault("garbage:2"))
+    assert ask(link, "ver") == 8                                      # HAL_PROTOCOL
+    tr, parser = link
+    assert tr.reset(parser) == 0
+    assert ask(link, "EMU INJECT nonsense")[0].kind == P.ReplyKind.ERROR
+
+
+def test_stall_and_drop(server, link):
+    server.apply_fault(parse_fault("stall:0.3"))
+    t0 = time.monotonic()
+    assert ask(link, "ver", timeout=0.1) == 4                        # HAL_TIMEOUT
+    tr, parser = link
+    assert tr.reset(parser, timeout_s=2.0) == 0 and time.monotonic() - t0 >= 0.3
+    server.apply_fault(parse_fault("drop"))
+    assert ask(link, "ver") == 2                                     # HAL_IO_ERROR
+    assert tr.reset(parser) == 0 and ask(link, "ver")[0].lines == ("1.947",)
+
+
+def test_timed_faults_land_at_their_time(cfg):
+    with Emulator(cfg, port=0, inject=["amp_fault:2@0.3"]) as emu:
+        assert not emu.state()["amp_fault"][1]
+        emu.apply_fault(parse_fault("amp_fault:3@0.1"))
+        t0 = time.monotonic()
+        while not emu.state()["amp_fault"][1] and time.monotonic() - t0 < 5:
+            pass
+        state = emu.state()
+        assert state["amp_fault"] == [False, True, True, False]
+        assert time.monotonic() - emu.t_start >= 0.3
+
+
+def test_state_command(link):
+    state = json.loads(ask(link, "EMU STATE")[0].lines[0])
+    for key in ("servo_cycle", "outputs_pct", "amp_enabled", "killed_by_heartbeat", "zs_m"):
+        assert key in state
+    assert len(state["amp_enabled"]) == 4
+
+
+# ----------------------------------------------------------------------------- process, CLI
+def test_emulator_process_lifecycle(cfg):
+    with start_emulator_process(cfg, port=0, inject=["amp_fault:4@0.0"]) as emu:
+        s1 = emu.state()
+        assert emu.alive and s1["pid"] == emu.pid != 0
+        deadline = time.monotonic() + 10
+        while not emu.state()["amp_fault"][3] and time.monotonic() < deadline:
+            pass
+        s2 = emu.state()
+        assert s2["amp_fault"] == [False, False, False, True]
+        assert s2["servo_cycle"] > s1["servo_cycle"]
+        assert emu.stop() == 0 and not emu.alive
+    emu2 = start_emulator_process(cfg, port=0)
+    emu2.kill()
+    assert not emu2.alive and emu2.process.exitcode == -signal.SIGKILL
+
+
+def test_cli_emulate_serves_until_sigterm():
+    proc = subprocess.Popen([sys.executable, "-m", "rtctl.cli.main", "emulate", "--port", "0",
+                             "--set", "plant.gravity=0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        port = None
+        for line in proc.stdout:
+            m = re.search(r"emulator_listening.*port=(\d+)", line)
+            if m:
+                port = int(m.group(1))
+                break
+        assert port
+        tr = Transport("127.0.0.1", port, sync_command="I3=2 I6=1")
+        tr.connect()
+        assert tr.reset(P.ReplyParser()) == 0
+        tr.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
