@@ -361,7 +361,9 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
             raise HalError(f"reading the start pose failed: {', '.join(hal_status_names(st))}")
         p0, res = start_pose(core.model, zs, int(core.opts[L.OPT_FK_EXCLUDE]),
                              float(core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
-        lead = core.activate(p0, 0.0)
+        # the reading of cycle t is measurement_delay_cycles old: start the reference that much
+        # later, so the error compares pose and reference at the same (measurement) time
+        lead = core.activate(p0, backend.measurement_delay_cycles * core.dt)
         start_info = {"pose": [float(v) for v in p0], "zs_m": [float(v) for v in zs],
                       "fk_residual_m": res, "lead_in_s": lead}
         backend.activate()

@@ -162,9 +162,20 @@ class Result:
         return self.out[:, L.OUT_F:L.OUT_F + 4]
 
 
-def compute_metrics(t, out, status, q_true, trip_mask: int, transient_s: float) -> Metrics:
-    """The :class:`Metrics` of a record (see :func:`closed_loop` for the arrays)."""
-    e = out[:, L.SIG_QD:L.SIG_QD + 3] - q_true[:, 0:3]
+def compute_metrics(t, out, status, q_true, trip_mask: int, transient_s: float,
+                    delay_cycles: int = 0) -> Metrics:
+    """The :class:`Metrics` of a record (see :func:`closed_loop` for the arrays).
+
+    The tracking error is the reference minus the *true* plant pose at the time the reference
+    refers to: with ``delay_cycles`` of measurement delay the reference of cycle k is that of
+    the reading's time ``t_(k - delay)`` (see :meth:`rtctl.core.Core.activate`), so it is
+    compared with the plant pose recorded ``delay_cycles`` rows earlier.
+    """
+    d = int(delay_cycles)
+    q_at = np.empty_like(q_true[:, 0:3])
+    q_at[d:] = q_true[:q_true.shape[0] - d, 0:3]
+    q_at[:d] = q_true[:1, 0:3]
+    e = out[:, L.SIG_QD:L.SIG_QD + 3] - q_at
     alpha = out[:, L.SIG_ALPHA]
     ec = -e[:, 0] * np.sin(alpha) + e[:, 1] * np.cos(alpha)
     after = t >= transient_s
@@ -258,7 +269,9 @@ def simulate(core_arrays, plant_arrays, duration_s: float, delay_cycles: int = 0
     rng = rng_seed(int(plant_arrays.seed))
     zs0 = np.zeros(4)
     p0 = _start_pose(core, pmodel, plant, pstate.copy(), rng.copy(), zs0)
-    lead = core.activate(p0, 0.0)
+    # readings are delay_cycles old: the reference starts that much later, so the error
+    # compares pose and reference at the same (measurement) time, as the runner does
+    lead = core.activate(p0, delay_cycles * dt)
     delay_buf = np.tile(zs0, (delay_cycles + 1, 1))
     rec_out = np.zeros((n, L.OUT_SIZE))
     rec_status = np.zeros(n, dtype=np.int64)
@@ -270,7 +283,7 @@ def simulate(core_arrays, plant_arrays, duration_s: float, delay_cycles: int = 0
     t = np.arange(ran) * dt
     rec_out, rec_status, rec_q = rec_out[:ran], rec_status[:ran], rec_q[:ran]
     window = lead + settle_s if transient_s is None else transient_s
-    metrics = compute_metrics(t, rec_out, rec_status, rec_q, core.trip_mask, window)
+    metrics = compute_metrics(t, rec_out, rec_status, rec_q, core.trip_mask, window, delay_cycles)
     if not record:
         t = rec_out = rec_status = rec_q = None
     return Result(t, rec_out, rec_status, rec_q, dt, lead, int(delay_cycles), core.trip_mask,
