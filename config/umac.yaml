@@ -14,10 +14,26 @@
 
 loop:
   mode: realtime        # the card runs on the wall clock
-  # rate_hz: choose from the measured round trip: one exchange per cycle must fit in
-  # hal.umac.exchange_timeout_fraction of the period (the default 2000 Hz suits the emulator)
+  # [Hz] one exchange per cycle must fit in hal.umac.exchange_timeout_fraction of the period:
+  # choose from the measured round trip (docs/umac.md, "Measuring the link"). 500 Hz leaves
+  # 1.6 ms for a round trip; on loopback to the emulator the median is a few hundred us.
+  rate_hz: 500
+
+# The UMAC exchange carries the outputs computed from the previous reply, so the loop has one
+# cycle of measurement delay. The paper's gains with the printed law (35) then need about 4 kHz
+# (rtctl gain-check --config config/umac.yaml --delay 1 --set controller.law=printed
+#  --set controller.gains.Lambda=[600,600,600] --set controller.gains.k=[400,400,400]), which a
+# TCP link cannot carry. This set uses the form that enforces the reaching law (33), whose gains
+# are rates (1/s), at a bandwidth that passes the gain check at 500 Hz with one cycle of delay.
+controller:
+  law: reaching
+  gains:
+    Lambda: [100, 100, 100]   # [1/s] sliding-surface slope
+    k: [100, 100, 100]        # [1/s] reaching rate of s (reaching form)
 
 hal:
+  sim:
+    delay_cycles: 1            # 'rtctl run --hal sim --config config/umac.yaml' models the same delay
   umac:
     host: 127.0.0.1            # card address; the factory default is 192.6.94.5
     port: 1025                 # card TCP port (every known client uses 1025)
