@@ -68,10 +68,12 @@ controller:
     tau_hat_max: [500.0, 1500.0, 50.0]
   # Task-space velocity from the measured pose.
   velocity_estimator:
-    # dirty: first-order filtered difference; difference: raw backward difference; one of: dirty,
-    # difference
+    # dirty: first-order filtered difference; difference: raw backward difference; tracker:
+    # alpha-beta-gamma tracker (constant acceleration); one of: dirty, difference, tracker
     kind: dirty
     cutoff_hz: 400.0   # [Hz] dirty-derivative cutoff frequency (assumption); > 0
+    # [Hz] tracker bandwidth f_b: triple error pole at z = exp(-2 pi f_b dt) (assumption); > 0
+    bandwidth_hz: 800.0
   # Pose from the slider encoders.
   forward_kinematics:
     exclude_slider: 0   # 0: FK from all four sliders; n in 1..4: from the other three; in [0, 4]

@@ -11,7 +11,10 @@ One compiled call per cycle does, in order (arrays and slots of :mod:`rtctl.layo
 3. **Velocity**: ``VEL_DIRTY``: ``qdot+ = a qdot + (1 - a) (q - q_prev) / dt`` with
    ``a = exp(-2 pi f_c dt)`` (the exact discretisation of a first-order low pass of cutoff
    ``f_c = GAIN_VEL_CUTOFF`` on the backward difference); ``VEL_DIFF``: the raw backward
-   difference. The first cycle after a reset has zero velocity.
+   difference; ``VEL_TRACK``: the alpha-beta-gamma tracker of :func:`tracker_step` (bandwidth
+   ``GAIN_VEL_BANDWIDTH``, state ``CS_QHAT``, ``CS_QDOT``, ``CS_AHAT``; lag-free for motions of
+   constant acceleration). The first cycle after a reset has zero velocity (the tracker starts
+   at the measured pose with zero velocity and acceleration).
 4. **Workspace**: margins ``S_i / L_i^2`` and ``cond(J)`` (``ST_NEAR_SINGULAR`` below
    ``LIM_MARGIN_MIN`` / above ``LIM_COND_MAX``).
 5. **Reference** ``q_d, qd_dot, qd_ddot`` at ``t`` and its tangent angle ``alpha``.
@@ -46,20 +49,21 @@ from rtctl.control.trajectory import plan_lead_in, reference, tangent_angle
 from rtctl.dynamics import dynamics_terms
 from rtctl.kinematics import forward_kinematics, inverse_kinematics, jacobian, workspace_margins
 from rtctl.layout import (
-    ALLOC_BOUNDED, ALLOC_MIN_NORM, CS_ALPHA, CS_INIT, CS_QDOT, CS_QFK, CS_QPREV, CS_RHO,
-    CS_TAUHAT, CTRL_ASMC, GAIN_SIZE, GAIN_VEL_CUTOFF, IN_DT, IN_T, IN_ZS, LIM_ENC_RES, LIM_FE_MAX,
-    LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN, LIM_FTRIP, LIM_COND_MAX, LIM_MARGIN_MIN,
-    LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_SIZE, LIM_VMAX, MODEL_SIZE, OFF_GAINS, OFF_LIMITS,
-    OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER, OPT_FK_EXCLUDE, OPT_TRAJ,
-    OPT_VEL_EST, OUT_F, OUT_SIZE, SIG_ALLOC_ERR, SIG_ALPHA, SIG_COND, SIG_E, SIG_EC, SIG_FK_ITER,
-    SIG_FK_RES, SIG_MARGIN, SIG_Q, SIG_QD, SIG_QD_DDOT, SIG_QD_DOT, SIG_QDOT, SIG_RHO, SIG_S,
-    SIG_TAU, SIG_TAUHAT, ST_BAD_INPUT, ST_ENCODER_FAULT, ST_FOLLOWING_ERROR, ST_FORCE_LIMIT,
-    ST_NONFINITE, ST_OK, ST_POSITION_LIMIT, ST_SINGULAR, ST_VELOCITY_LIMIT, TRAJ_KIND_CIRCLE,
-    TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_P0, TRAJ_SIZE, TRAJ_T0, VEL_DIFF,
-    VEL_DIRTY, WS_SIZE,
+    ALLOC_BOUNDED, ALLOC_MIN_NORM, CS_AHAT, CS_ALPHA, CS_INIT, CS_QDOT, CS_QFK, CS_QHAT, CS_QPREV,
+    CS_RHO, CS_TAUHAT, CTRL_ASMC, GAIN_SIZE, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, IN_DT, IN_T,
+    IN_ZS, LIM_COND_MAX, LIM_ENC_RES, LIM_FE_MAX, LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN,
+    LIM_FTRIP, LIM_MARGIN_MIN, LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_SIZE, LIM_VMAX, MODEL_SIZE,
+    OFF_GAINS, OFF_LIMITS, OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER,
+    OPT_FK_EXCLUDE, OPT_TRAJ, OPT_VEL_EST, OUT_F, OUT_SIZE, SIG_ALLOC_ERR, SIG_ALPHA, SIG_COND,
+    SIG_E, SIG_EC, SIG_FK_ITER, SIG_FK_RES, SIG_MARGIN, SIG_Q, SIG_QD, SIG_QDOT, SIG_QD_DDOT,
+    SIG_QD_DOT, SIG_RHO, SIG_S, SIG_TAU, SIG_TAUHAT, ST_BAD_INPUT, ST_ENCODER_FAULT,
+    ST_FOLLOWING_ERROR, ST_FORCE_LIMIT, ST_NONFINITE, ST_OK, ST_POSITION_LIMIT, ST_SINGULAR,
+    ST_VELOCITY_LIMIT, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_P0,
+    TRAJ_SIZE, TRAJ_T0, VEL_DIFF, VEL_DIRTY, VEL_TRACK, WS_SIZE,
 )
 
-__all__ = ["control_step", "Core", "LeadIn", "CORE_WS_MIN"]
+__all__ = ["control_step", "Core", "LeadIn", "CORE_WS_MIN", "tracker_gains", "tracker_step",
+           "tracker_gains_checked", "track_checked"]
 
 # scratch layout of control_step: [0, _W_SUB) is lent to the called kernels (FK, margins,
 # allocation: 64 each at most), the rest holds this cycle's intermediate values.
@@ -75,7 +79,8 @@ _W_A = _W_G + 3              # 9 I + Gamma sigma
 _W_AINFO = _W_A + 9          # 2 allocation info
 _W_LAW = _W_AINFO + 2        # 24 law scratch
 _W_POSE = _W_LAW + 24        # 3 FK output
-CORE_WS_MIN = _W_POSE + 3
+_W_TRK = _W_POSE + 3         # 12 tracker: new [q_hat (3), v_hat (3), a_hat (3)], gains (3)
+CORE_WS_MIN = _W_TRK + 12
 assert CORE_WS_MIN <= WS_SIZE
 
 _FATAL = ST_BAD_INPUT | ST_NONFINITE   # statuses after which no force is computed
@@ -95,7 +100,8 @@ def _check_inputs(opts, cstate, inp):
         st |= ST_BAD_INPUT
     if not (opts[OPT_ALLOC] == ALLOC_MIN_NORM or opts[OPT_ALLOC] == ALLOC_BOUNDED):
         st |= ST_BAD_INPUT
-    if not (opts[OPT_VEL_EST] == VEL_DIRTY or opts[OPT_VEL_EST] == VEL_DIFF):
+    v = opts[OPT_VEL_EST]
+    if not (v == VEL_DIRTY or v == VEL_DIFF or v == VEL_TRACK):
         st |= ST_BAD_INPUT
     k = opts[OPT_TRAJ]
     if not (k == TRAJ_KIND_CIRCLE or k == TRAJ_KIND_POINTS or k == TRAJ_KIND_HOLD):
@@ -106,6 +112,60 @@ def _check_inputs(opts, cstate, inp):
     for i in range(cstate.shape[0]):
         if not math.isfinite(cstate[i]):
             st |= ST_NONFINITE
+    return st
+
+
+@kernel
+def tracker_gains(bandwidth_hz, dt, out_g):
+    """Steady-state gains ``out_g = [alpha, beta, gamma]`` of the critically damped tracker.
+
+    ``theta = exp(-2 pi f_b dt)``; ``alpha = 1 - theta^3``, ``beta = 1.5 (1 - theta)^2 (1 +
+    theta)``, ``gamma = 0.5 (1 - theta)^3``: the estimation error of :func:`tracker_step` then
+    has a triple pole at ``z = theta`` (the continuous triple pole ``-2 pi f_b`` sampled at
+    ``dt``). ``bandwidth_hz`` [Hz] and ``dt`` [s] must be finite and > 0, else ``ST_BAD_INPUT``
+    (and ``out_g`` = 0: no correction).
+    """
+    out_g[0] = out_g[1] = out_g[2] = 0.0
+    if not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0.0 and math.isfinite(dt)
+            and dt > 0.0):
+        return ST_BAD_INPUT
+    th = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
+    u = 1.0 - th
+    out_g[0] = 1.0 - th * th * th
+    out_g[1] = 1.5 * u * u * (1.0 + th)
+    out_g[2] = 0.5 * u * u * u
+    return ST_OK
+
+
+@kernel
+def tracker_step(bandwidth_hz, dt, q_hat, v_hat, a_hat, y, ws, out):
+    """One predict-correct cycle of the alpha-beta-gamma tracker, per axis.
+
+    Predict over ``dt``: ``q_p = q_hat + dt v_hat + dt^2/2 a_hat``, ``v_p = v_hat + dt a_hat``;
+    correct with the residual ``r = y - q_p``: ``q+ = q_p + alpha r``, ``v+ = v_p + beta r / dt``,
+    ``a+ = a_hat + 2 gamma r / dt^2`` (gains of :func:`tracker_gains`).
+
+    Parameters
+    ----------
+    bandwidth_hz : float [Hz]; dt : float [s], time since the previous measurement.
+    q_hat, v_hat, a_hat : (n,) previous estimates [m or rad, /s, /s^2] (read only).
+    y : (n,) measured pose.
+    ws : (>= 3,) scratch. out : (3 n,) modified in place: ``[q+ (n), v+ (n), a+ (n)]``; it
+        may be the very array the estimates are views of (each axis is read before written).
+
+    Returns
+    -------
+    int : ``ST_BAD_INPUT`` for a bad bandwidth or dt (then ``out`` = the prediction), else 0.
+    """
+    st = tracker_gains(bandwidth_hz, dt, ws)
+    n = y.shape[0]
+    for i in range(n):
+        qp = q_hat[i] + dt * v_hat[i] + 0.5 * dt * dt * a_hat[i]
+        vp = v_hat[i] + dt * a_hat[i]
+        r = y[i] - qp
+        out[i] = qp + ws[0] * r
+        out[n + i] = vp + ws[1] * r / dt
+        out[2 * n + i] = a_hat[i] + 2.0 * ws[2] * r / (dt * dt)
     return st
 
 
@@ -126,12 +186,25 @@ def _measure(model, gains, lim, opts, cstate, inp, ws, out):
         st |= ST_ENCODER_FAULT
     dt = inp[IN_DT]
     a = math.exp(-2.0 * math.pi * gains[GAIN_VEL_CUTOFF] * dt)
+    trk = ws[_W_TRK:_W_TRK + 9]          # the tracker's new state, stored by _advance_state
+    for i in range(3):                   # (first cycle: the measured pose, at rest)
+        trk[i] = pose[i]
+        trk[3 + i] = trk[6 + i] = 0.0
+    if opts[OPT_VEL_EST] == VEL_TRACK:
+        if cstate[CS_INIT] != 0.0:
+            st |= tracker_step(gains[GAIN_VEL_BANDWIDTH], dt, cstate[CS_QHAT:CS_QHAT + 3],
+                               cstate[CS_QDOT:CS_QDOT + 3], cstate[CS_AHAT:CS_AHAT + 3], pose,
+                               ws[_W_TRK + 9:_W_TRK + 12], trk)
+        else:                            # a bad bandwidth is refused from the first cycle on
+            st |= tracker_gains(gains[GAIN_VEL_BANDWIDTH], dt, ws[_W_TRK + 9:_W_TRK + 12])
     for i in range(3):
         out[SIG_Q + i] = pose[i]
         if not math.isfinite(pose[i]):
             st |= ST_NONFINITE
         if cstate[CS_INIT] == 0.0:
             out[SIG_QDOT + i] = 0.0
+        elif opts[OPT_VEL_EST] == VEL_TRACK:
+            out[SIG_QDOT + i] = trk[3 + i]
         else:
             raw = (pose[i] - cstate[CS_QPREV + i]) / dt
             if opts[OPT_VEL_EST] == VEL_DIRTY:
@@ -198,6 +271,8 @@ def _advance_state(gains, opts, cstate, inp, ws, out, alpha):
         cstate[CS_QPREV + i] = out[SIG_Q + i]
         cstate[CS_QDOT + i] = out[SIG_QDOT + i]
         cstate[CS_QFK + i] = out[SIG_Q + i]
+        cstate[CS_QHAT + i] = ws[_W_TRK + i]
+        cstate[CS_AHAT + i] = ws[_W_TRK + 6 + i]
     cstate[CS_ALPHA] = alpha
     cstate[CS_INIT] = 1.0
 
@@ -268,6 +343,40 @@ def control_step(params, opts, cstate, inp, ws, out):
     if not st & ST_NONFINITE:
         _advance_state(gains, opts, cstate, inp, ws, out, alpha)
     return st
+
+
+# ----------------------------------------------------------------------------- tracker wrappers
+def _positive(name: str, value) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"{name} = {value!r}: must be finite and > 0")
+    return v
+
+
+def tracker_gains_checked(bandwidth_hz: float, dt: float) -> tuple[float, float, float]:
+    """``(alpha, beta, gamma)`` of :func:`tracker_gains` for ``bandwidth_hz`` [Hz], ``dt`` [s]."""
+    g = np.zeros(3)
+    tracker_gains(_positive("bandwidth_hz", bandwidth_hz), _positive("dt", dt), g)
+    return float(g[0]), float(g[1]), float(g[2])
+
+
+def track_checked(samples, dt: float, bandwidth_hz: float) -> np.ndarray:
+    """Velocity estimates (n, m) of the tracker over ``samples`` (n, m) taken every ``dt`` [s].
+
+    As in :func:`control_step`: the first sample starts the state (zero velocity and
+    acceleration) and gets zero velocity.
+    """
+    y = np.array(samples, dtype=np.float64, order="C")
+    if y.ndim != 2 or y.shape[0] < 1 or y.shape[1] < 1 or not np.all(np.isfinite(y)):
+        raise ValueError(f"samples: shape {y.shape}: must be (n >= 1, m >= 1) finite values")
+    dt, f = _positive("dt", dt), _positive("bandwidth_hz", bandwidth_hz)
+    m = y.shape[1]
+    state, ws, v = np.zeros(3 * m), np.zeros(3), np.zeros_like(y)
+    state[0:m] = y[0]
+    for k in range(1, y.shape[0]):
+        tracker_step(f, dt, state[0:m], state[m:2 * m], state[2 * m:], y[k], ws, state)
+        v[k] = state[m:2 * m]
+    return v
 
 
 # ----------------------------------------------------------------------------- Python holder

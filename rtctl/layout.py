@@ -107,7 +107,8 @@ GAIN_KP = 24        # PD baselines: proportional gain
 GAIN_KD = 27        # PD baselines: derivative gain
 GAIN_TAUHAT_MAX = 30  # |tau_hat| clamp (anti-windup) [N, N m]
 GAIN_VEL_CUTOFF = 33  # velocity estimator cutoff [Hz] (scalar)
-GAIN_SIZE = 34
+GAIN_VEL_BANDWIDTH = 34  # tracker (VEL_TRACK) bandwidth [Hz] (scalar)
+GAIN_SIZE = 35
 
 # ----------------------------------------------------------------------------- limits
 LIM_FMAX = 0         # allocation upper bound per slider [N]
@@ -186,6 +187,7 @@ ALLOC_BOUNDED = 1    # exact minimum-norm F inside [FMIN, FMAX] (+ preload), els
 
 VEL_DIRTY = 0        # first-order filtered difference (dirty derivative)
 VEL_DIFF = 1         # raw backward difference
+VEL_TRACK = 2        # alpha-beta-gamma tracker (constant-acceleration model)
 
 ADAPT_DIAG = 0       # tau_hat_dot_i = gamma_i (I + Gamma sigma)_ii s_i (the paper)
 ADAPT_FULL = 1       # tau_hat_dot = gamma (I + Gamma sigma)^T s
@@ -198,7 +200,9 @@ CS_QDOT = 9       # filtered velocity estimate (3)
 CS_QFK = 12       # FK warm start (3)
 CS_INIT = 15      # 0 before the first cycle, 1 after
 CS_ALPHA = 16     # last valid tangent angle (kept while the reference is at rest)
-CS_SIZE = 17
+CS_QHAT = 17      # tracker position estimate (3); its velocity estimate is CS_QDOT
+CS_AHAT = 20      # tracker acceleration estimate (3)
+CS_SIZE = 23
 
 # ----------------------------------------------------------------------------- one cycle's input
 IN_ZS = 0         # measured slider positions z1..z4 [m] (4)

@@ -446,7 +446,8 @@ def _distinct_config():
             "gains": {"Gamma": v(3), "Lambda": v(3), "k": v(3), "k_w": v(3),
                       "k_f": [-x for x in v(3)], "gamma": v(3), "phi": v(3), "k_sw": v(3),
                       "kp": v(3), "kd": v(3), "tau_hat_max": v(3)},
-            "velocity_estimator": {"kind": "difference", "cutoff_hz": 100 + next(u)},
+            "velocity_estimator": {"kind": "difference", "cutoff_hz": 100 + next(u),
+                                   "bandwidth_hz": 500 + next(u)},
             "forward_kinematics": {"exclude_slider": 2, "tolerance": next(u) * 1e-9,
                                    "max_iterations": 17}},
         "allocation": {"kind": "min_norm", "force_max": [1000 + x for x in v(4)],
@@ -498,6 +499,7 @@ CORE_SLOTS = [
     (L.OFF_GAINS + L.GAIN_KD, 3, "controller.gains.kd"),
     (L.OFF_GAINS + L.GAIN_TAUHAT_MAX, 3, "controller.gains.tau_hat_max"),
     (L.OFF_GAINS + L.GAIN_VEL_CUTOFF, 1, "controller.velocity_estimator.cutoff_hz"),
+    (L.OFF_GAINS + L.GAIN_VEL_BANDWIDTH, 1, "controller.velocity_estimator.bandwidth_hz"),
     (L.OFF_LIMITS + L.LIM_FMAX, 4, "allocation.force_max"),
     (L.OFF_LIMITS + L.LIM_FMIN, 4, "allocation.force_min"),
     (L.OFF_LIMITS + L.LIM_PRELOAD, 4, "allocation.preload"),
@@ -575,9 +577,12 @@ def test_default_opts(default_arrays):
                          "computed_torque": L.CTRL_CTPD}),
     ("trajectory.kind", {"circle": L.TRAJ_KIND_CIRCLE, "points": L.TRAJ_KIND_POINTS,
                          "hold": L.TRAJ_KIND_HOLD}),
+    ("controller.velocity_estimator.kind", {"dirty": L.VEL_DIRTY, "difference": L.VEL_DIFF,
+                                            "tracker": L.VEL_TRACK}),
 ])
 def test_each_choice_code(dotted, codes):
-    slot = L.OPT_CONTROLLER if dotted == "controller.type" else L.OPT_TRAJ
+    slot = {"controller.type": L.OPT_CONTROLLER, "trajectory.kind": L.OPT_TRAJ,
+            "controller.velocity_estimator.kind": L.OPT_VEL_EST}[dotted]
     for name, code in codes.items():
         assert build_core_arrays(config_from_dict({}, overrides=[f"{dotted}={name}"])).opts[slot] == code
 

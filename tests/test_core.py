@@ -1,4 +1,5 @@
-"""The fused per-cycle kernel and its holder: a twin of the cycle, statuses, no recompiling."""
+"""The fused per-cycle kernel and its holder: a twin of the cycle, statuses, no recompiling, the
+velocity estimators (the tracker: poles, lag, twin, state, gain check)."""
 
 from __future__ import annotations
 
@@ -6,12 +7,17 @@ import numpy as np
 import pytest
 
 from asserts import assert_close, assert_status
-from reference.law_twin import advance_twin, dirty_derivative_twin, law_twin
+from reference.law_twin import (
+    advance_twin, coupling_twin, dirty_derivative_twin, fast_radius_twin, held_loop_gains_twin,
+    law_twin, sampled_loop_twin, tracker_matrices_twin, tracker_twin,
+)
 from reference.model_twin import (
     coriolis_twin, gravity_twin, ik_twin, jacobian_twin, mass_matrix_twin,
 )
 from rtctl import layout as L
-from rtctl.core import Core, LeadIn, control_step
+from rtctl.core import (
+    Core, LeadIn, control_step, track_checked, tracker_gains, tracker_gains_checked,
+)
 
 HOME = np.zeros(3)
 HARD_FAULTS = (L.ST_NONFINITE | L.ST_BAD_INPUT | L.ST_SINGULAR | L.ST_NOT_CONVERGED
@@ -237,3 +243,152 @@ def test_activate_writes_the_lead_in(arrays):
         core.activate(p0, np.inf)
     with pytest.raises(ValueError, match="pose_guess"):
         core.reset([0.0, 0.0])
+
+
+# ----------------------------------------------------------------------------- the tracker
+@pytest.mark.parametrize("bandwidth_hz, dt", [(50.0, 5e-4), (800.0, 5e-4), (800.0, 1e-4),
+                                              (3000.0, 2e-4)])
+def test_tracker_gains_put_a_triple_pole_at_theta(bandwidth_hz, dt):
+    """The estimation error e+ = (I - K H) F e of the kernel's gains has (z - theta)^3 as its
+    characteristic polynomial, theta = exp(-2 pi f_b dt); the twin's closed forms agree."""
+    alpha, beta, gamma = tracker_gains_checked(bandwidth_hz, dt)
+    F, K_twin, H = tracker_matrices_twin(bandwidth_hz, dt)
+    K = np.array([alpha, beta / dt, 2.0 * gamma / dt ** 2])
+    assert_close(K, K_twin, rtol=1e-13, what="gains")
+    theta = np.exp(-2.0 * np.pi * bandwidth_hz * dt)
+    charpoly = np.poly((np.eye(3) - np.outer(K, H)) @ F)
+    assert_close(charpoly, np.poly([theta] * 3), atol=1e-12, what="characteristic polynomial")
+
+
+def test_tracker_is_lag_free_for_constant_acceleration_and_the_differences_are_not():
+    """A pose of constant acceleration: after the start transient (theta^k) the tracker's velocity
+    is exact, while the backward difference lags dt/2 and the dirty derivative dt/2 plus the
+    low pass's a dt / (1 - a), a = exp(-2 pi f_c dt) (0.45 ms at 400 Hz and 2 kHz)."""
+    dt, fb, fc = 5e-4, 800.0, 400.0
+    t = np.arange(400) * dt
+    acc = np.array([2.0, -1.5, 4.0])
+    q = np.array([0.01, -0.02, 0.1]) + 0.3 * t[:, None] + 0.5 * acc * t[:, None] ** 2
+    v_true = 0.3 + acc * t[:, None]
+    lag_free = track_checked(q, dt, fb)
+    assert_close(lag_free[-50:], v_true[-50:], atol=1e-9, what="tracker velocity")
+    assert_close(lag_free, tracker_twin(q, dt, fb), atol=1e-9, what="tracker twin")
+    diff = np.diff(q, axis=0) / dt
+    assert_close(v_true[-1] - diff[-1], acc * dt / 2, rtol=1e-6, what="difference lag dt/2")
+    dirty = dirty_derivative_twin(q, dt, fc)
+    a = np.exp(-2 * np.pi * fc * dt)
+    lag = dt / 2 + a * dt / (1 - a)
+    assert_close(v_true[-1] - dirty[-1], acc * lag, rtol=1e-6, what="dirty lag")
+
+
+def test_deadbeat_tracker_is_the_half_sample_lead_difference():
+    """theta -> 0 (f_b >> rate): the tracker forgets its start after three samples and becomes the
+    backward difference with a half-sample lead, (3 q_k - 4 q_k-1 + q_k-2) / (2 dt)."""
+    rng = np.random.default_rng(2)
+    dt = 5e-4
+    y = rng.normal(0.0, 1e-3, (40, 3))
+    v = track_checked(y, dt, 1e9)
+    lead = (3 * y[2:] - 4 * y[1:-1] + y[:-2]) / (2 * dt)
+    assert_close(v[3:], lead[1:], rtol=1e-9, what="deadbeat tracker")
+
+
+def test_tracker_wrapper_matches_the_twin_on_noise_and_validates():
+    rng = np.random.default_rng(11)
+    y = np.cumsum(rng.normal(0.0, 1e-6, (300, 3)), axis=0)
+    for fb in (60.0, 800.0):
+        assert_close(track_checked(y, 5e-4, fb), tracker_twin(y, 5e-4, fb), atol=1e-10,
+                     what=f"bandwidth {fb}")
+    for bad in (0.0, -5.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="bandwidth_hz"):
+            tracker_gains_checked(bad, 5e-4)
+        with pytest.raises(ValueError, match="dt"):
+            track_checked(y, bad, 800.0)
+    with pytest.raises(ValueError, match="samples"):
+        track_checked(np.zeros(5), 5e-4, 800.0)
+    with pytest.raises(ValueError, match="samples"):
+        track_checked([[0.0, np.nan]], 5e-4, 800.0)
+    g = np.ones(3)
+    assert_status(tracker_gains(np.nan, 5e-4, g), L.ST_BAD_INPUT)
+    assert np.all(g == 0.0)
+
+
+def test_cycle_with_the_tracker_matches_the_twin_and_keeps_its_state(arrays):
+    """control_step with VEL_TRACK: SIG_QDOT is the twin's velocity, cstate holds q_hat, v_hat,
+    a_hat; the first cycle (and the first after a reset) starts at rest on the measurement."""
+    core = _core(arrays, OPT_VEL_EST=L.VEL_TRACK)
+    _hold(core, np.array([0.02, 0.0, 0.0]))
+    fb = core.params[L.OFF_GAINS + L.GAIN_VEL_BANDWIDTH]
+    dt, n = core.dt, 60
+    rng = np.random.default_rng(3)
+    amp = rng.uniform(-1e-3, 1e-3, 3)
+    t = np.arange(n) * dt
+    poses = np.array([0.02, 0.0, 0.0]) + amp * np.sin(2 * np.pi * 5.0 * t)[:, None]
+    F, K, H = tracker_matrices_twin(fb, dt)
+    x = np.stack([poses[0], np.zeros(3), np.zeros(3)])
+    for k in range(n):
+        assert_status(core.step(ik_twin(core.model, poses[k]), t[k], dt), forbidden=HARD_FAULTS)
+        if k:
+            xp = F @ x
+            x = xp + np.outer(K, poses[k] - xp[0])
+        assert_close(core.out[L.SIG_QDOT:L.SIG_QDOT + 3], x[1], atol=1e-8, what=f"v at {k}")
+        cs = core.cstate
+        for slot, row in ((L.CS_QHAT, 0), (L.CS_QDOT, 1), (L.CS_AHAT, 2)):
+            assert_close(cs[slot:slot + 3], x[row], atol=1e-8 * 10 ** (2 * row), what="state")
+    assert np.abs(core.cstate[L.CS_AHAT:L.CS_AHAT + 3]).max() > 1e-3      # it did track
+    core.reset(poses[-1])
+    core.step(ik_twin(core.model, poses[-1]), 0.0, dt)
+    assert np.all(core.out[L.SIG_QDOT:L.SIG_QDOT + 3] == 0.0)
+    assert_close(core.cstate[L.CS_QHAT:L.CS_QHAT + 3], poses[-1], atol=1e-12)
+    assert np.all(core.cstate[L.CS_AHAT:L.CS_AHAT + 3] == 0.0)
+
+
+def test_tracker_uses_each_cycles_dt(arrays):
+    """Irregular cycles (a late read): the prediction and the gains use the measured dt, so a
+    motion of constant acceleration stays exact."""
+    core = _core(arrays, OPT_VEL_EST=L.VEL_TRACK)
+    _hold(core)
+    rng = np.random.default_rng(5)
+    dts = core.dt * rng.choice([1.0, 1.0, 1.0, 2.0, 0.5], 300)
+    t = np.concatenate([[0.0], np.cumsum(dts[1:])])
+    a = np.array([1.0, -2.0, 3.0])
+    for k in range(len(t)):
+        q = 0.2 * a * t[k] ** 2 * 0.5 + 1e-3 * a
+        core.step(ik_twin(core.model, q), t[k], dts[k])
+    assert_close(core.out[L.SIG_QDOT:L.SIG_QDOT + 3], 0.2 * a * t[-1], rtol=1e-6,
+                 what="velocity after irregular cycles")
+
+
+@pytest.mark.parametrize("bandwidth", [0.0, -100.0, np.nan])
+def test_tracker_bad_bandwidth_is_bad_input_from_the_first_cycle(arrays, bandwidth):
+    core = _core(arrays, OPT_VEL_EST=L.VEL_TRACK)
+    core.params[L.OFF_GAINS + L.GAIN_VEL_BANDWIDTH] = bandwidth
+    _hold(core)
+    zs = ik_twin(core.model, HOME)
+    for k in range(2):
+        st = core.step(zs, k * core.dt, core.dt)
+        assert_status(st, required=L.ST_BAD_INPUT, what=f"cycle {k}")
+        assert np.all(core.out[0:4] == 0.0)
+        assert core.cstate[L.CS_INIT] == 0.0              # the state never advanced
+
+
+def test_gain_check_linearises_the_tracker_state():
+    """The gain check's one-cycle map carries q_hat and a_hat: its radius equals the linear twin's
+    with the tracker (and differs from the dirty derivative's)."""
+    from reference.model_twin import mass_matrix_twin
+    from rtctl.config.loader import load_default
+    from rtctl.control import gaincheck as gc
+    pose = "gain_check.poses=[[0.0, 0.0, 0.0]]"
+    cfg = load_default(["controller.velocity_estimator.kind=tracker", pose])
+    fb = cfg["controller"]["velocity_estimator"]["bandwidth_hz"]
+    lm = gc.LoopModel(cfg)
+    assert lm.size(1) == 12 + 4 + 6 + 3
+    model = np.array(lm.model)
+    M = mass_matrix_twin(model, np.zeros(3))
+    g = np.array(lm.params[L.OFF_GAINS:L.OFF_GAINS + L.GAIN_SIZE])
+    for rate, delay in ((2000.0, 0), (3000.0, 1)):
+        report = gc.check_gains(cfg, delay, rate_hz=rate)
+        twin = max(fast_radius_twin(sampled_loop_twin(
+            M, *held_loop_gains_twin(M, g, coupling_twin(g, L.SIGMA_PAPER, a), L.LAW_PRINTED),
+            rate, delay, "tracker", bandwidth_hz=fb)) for a in gc.ALPHAS)
+        assert report.poses[0].radius_fast == pytest.approx(twin, rel=2e-3), (rate, delay)
+    dirty = gc.check_gains(load_default([pose]), 0).poses[0].radius_fast
+    assert abs(dirty - gc.check_gains(cfg, 0).poses[0].radius_fast) > 0.02

@@ -47,7 +47,8 @@ CHOICE_CODES = {
     L.OPT_TRAJ: ("trajectory.kind", {"circle": L.TRAJ_KIND_CIRCLE, "points": L.TRAJ_KIND_POINTS,
                                      "hold": L.TRAJ_KIND_HOLD}),
     L.OPT_VEL_EST: ("controller.velocity_estimator.kind", {"dirty": L.VEL_DIRTY,
-                                                           "difference": L.VEL_DIFF}),
+                                                           "difference": L.VEL_DIFF,
+                                                           "tracker": L.VEL_TRACK}),
     L.OPT_ADAPT: ("controller.adaptation", {"diagonal": L.ADAPT_DIAG, "full": L.ADAPT_FULL}),
 }
 
@@ -194,6 +195,7 @@ def _gains(c: Config) -> np.ndarray:
                        (L.GAIN_KD, "kd"), (L.GAIN_TAUHAT_MAX, "tau_hat_max")):
         _put(gains, slot, g[name])
     gains[L.GAIN_VEL_CUTOFF] = c.controller.velocity_estimator.cutoff_hz
+    gains[L.GAIN_VEL_BANDWIDTH] = c.controller.velocity_estimator.bandwidth_hz
     return gains
 
 

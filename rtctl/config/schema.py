@@ -92,10 +92,14 @@ CONTROLLER = Section("The control law and its options.", {
                       doc="diagonal: the paper's (I + Gamma sigma)_ii s_i; full: (I + Gamma sigma)^T s"),
     "gains": _GAINS,
     "velocity_estimator": Section("Task-space velocity from the measured pose.", {
-        "kind": Key(str, "dirty", choices=("dirty", "difference"),
-                    doc="dirty: first-order filtered difference; difference: raw backward difference"),
+        "kind": Key(str, "dirty", choices=("dirty", "difference", "tracker"),
+                    doc="dirty: first-order filtered difference; difference: raw backward "
+                        "difference; tracker: alpha-beta-gamma tracker (constant acceleration)"),
         "cutoff_hz": Key(float, 400.0, unit="Hz", lo=0, lo_open=True,
                          doc=f"dirty-derivative cutoff frequency ({_ASSUME})"),
+        "bandwidth_hz": Key(float, 800.0, unit="Hz", lo=0, lo_open=True,
+                            doc="tracker bandwidth f_b: triple error pole at z = "
+                                f"exp(-2 pi f_b dt) ({_ASSUME})"),
     }),
     "forward_kinematics": Section("Pose from the slider encoders.", {
         "exclude_slider": Key(int, 0, choices=(0, 1, 2, 4),

@@ -7,7 +7,8 @@ For each pose ``p`` of ``gain_check.poses`` the controller holds ``p`` (trajecto
 quantisation or force saturation), so the equilibrium is ``q = p, qdot = 0`` with the
 gravity forces. The *one-cycle map* of the loop as it runs (:mod:`rtctl.simulate`) is::
 
-    x_k = [q, qd (plant) | q_prev, qdot_filt (velocity estimator) | zs_{k-1} .. zs_{k-d} (delay)]
+    x_k = [q, qd (plant) | q_prev, qdot_filt (velocity estimator) | zs_{k-1} .. zs_{k-d} (delay)
+           | q_hat, a_hat (tracker only; its v_hat is qdot_filt) | tau_hat (adaptive SMC only)]
     zs_k = IK(q_k);  F_k = control_step(zs_{k-d}, ...);  plant_step over one period, F_k held
 
 and it is linearised by central finite differences around the equilibrium (zero-order hold,
@@ -23,7 +24,9 @@ Choices made for the linearisation (and why):
 * The conventional SMC's constant switching term is kept through the boundary layer when
   ``controller.switching = sat`` (linear gain ``k_sw / phi``) and dropped for ``sgn``
   (discontinuous; its effect is a limit cycle, not a linear mode).
-* The adaptive estimate ``tau_hat`` is part of the state (adaptive SMC only).
+* The adaptive estimate ``tau_hat`` is part of the state (adaptive SMC only), and so is the
+  tracker's ``q_hat, a_hat`` (``velocity_estimator.kind = tracker``; equilibrium ``q_hat = p``,
+  ``a_hat = 0``).
 * The sync matrix depends on the tangent angle; the check takes the worst of
   ``alpha = 0, pi/4, pi/2, 3pi/4`` (``sigma`` has period pi in ``alpha``).
 
@@ -170,6 +173,7 @@ class LoopModel:
         self.plant[L.PL_VEPS] = 1e-3
         self.plant[L.PL_DT_SUB] = 1.0 / float(cfg["plant"]["substep_hz"])
         self.adaptive = int(self.opts[L.OPT_CONTROLLER]) == L.CTRL_ASMC
+        self.tracker = int(self.opts[L.OPT_VEL_EST]) == L.VEL_TRACK
         self.cstate = np.zeros(L.CS_SIZE)
         self.pstate = np.zeros(L.PS_SIZE)
         self.inp = np.zeros(L.IN_SIZE)
@@ -185,7 +189,7 @@ class LoopModel:
 
     def size(self, delay: int) -> int:
         """Length of the state vector for ``delay`` cycles."""
-        return 12 + 4 * delay + (3 if self.adaptive else 0)
+        return 12 + 4 * delay + (6 if self.tracker else 0) + (3 if self.adaptive else 0)
 
     def hold(self, pose) -> np.ndarray:
         """Hold ``pose`` (3,); returns its slider positions (4,); ValueError if outside."""
@@ -201,8 +205,8 @@ class LoopModel:
     def step(self, x, pose, alpha: float, dt: float, delay: int) -> np.ndarray:
         """The one-cycle map (module docstring) from state ``x``; returns the next state.
 
-        ``x = [q (3), qd (3), q_prev (3), qdot_filt (3), zs_{k-1} .. zs_{k-d} (4 d), tau_hat (3,
-        adaptive SMC only)]``.
+        ``x = [q (3), qd (3), q_prev (3), qdot_filt (3), zs_{k-1} .. zs_{k-d} (4 d), q_hat (3),
+        a_hat (3) (tracker only), tau_hat (3, adaptive SMC only)]``.
         """
         cs, ps = self.cstate, self.pstate
         cs[:] = 0.0
@@ -212,8 +216,12 @@ class LoopModel:
         cs[L.CS_INIT] = 1.0
         cs[L.CS_ALPHA] = alpha
         o = 12 + 4 * delay
+        t = o + (6 if self.tracker else 0)      # tau_hat
+        if self.tracker:
+            cs[L.CS_QHAT:L.CS_QHAT + 3] = x[o:o + 3]
+            cs[L.CS_AHAT:L.CS_AHAT + 3] = x[o + 3:o + 6]
         if self.adaptive:
-            cs[L.CS_TAUHAT:L.CS_TAUHAT + 3] = x[o:o + 3]
+            cs[L.CS_TAUHAT:L.CS_TAUHAT + 3] = x[t:t + 3]
         inverse_kinematics(self.model, np.ascontiguousarray(x[0:3]), self.zs)
         self.inp[0:4] = self.zs if delay == 0 else x[o - 4:o]
         self.inp[L.IN_T] = 0.0
@@ -229,16 +237,19 @@ class LoopModel:
         if delay:
             nxt[12:16] = self.zs
             nxt[16:o] = x[12:o - 4]
+        if self.tracker:
+            nxt[o:o + 3] = cs[L.CS_QHAT:L.CS_QHAT + 3]
+            nxt[o + 3:o + 6] = cs[L.CS_AHAT:L.CS_AHAT + 3]
         if self.adaptive:
-            nxt[o:o + 3] = cs[L.CS_TAUHAT:L.CS_TAUHAT + 3]
+            nxt[t:t + 3] = cs[L.CS_TAUHAT:L.CS_TAUHAT + 3]
         return nxt
 
 
 def loop_jacobian(lm: LoopModel, pose, alpha: float, rate_hz: float, delay: int) -> np.ndarray:
     """Central-difference Jacobian (n, n) of the one-cycle map at the equilibrium of ``pose``.
 
-    Steps: 1e-7 m (rad) for positions and readings, 1e-5 m/s for velocities, 1e-3 N for
-    ``tau_hat``.
+    Steps: 1e-7 m (rad) for positions and readings, 1e-5 m/s for velocities, 1e-3 m/s^2 for
+    the tracker's acceleration, 1e-3 N for ``tau_hat``.
     """
     pose = np.asarray(pose, dtype=np.float64)
     zs = lm.hold(pose)
@@ -251,6 +262,10 @@ def loop_jacobian(lm: LoopModel, pose, alpha: float, rate_hz: float, delay: int)
         x0[12 + 4 * j:16 + 4 * j] = zs
     step = np.full(n, 1e-7)
     step[3:6] = step[9:12] = 1e-5
+    if lm.tracker:
+        o = 12 + 4 * delay
+        x0[o:o + 3] = pose                  # q_hat = q at the equilibrium, a_hat = 0
+        step[o + 3:o + 6] = 1e-3
     if lm.adaptive:
         step[n - 3:] = 1e-3
     jac = np.empty((n, n))

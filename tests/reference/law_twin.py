@@ -1,4 +1,4 @@
-"""Plain-NumPy twins of the control laws and of the velocity estimator, for tests only.
+"""Plain-NumPy twins of the control laws and of the velocity estimators, for tests only.
 
 Written from the equations of the paper (26)-(35) and the corrections of docs/control.md with
 NumPy matrices (``np.linalg.solve`` for ``A^-1``), not from the kernels' scalar loops.
@@ -13,7 +13,8 @@ from rtctl import layout as L
 
 def gains_vector(Gamma=0.3, Lambda=600.0, k=400.0, k_w=10.0, k_f=-5.0, gamma=(2000.0, 2000.0, 20.0),
                  phi=0.005, k_sw=(200.0, 200.0, 5.0), kp=(4.0e5, 4.0e5, 2.0e3),
-                 kd=(4.0e3, 4.0e3, 40.0), tau_hat_max=(500.0, 1500.0, 50.0), cutoff_hz=400.0):
+                 kd=(4.0e3, 4.0e3, 40.0), tau_hat_max=(500.0, 1500.0, 50.0), cutoff_hz=400.0,
+                 bandwidth_hz=800.0):
     """A GAIN_* vector from per-axis values (scalars are broadcast); defaults: the paper's."""
     g = np.zeros(L.GAIN_SIZE)
     for slot, v in ((L.GAIN_GAMMA, Gamma), (L.GAIN_LAMBDA, Lambda), (L.GAIN_K, k),
@@ -22,6 +23,7 @@ def gains_vector(Gamma=0.3, Lambda=600.0, k=400.0, k_w=10.0, k_f=-5.0, gamma=(20
                     (L.GAIN_TAUHAT_MAX, tau_hat_max)):
         g[slot:slot + 3] = np.broadcast_to(np.asarray(v, dtype=float), (3,))
     g[L.GAIN_VEL_CUTOFF] = cutoff_hz
+    g[L.GAIN_VEL_BANDWIDTH] = bandwidth_hz
     return g
 
 
@@ -102,6 +104,38 @@ def dirty_derivative_twin(q_samples, dt, cutoff_hz):
     return v
 
 
+def tracker_matrices_twin(bandwidth_hz, dt):
+    """(F, K, H) of the critically damped alpha-beta-gamma tracker (one axis).
+
+    Constant-acceleration model ``F`` over ``dt``, measurement ``H = [1, 0, 0]``, gain
+    ``K = [alpha, beta / dt, 2 gamma / dt^2]`` with the fading-memory (critically damped)
+    choice ``alpha = 1 - th^3, beta = 1.5 (1 - th)^2 (1 + th), gamma = 0.5 (1 - th)^3``,
+    ``th = exp(-2 pi f_b dt)``.
+    """
+    th = np.exp(-2.0 * np.pi * bandwidth_hz * dt)
+    F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    K = np.array([1.0 - th ** 3, 1.5 * (1.0 - th) ** 2 * (1.0 + th) / dt,
+                  (1.0 - th) ** 3 / dt ** 2])
+    return F, K, np.array([1.0, 0.0, 0.0])
+
+
+def tracker_twin(q_samples, dt, bandwidth_hz):
+    """Velocity estimates of the tracker (state from the first sample, zero velocity there).
+
+    ``x+ = F x + K (y - H F x)`` per axis, in matrix form; returns (n, m) velocities.
+    """
+    F, K, H = tracker_matrices_twin(bandwidth_hz, dt)
+    q_samples = np.asarray(q_samples, dtype=float)
+    v = np.zeros_like(q_samples)
+    for j in range(q_samples.shape[1]):
+        x = np.array([q_samples[0, j], 0.0, 0.0])
+        for k in range(1, len(q_samples)):
+            xp = F @ x
+            x = xp + K * (q_samples[k, j] - H @ xp)
+            v[k, j] = x[1]
+    return v
+
+
 def held_loop_gains_twin(M, gains, A, law):
     """(Kp, Kd) of the adaptive SMC linearised at rest on an exact model: dtau = -Kp dq - Kd dqdot.
 
@@ -117,18 +151,22 @@ def held_loop_gains_twin(M, gains, A, law):
     return M @ ainv @ k @ lam @ A, M @ ainv @ (lam + k) @ A
 
 
-def sampled_loop_twin(M, Kp, Kd, rate_hz, delay, velocity="exact", cutoff_hz=400.0):
+def sampled_loop_twin(M, Kp, Kd, rate_hz, delay, velocity="exact", cutoff_hz=400.0,
+                      bandwidth_hz=800.0):
     """One-cycle matrix of the linear loop M dq'' = u, u = -Kp y - Kd v_est held over a cycle.
 
     ``y = dq(t_{k-d})``; ``v_est``: ``"exact"`` the true velocity at ``t_{k-d}``,
     ``"difference"`` ``(y_k - y_{k-1}) / dt``, ``"dirty"`` that difference low-passed with
-    ``a = exp(-2 pi f_c dt)``. The plant is discretised exactly (zero-order hold).
-    State: ``[dq, dv, (dq, dv) at k-1 .. k-d, y_{k-1}, v_filt]``.
+    ``a = exp(-2 pi f_c dt)``, ``"tracker"`` the velocity of :func:`tracker_matrices_twin`.
+    The plant is discretised exactly (zero-order hold).
+    State: ``[dq, dv, (dq, dv) at k-1 .. k-d, y_{k-1}, v_filt (, q_hat, a_hat: tracker)]``.
     """
     dt = 1.0 / rate_hz
     minv = np.linalg.inv(M)
     a = np.exp(-2.0 * np.pi * cutoff_hz * dt)
-    n = 6 + 6 * delay + 6
+    F, K, _ = tracker_matrices_twin(bandwidth_hz, dt)
+    n = 6 + 6 * delay + (12 if velocity == "tracker" else 6)
+    o = 12 + 6 * delay
 
     def step(x):
         q, v = x[0:3], x[3:6]
@@ -137,8 +175,14 @@ def sampled_loop_twin(M, Kp, Kd, rate_hz, delay, velocity="exact", cutoff_hz=400
         meas = hist[-1] if delay else x[0:6]
         y = meas[0:3]
         diff = (y - y_prev) / dt
-        v_est = {"exact": meas[3:6], "difference": diff,
-                 "dirty": a * v_filt + (1 - a) * diff}[velocity]
+        if velocity == "tracker":           # rows of x_hat = [q_hat, v_hat, a_hat] per axis
+            xh = np.stack([x[o:o + 3], v_filt, x[o + 3:o + 6]])
+            xp = F @ xh
+            xh = xp + np.outer(K, y - xp[0])
+            v_est = xh[1]
+        else:
+            v_est = {"exact": meas[3:6], "difference": diff,
+                     "dirty": a * v_filt + (1 - a) * diff}[velocity]
         acc = minv @ (-Kp @ y - Kd @ v_est)
         nxt = np.empty(n)
         nxt[0:3] = q + dt * v + 0.5 * dt * dt * acc
@@ -147,6 +191,8 @@ def sampled_loop_twin(M, Kp, Kd, rate_hz, delay, velocity="exact", cutoff_hz=400
             nxt[6:6 + 6 * delay] = np.vstack([x[0:6][None, :], hist[:-1]]).ravel()
         nxt[6 + 6 * delay:9 + 6 * delay] = y
         nxt[9 + 6 * delay:12 + 6 * delay] = v_est
+        if velocity == "tracker":
+            nxt[o:o + 3], nxt[o + 3:o + 6] = xh[0], xh[2]
         return nxt
 
     return np.column_stack([step(col) for col in np.eye(n)])
