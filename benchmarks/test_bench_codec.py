@@ -1,0 +1,224 @@
+"""The UMAC codec's work per cycle, and one loopback round trip against the card emulator.
+
+* ``test_codec_cycle``: encode + decode of one cycle's exchange with the backend's own pieces
+  (``hal.umac.backend.UmacHardware``, not connected): forces -> ``#nO`` percent
+  (``percent_from_force``) -> the cycle line -> GETRESPONSE request -> ``ReplyParser`` fed the
+  card's 9-line reply -> counts -> metres. Median <= 10 us at 2 kHz. The request is checked
+  card-side (``RequestParser``) to carry the forces, and the decoded positions to equal the
+  encoded ones.
+* ``test_emulator_round_trip``: the backend configured against ``sim_hal.emulator`` running in
+  its own process on loopback TCP; one round = one exchange (the cycle's read line). The
+  reference measured in the same run: a bare TCP echo of the same bytes by a second process,
+  i.e. what the operating system's loopback and two Python processes cost by themselves.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from report import BUDGETS, RESULTS, assert_budget, figures_from, sample_calls
+
+backend_mod = pytest.importorskip("hal.umac.backend", reason="hal.umac.backend not available")
+proto = pytest.importorskip("hal.umac.protocol", reason="hal.umac.protocol not available")
+from hal.umac.scaling import (counts_from_metres, force_from_percent,  # noqa: E402
+                              percent_from_force)
+
+CODEC_ROUNDS = 6000
+RTT_ROUNDS = 1000
+# The backend is built for a long period so that its per-exchange deadline (a fraction of the
+# period) cannot cut the round trip this bench measures on a loaded machine; the heartbeat
+# timeout the backend writes to the card must then exceed 3 such periods.
+RTT_PERIOD_S = 0.25
+RTT_HEARTBEAT_SERVO_CYCLES = 4000     # 1.8 s at the card's 2.2588 kHz servo clock
+# `#n?` word 1: activated (bit 23), amplifier enabled (19), open loop (18); word 2 clear
+_STATUS_OK = f"{(1 << 23) | (1 << 19) | (1 << 18):06X}{0:06X}"
+
+
+def _backend(cfg, period_s):
+    from rtctl.config import build_core_arrays
+    hw = backend_mod.UmacHardware.from_config(cfg, build_core_arrays(cfg).model, period_s)
+    for name in ("_fmt_write", "_next_heartbeat", "_parse", "scale", "parser", "_pct", "_zs"):
+        if not hasattr(hw, name):
+            pytest.skip(f"UmacHardware has no {name!r}: the per-cycle codec pieces changed")
+    return hw
+
+
+class CycleCodec:
+    """One cycle's exchange without a socket, with the pieces ``write``/``read`` use."""
+
+    def __init__(self, hw, closed_loop) -> None:
+        from rtctl import layout as L
+        self.hw = hw
+        self.parser = hw.parser
+        n = closed_loop.inp.shape[0]
+        self.forces = np.ascontiguousarray(closed_loop.out[:, L.OUT_F:L.OUT_F + 4])
+        self.zs = np.ascontiguousarray(closed_loop.inp[:, L.IN_ZS:L.IN_ZS + 4])
+        counts = np.zeros(4)
+        self.replies = []
+        for k in range(n):                          # what the card answers, cycle by cycle
+            counts_from_metres(hw.scale, self.zs[k], counts)
+            lines = [str(1000 + k)] + [f"{c:.5f}".rstrip("0").rstrip(".") for c in counts]
+            if hw.n_reply == 9:
+                lines += [_STATUS_OK] * 4
+            self.replies.append(proto.format_text_reply(lines))
+        self.n = n
+
+    def encode(self, forces) -> bytes:
+        hw = self.hw
+        percent_from_force(hw.scale, forces, hw._pct)
+        p = hw._pct
+        request = proto.getresponse_request(hw._fmt_write % (hw._next_heartbeat(), p[0], p[1],
+                                                             p[2], p[3]))
+        self.parser.expect(request[1])
+        return request
+
+    def decode(self, reply: bytes) -> int:
+        replies = self.parser.feed(reply)
+        r = replies[-1]
+        if len(replies) != 1 or r.kind != proto.ReplyKind.OK:
+            raise AssertionError(f"reply {r.kind.name}: {r.detail}")
+        return self.hw._parse(r.lines)
+
+    def exchange(self, forces, reply: bytes) -> int:
+        self.encode(forces)
+        return self.decode(reply)
+
+
+def test_codec_cycle(bench, cfg, period_s, closed_loop):
+    """Encode + decode of one cycle: budget; the bytes carry the forces and the positions."""
+    from hal.interface import HAL_FAULT_MASK
+    codec = CycleCodec(_backend(cfg, period_s), closed_loop)
+    st = codec.exchange(codec.forces[0], codec.replies[0])
+    assert not st & HAL_FAULT_MASK, f"decode status {st}"
+    state = {"k": -1}
+
+    def setup():
+        state["k"] = (state["k"] + 1) % codec.n
+        return (codec.forces[state["k"]], codec.replies[state["k"]]), {}
+    fig, entry = bench.run("codec_cycle", codec.exchange, setup, CODEC_ROUNDS,
+                           budget="codec_cycle", read_status=bool(codec.hw.n_reply == 9))
+
+    # identities: the card reads back the forces, the host reads back the positions
+    card = proto.RequestParser()
+    pct, back = np.zeros(4), np.zeros(4)
+    checked = 0
+    for k in range(0, codec.n, 211):
+        if percent_from_force(codec.hw.scale, codec.forces[k], pct):
+            continue                                   # saturated: the card gets the limit
+        checked += 1
+        request = codec.encode(codec.forces[k])
+        (req,) = card.feed(request)
+        line = req.payload.decode("ascii")
+        for i, num in enumerate(codec.hw.numbers):
+            pct[i] = float(line.split(f"#{num}O")[1].split("#")[0].split()[0])
+        force_from_percent(codec.hw.scale, pct, back)
+        lsb = 0.5e-4 / np.abs(codec.hw.scale[0:4])       # half a unit of the 4th decimal [N]
+        assert np.all(np.abs(back - codec.forces[k]) <= lsb + 1e-9 * np.abs(codec.forces[k])), k
+        codec.decode(codec.replies[k])
+        np.testing.assert_allclose(codec.hw._zs, codec.zs[k], rtol=0, atol=1e-6)
+    assert checked > 0, "every sampled force saturated the output: nothing was checked"
+
+    enc = figures_from(sample_calls(codec.encode, lambda: ((codec.forces[7],), {}), 3000))
+    dec_state = {"k": -1}
+
+    def dec_setup():
+        dec_state["k"] = (dec_state["k"] + 1) % codec.n
+        codec.parser.expect(proto.VR_PMAC_GETRESPONSE)
+        return (codec.replies[dec_state["k"]],), {}
+    dec = figures_from(sample_calls(codec.decode, dec_setup, 3000))
+    codec.parser.reset()
+    RESULTS.add_figure("codec_cycle_parts", encode=enc.as_dict(), decode=dec.as_dict(),
+                       request_bytes=len(request), reply_bytes=len(codec.replies[0]))
+    assert_budget("codec encode + decode", entry,
+                  f"encode {enc.median / 1e3:.3f} us, decode {dec.median / 1e3:.3f} us (median)")
+
+
+# ----------------------------------------------------------------------------- round trip
+_ECHO = r"""
+import socket, sys
+srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(1)
+sys.stdout.write(f"{srv.getsockname()[1]}\n"); sys.stdout.flush()
+conn, _ = srv.accept(); conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+while True:
+    data = conn.recv(4096)
+    if not data:
+        break
+    conn.sendall(data)
+"""
+
+
+def _echo_rtt(unpinned, payload: bytes, reply_len: int, rounds: int) -> np.ndarray:
+    """Round trips [ns] of ``payload`` to a bare echo process (``reply_len`` bytes back)."""
+    with unpinned():
+        proc = subprocess.Popen([sys.executable, "-c", _ECHO], stdout=subprocess.PIPE, text=True)
+    with proc:
+        try:
+            port = int(proc.stdout.readline())
+            sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            message = (payload * (reply_len // len(payload) + 1))[:max(reply_len, 1)]
+            buf = bytearray(65536)
+
+            def round_trip():
+                sock.sendall(message)
+                got = 0
+                while got < len(message):
+                    got += sock.recv_into(buf)
+            with sock:
+                return sample_calls(round_trip, lambda: ((), {}), rounds, warmup_rounds=50)
+        finally:
+            proc.kill()
+
+
+def test_emulator_round_trip(bench, cfg, period_s, unpinned):
+    """One exchange with the emulator on loopback: budget, and the ratio to a bare echo."""
+    from hal.interface import HAL_FAULT_MASK
+    from rtctl.config import build_core_arrays, load_default
+    emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
+
+    t0 = time.perf_counter()
+    with unpinned():
+        handle = emulator.start_emulator_process(cfg, port=0)
+    start_s = time.perf_counter() - t0
+    try:
+        cfg_emu = load_default([f"hal.umac.host={handle.host}", f"hal.umac.port={handle.port}",
+                                "hal.umac.heartbeat.timeout_servo_cycles="
+                                f"{RTT_HEARTBEAT_SERVO_CYCLES}"])
+        # (the budget below is that of the default rate, not of RTT_PERIOD_S)
+        hw = backend_mod.UmacHardware.from_config(cfg_emu, build_core_arrays(cfg_emu).model,
+                                                  RTT_PERIOD_S)
+        hw.configure()
+        zs = np.zeros(4)
+        assert not hw.read(0, zs) & HAL_FAULT_MASK
+        statuses = []
+
+        def exchange():
+            statuses.append(hw.read(0, zs))
+        fracs = (float(cfg["hal"]["umac"]["exchange_timeout_fraction"]),
+                 BUDGETS["emulator_round_trip"][1])
+        fig, entry = bench.run("emulator_round_trip", exchange, None, RTT_ROUNDS,
+                               budget="emulator_round_trip", fractions=fracs,
+                               emulator_start_s=start_s)
+        link = hw.transport.stats() if hasattr(hw.transport, "stats") else {}
+        line = proto.getresponse_request(hw._fmt_read % 1)
+        reply_len = len(proto.format_text_reply(["0"] * hw.n_reply))
+        hw.deactivate()
+        hw.close()
+    finally:
+        handle.stop()
+    bad = [s for s in statuses if s & HAL_FAULT_MASK]
+    assert not bad, f"{len(bad)} exchanges failed (status {bad[0]})"
+    echo = figures_from(_echo_rtt(unpinned, line, reply_len, RTT_ROUNDS))
+    RESULTS.add_bench("loopback_echo_round_trip", echo, period_s=period_s,
+                      request_bytes=len(line), reply_bytes=reply_len)
+    RESULTS.add_ratio("emulator_over_echo", fig.median / echo.median, link=link)
+    assert_budget("emulator round trip", entry,
+                  f"bare loopback echo between two processes: median {echo.median / 1e3:.1f} us, "
+                  f"p99 {echo.p99 / 1e3:.1f} us; the emulator adds "
+                  f"{(fig.median - echo.median) / 1e3:.1f} us per exchange")
