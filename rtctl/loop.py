@@ -158,6 +158,11 @@ class Loop:
                 signal.signal(s, h)
         return restore
 
+    @property
+    def stop_signal(self) -> int:
+        """The signal number that requested the stop (0: none)."""
+        return int(self._stop_signal)
+
     def _stop_text(self) -> str:
         if self._stop_signal:
             return f"signal {signal.Signals(self._stop_signal).name}"

@@ -403,12 +403,20 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         summary["record_path"] = None if path is None else str(path)
         log.info("safe_stop", reason=stats.stop_reason, cycles=stats.cycles,
                  fault=None if sup.fault is None else sup.fault.message,
-                 problems=problems or None, record=summary["record_path"])
+                 hal_error=backend.error, problems=problems or None,
+                 record=summary["record_path"])
     if failure is not None:
         raise failure
     rec = tel.record()
     rec.meta.update(final_meta)
-    code = 0 if sup.fault is None and not problems else 1
+    # a fault or an unclean stop: 1; an operator stop by SIGINT / SIGTERM: 128 + signal number
+    # (the shell convention, 130 / 143), so a script can tell a complete run from an interrupted one
+    if sup.fault is not None or problems:
+        code = 1
+    elif loop.stop_signal and stats.stop_reason.startswith("signal"):
+        code = 128 + loop.stop_signal
+    else:
+        code = 0
     return RunResult(code, sup.fault, stats.stop_reason, path, stats, summary, rec,
                      rt.to_list(), lead, problems)
 

@@ -379,7 +379,7 @@ def test_signal_in_process_at_random_points_stops_safely(tmp_path, backends, sig
             out = run_captured(cfg_with(), tmp_path / f"s{rep}.npz", duration=2.0, signals=True)
             for t in timers:
                 t.join()
-        assert out.error is None and out.result.exit_code == 0, out.result.stop_reason
+        assert out.error is None and out.result.exit_code == 128 + sig, out.result.stop_reason
         assert out.fault is None and out.result.stop_reason == f"signal {name}"
         rec = out.record
         assert_record_intact(rec)
@@ -400,7 +400,7 @@ def test_signal_with_ramp_mode_ramps_the_output_to_zero(tmp_path, backends):
                            tmp_path / "r.npz", duration=2.0, signals=True)
     rec = out.record
     state = rec["stop_state"]
-    assert out.result.stop_reason == "signal SIGINT" and out.result.exit_code == 0
+    assert out.result.stop_reason == "signal SIGINT" and out.result.exit_code == 128 + signal.SIGINT
     ramp = np.nonzero(state == RAMPING)[0]
     assert ramp.size >= 15 and np.all(state[: ramp[0]] == RUNNING)
     f = np.abs(rec.cols("F", "_cmd_n"))
@@ -410,7 +410,7 @@ def test_signal_with_ramp_mode_ramps_the_output_to_zero(tmp_path, backends):
 
 
 SUB_SIM = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajectory", "hold",
-           "--set", "loop.overrun.window_cycles=1", "--set", "hal.sim.pacing=lockstep"]
+           "--set", "loop.overrun.max_in_window=2000", "--set", "hal.sim.pacing=lockstep"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -431,7 +431,7 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
             code = run.wait(60.0)
         finally:
             run.kill()
-        assert code == 0, run.stderr()[-3000:]
+        assert code == 128 + sig, run.stderr()[-3000:]
         stop = [e for e in run.log() if e.get("event") == "safe_stop"]
         assert stop and stop[-1]["reason"] == f"signal {name}" and stop[-1]["fault"] is None
         assert f"stop: signal {name}" in run.stdout()

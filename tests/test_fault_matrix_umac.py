@@ -332,7 +332,7 @@ def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, s
         code = run.wait(60.0)
     finally:
         run.kill()
-    assert code == 0, run.stderr()[-3000:]
+    assert code == 128 + sig, run.stderr()[-3000:]
     stop = [e for e in run.log() if e.get("event") == "safe_stop"]
     assert stop and stop[-1]["reason"] == f"signal {name}"
     assert any(e.get("event") == "umac_stopped" for e in run.log())

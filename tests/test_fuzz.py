@@ -590,8 +590,8 @@ def test_config_integer_beyond_float_range_is_a_config_error(default_dict, digit
 
 
 def test_every_overrun_budget_the_schema_accepts_is_accepted_by_the_loop(tmp_path):
-    """``loop.overrun.max_in_window`` is declared ``>= 0``; the value 0 passes the loader, so the
-    run must accept it too (or the schema must refuse it, naming the key)."""
+    """A value of ``loop.overrun.max_in_window`` the loader accepts must be accepted by the run
+    too; the schema refuses 0, naming the key."""
     from rtctl.config.loader import load_default
     from rtctl.config.spec import ConfigErrors
     from rtctl.runner import run

@@ -117,7 +117,7 @@ def test_signal_leaves_a_complete_record_and_a_logged_safe_stop(tmp_path, sig):
     # when a loaded machine stalls the loop for many periods
     proc = subprocess.Popen(
         [*RTCTL, "run", "--hal", "sim", "--realtime", "--duration", "120", "--trajectory",
-         "hold", "--record", str(out), "--set", "loop.overrun.max_in_window=1000000",
+         "hold", "--record", str(out), "--set", "loop.overrun.max_in_window=2000",
          "--set", "hal.sim.pacing=lockstep"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
@@ -129,7 +129,7 @@ def test_signal_leaves_a_complete_record_and_a_logged_safe_stop(tmp_path, sig):
             proc.kill()
             proc.communicate()
     name = signal.Signals(sig).name
-    assert proc.returncode == 0, stderr[-3000:]
+    assert proc.returncode == 128 + sig, stderr[-3000:]      # 130 / 143: an interrupted run
     assert "safe_stop" in stderr and f"signal {name}" in stderr
     assert f"stop: signal {name}" in stdout
     rec = load_record(out)

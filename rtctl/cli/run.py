@@ -8,9 +8,9 @@ Usage::
 
 The default configuration is config/default.yaml. The record is written to ``--record`` (or
 ``telemetry.path``); the summary table (tracking, timing, faults) goes to stdout, the log to
-stderr. Exit code 0: the run ended (or was stopped by Ctrl-C / SIGTERM) without a fault;
-1: a fault tripped the safe stop, or the hardware failed; 2: bad arguments or configuration,
-or the gain check refused the gains.
+stderr. Exit code 0: the run ended without a fault; 130 / 143: it was stopped by Ctrl-C /
+SIGTERM (128 + signal number) and the safe stop was clean; 1: a fault tripped the safe stop,
+or the hardware failed; 2: bad arguments or configuration, or the gain check refused the gains.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "run", help="run the controller (simulated plant or UMAC card)",
         description="Run the controller against the simulated plant or the UMAC card; "
         "the summary table goes to stdout, the log to stderr.",
-        epilog="exit codes: 0 ended (or stopped by Ctrl-C / SIGTERM) without a fault, "
+        epilog="exit codes: 0 ended without a fault, 130 / 143 stopped by Ctrl-C / SIGTERM, "
         "1 a fault tripped the safe stop or the hardware failed, 2 bad arguments, "
         "configuration or gains")
     p.add_argument("--hal", choices=("sim", "umac"), default="sim",
@@ -101,4 +101,6 @@ def run(args: argparse.Namespace) -> int:
         write_err(f"rtctl run: {exc}")
         return EXIT_USAGE
     write_out(format_summary(result.summary))
+    if result.exit_code > 128:                  # stopped by SIGINT / SIGTERM: 130 / 143
+        return result.exit_code
     return EXIT_OK if result.exit_code == 0 else EXIT_FAULT

@@ -161,8 +161,9 @@ LOOP = Section("The fixed-rate control loop.", {
     "spin_window_us": Key(float, 300.0, unit="us", lo=0, hi=10000,
                           doc="sleep until deadline - window, then spin (ur_rtde uses 300 us)"),
     "overrun": Section("Overrun policy: too many overruns in a window trips a safe stop.", {
-        "max_in_window": Key(int, 20, lo=0, doc=f"overruns allowed in the window ({_ASSUME})"),
-        "window_cycles": Key(int, 2000, lo=1, doc="window length in cycles"),
+        "max_in_window": Key(int, 20, lo=1, hi=100_000,
+                             doc=f"overruns within the window that trip a safe stop ({_ASSUME})"),
+        "window_cycles": Key(int, 2000, lo=1, hi=10_000_000, doc="window length in cycles"),
     }),
     "realtime": Section("Best-effort real-time setup (each step logged).", {
         "fifo_priority": Key(int, 0, lo=0, hi=99, doc="SCHED_FIFO priority; 0 = off"),
@@ -322,6 +323,11 @@ def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:
             errors.append(ConfigError(source, f"allocation.preload[{i}]", "must be in "
                                       f"[allocation.force_min[{i}], allocation.force_max[{i}]] = "
                                       f"[{lo:g}, {hi:g}] (unit N)", p))
+    ov = cfg["loop"]["overrun"]
+    if ov["max_in_window"] > ov["window_cycles"]:
+        errors.append(ConfigError(source, "loop.overrun.max_in_window", "must be <= "
+                                  f"loop.overrun.window_cycles = {ov['window_cycles']}",
+                                  ov["max_in_window"]))
     qmin, qmax = sup["position_min"], sup["position_max"]
     for i, (lo, hi) in enumerate(zip(qmin, qmax)):
         if not lo < hi:

@@ -270,7 +270,12 @@ class Key:
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 return value, [ConfigError(source, path, "expected a number", value)]
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:
+                return value, [ConfigError(source, path, "number too large: " + self._bound_msg()
+                                           if (self.lo is not None or self.hi is not None)
+                                           else "number too large for a float", value)]
             if math.isnan(value):
                 return value, [ConfigError(source, path, "must be a number, not nan", value)]
             if math.isinf(value) and ((value > 0 and self.hi is not None)
