@@ -109,6 +109,9 @@ class UmacHardware(Hardware):
         self.scale = build_scale(umac)
         self._deadline_ns = max(1, int(umac["exchange_timeout_fraction"] * period_s * 1e9))
         self._setup_s = float(umac["setup_timeout_s"])
+        # resynchronisation waits for the stream to be quiet for longer than a slow reply takes
+        # (twice the per-cycle deadline, at least 5 ms, at most half the set-up timeout)
+        self._quiet_s = min(0.5 * self._setup_s, max(0.005, 2e-9 * self._deadline_ns))
         self._build_lines()
         self._pct = np.zeros(4)
         self._counts = np.zeros(4)
@@ -167,7 +170,10 @@ class UmacHardware(Hardware):
             self._kill_request = proto.getresponse_request(bytes((proto.CTRL_K,)))
         else:
             self._kill_request = proto.ctrl_response_request(proto.CTRL_K, byteorder=self.byteorder)
-        self._emergency = proto.getresponse_request(self._zero_line) + self._kill_request
+        # the emergency stop is the kill alone: '#nK' (and Ctrl-K) force zero output and disable
+        # the amplifier, whereas a separate '#nO0' re-enables a killed amplifier; if a link
+        # failure split a zero line from its kill, the amplifiers would stay enabled
+        self._emergency = self._kill_request
         longest = len(self._fmt_write % ((HEARTBEAT_WRAP - 1,) + (-100.0,) * 4))
         if longest > self.u["max_line_chars"]:
             raise ValueError(f"the cycle line has {longest} characters: more than "
@@ -326,7 +332,7 @@ class UmacHardware(Hardware):
         self.transport.allow_reconnect = True
         self.transport.connect()
         self._stopped = False
-        if self.transport.reset(self.parser, timeout_s=self._setup_s):
+        if self.transport.reset(self.parser, timeout_s=self._setup_s, quiet_s=self._quiet_s):
             raise HalError(f"no sync with the card: {self.transport.latch_reason}")
         self._check_identity()
         self.problems = self._check_motors()
@@ -349,7 +355,7 @@ class UmacHardware(Hardware):
         if self.state != HalState.INACTIVE:
             raise HalError(f"activate() in state {self.state.name}: configure() first "
                            "(or deactivate() after a fault)")
-        if self.transport.latched and self.transport.reset(self.parser, timeout_s=self._setup_s):
+        if self.transport.latched and self.transport.reset(self.parser, timeout_s=self._setup_s, quiet_s=self._quiet_s):
             raise HalError(f"no sync with the card: {self.transport.latch_reason}")
         self.error, self.error_status = None, HAL_OK
         self._check_amplifiers("activate")
@@ -403,7 +409,7 @@ class UmacHardware(Hardware):
         self.transport.allow_reconnect = True
         for _ in range(2):              # a second round if the link failed during the first
             if self.transport.latched or self.parser.busy or self.parser.pending:
-                if self.transport.reset(self.parser, timeout_s=self._setup_s):
+                if self.transport.reset(self.parser, timeout_s=self._setup_s, quiet_s=self._quiet_s):
                     self.transport.send_now(self._emergency)
                     log.error("umac_stop_unconfirmed", reason=self.transport.latch_reason)
                     return
@@ -414,7 +420,7 @@ class UmacHardware(Hardware):
             if not self.transport.latched:
                 break
         if self.transport.latched:          # e.g. a kill form that answers nothing
-            self.transport.reset(self.parser, timeout_s=self._setup_s)
+            self.transport.reset(self.parser, timeout_s=self._setup_s, quiet_s=self._quiet_s)
         try:
             words = self._read_statuses("deactivate")
         except HalError as exc:

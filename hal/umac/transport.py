@@ -114,14 +114,32 @@ class Transport:
         self.sock = sock
         log.debug("umac_connected", host=self.host, port=self.port)
 
-    def close(self) -> None:
-        """Close the socket. Never raises; idempotent."""
+    def close(self, linger_s: float = 0.2) -> None:
+        """Close the socket. Never raises; idempotent.
+
+        A socket closed with unread input is reset (RST), and the peer may then drop what it
+        has not yet processed, such as the kill sent just before. So the close first shuts
+        down the sending side and reads (and discards) until the card closes its side or
+        ``linger_s`` has passed.
+        """
         sock, self.sock = self.sock, None
-        if sock is not None:
-            try:
-                sock.close()
-            except OSError:
-                pass
+        if sock is None:
+            return
+        try:
+            sock.shutdown(socket.SHUT_WR)
+            t_end = time.monotonic() + linger_s
+            while True:
+                left = t_end - time.monotonic()
+                if left <= 0 or not select.select([sock], [], [], left)[0]:
+                    break
+                if not sock.recv(65536):
+                    break
+        except OSError:
+            pass
+        try:
+            sock.close()
+        except OSError:
+            pass
 
     def latch(self, status: int, reason: str) -> int:
         """Record a failure (the first reason is kept); returns ``status``."""
