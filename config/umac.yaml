@@ -14,22 +14,30 @@
 
 loop:
   mode: realtime        # the card runs on the wall clock
-  # [Hz] one exchange per cycle must fit in hal.umac.exchange_timeout_fraction of the period:
-  # choose from the measured round trip (docs/umac.md, "Measuring the link"). 500 Hz leaves
-  # 1.6 ms for a round trip; on loopback to the emulator the median is a few hundred us.
-  rate_hz: 500
+  # [Hz] choose from the measured round trip (docs/umac.md, "Measuring the link"). On the
+  # shared 2-core development VM, against the emulator, one exchange paced at 500 Hz took
+  # median 0.4 ms but more than 1.6 ms (0.8 x 2 ms) in about 1 % of cycles and up to 5-11 ms,
+  # so 500 Hz tripped within seconds; 250 Hz with the deadline below runs. Re-measure on the
+  # machine before raising it.
+  rate_hz: 250
 
 # The UMAC exchange carries the outputs computed from the previous reply, so the loop has one
 # cycle of measurement delay. The paper's gains with the printed law (35) then need about 4 kHz
 # (rtctl gain-check --config config/umac.yaml --delay 1 --set controller.law=printed
 #  --set controller.gains.Lambda=[600,600,600] --set controller.gains.k=[400,400,400]), which a
 # TCP link cannot carry. This set uses the form that enforces the reaching law (33), whose gains
-# are rates (1/s), at a bandwidth that passes the gain check at 500 Hz with one cycle of delay.
+# are rates (1/s), at a bandwidth that passes the gain check at 250 Hz with one cycle of delay
+# (fast-mode radius 0.895; 100 1/s passed at 500 Hz with 0.885 and fails at 250 Hz).
 controller:
   law: reaching
   gains:
-    Lambda: [100, 100, 100]   # [1/s] sliding-surface slope
-    k: [100, 100, 100]        # [1/s] reaching rate of s (reaching form)
+    Lambda: [60, 60, 60]      # [1/s] sliding-surface slope
+    k: [60, 60, 60]           # [1/s] reaching rate of s (reaching form)
+  forward_kinematics:
+    # the default cap of 10 was reached now and then on the card's readings (1/32-count
+    # resolution, sampled on its servo grid) and one run in about ten tripped not_converged;
+    # 30 iterations cost about 15 us, a real non-convergence still trips
+    max_iterations: 30
 
 hal:
   sim:
@@ -39,7 +47,10 @@ hal:
     port: 1025                 # card TCP port (every known client uses 1025)
     connect_timeout_s: 2.0     # [s] bound on one connection attempt
     setup_timeout_s: 1.0       # [s] deadline of each start-up and shut-down exchange
-    exchange_timeout_fraction: 0.8   # per-cycle reply deadline as a fraction of the loop period
+    # per-cycle reply deadline as a fraction of the loop period: 2.5 x 4 ms = 10 ms. A reply later
+    # than one period costs an overrun (counted; loop.overrun trips when they are frequent), one
+    # later than the deadline trips at once; the heartbeat PLC stays the backstop (100 ms)
+    exchange_timeout_fraction: 2.5
     read_status: true          # read '#n?' of the four motors every cycle (amp enabled / faults)
     max_line_chars: 255        # VERIFY: longest command line the card accepts (>= 255 assumed)
     wvalue_byteorder: big      # VERIFY: byte order of wValue/wIndex (only CTRL_RESPONSE uses it)
@@ -91,6 +102,7 @@ hal:
       error_reply_ends_with_ack: false
       latency_us: 0.0          # [us] extra delay of every reply
       jitter_us: 0.0           # [us] uniform random extra delay
+      tick_hz: 200.0           # [Hz] PLC scans (heartbeat watchdog), catch-up while the host is silent
       seed: 1
       ixx11: 32000             # initial protections of the emulated motors
       ixx13: 1.0e8

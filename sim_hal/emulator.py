@@ -7,12 +7,20 @@ Commands are interpreted by :class:`sim_hal.emulator_card.Card` (see its docstri
 model); the PLC file ``hal/umac/heartbeat.plc`` is downloaded into the card at start, so the
 heartbeat watchdog the machine runs is the one the tests exercise.
 
+Threads: one accepts connections, one serves each client, one ticks. A request only catches
+the servo loop up (in compiled code, without the GIL: :mod:`sim_hal.emulator_servo`) and runs
+its command line. The PLCs (the heartbeat watchdog) scan at ``hal.umac.emulator.tick_hz``:
+right after a reply when a scan is due, in the gap before the next request, and on the tick
+thread when no client has scanned for a tick (the host is silent). Sockets use
+``TCP_NODELAY``.
+
 Use it as a separate process (:func:`start_emulator_process`, or ``rtctl emulate``), or in
 the same process (:class:`Emulator`, for codec tests).
 
 Faults (``hal.umac.emulator.inject``, ``rtctl emulate --inject``, or at run time with the
 control command ``EMU INJECT <spec>``); a spec is ``kind[:arg[:arg]][@t_s]`` with ``t_s``
-seconds after start (at run time: after the command)::
+seconds after start (at run time: after the command); a timed fault lands at the first request
+or tick after its time::
 
     drop                      close every client connection (the card resets the link)
     stall[:s]                 stop answering for s seconds (default: until EMU CLEAR)
@@ -26,7 +34,9 @@ Faults that act on "the next" reply skip empty command lines (the link's sync pr
 
 Control commands (a GETRESPONSE line starting with ``EMU``, any connection): ``EMU STATE``
 (one JSON line: servo cycle, outputs, amplifiers, heartbeat kill, ...), ``EMU INJECT spec``,
-``EMU CLEAR`` (clear faults, stalls and the heartbeat-kill record), ``EMU SHUTDOWN``.
+``EMU CLEAR`` (clear faults, stalls and the heartbeat-kill record; restart the service-time
+statistics), ``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
+(receive to reply ready: ``service_median_us``, ``service_p99_us``, ``service_max_us``).
 """
 
 from __future__ import annotations
@@ -51,6 +61,8 @@ __all__ = ["Emulator", "EmulatorHandle", "Fault", "parse_fault", "start_emulator
            "control_command", "DEFAULT_PLC_FILE", "FAULT_KINDS"]
 
 log = structlog.get_logger("sim_hal.emulator")
+
+SERVICE_RING = 4096     # service times kept for EMU STATE (receive to reply ready, per receive)
 
 DEFAULT_PLC_FILE = Path(hal.umac.__file__).resolve().parent / "heartbeat.plc"
 FAULT_KINDS = {  # kind: (min args, max args, defaults)
@@ -134,12 +146,14 @@ class Emulator:
         self.requested_port = int(u["port"] if port is None else port)
         self.clock = clock
         self.card = Card(cfg, clock)
+        self.card.scan_on_advance = False     # scans: after replies and on the tick (below)
         if emu["run_plc"]:
             plc = Path(emu["plc_file"]) if emu["plc_file"] else DEFAULT_PLC_FILE
             self.card.download(plc.read_text(encoding="ascii"))
         self.byteorder = emu["wvalue_byteorder"]
         self.error_ack = bool(emu["error_reply_ends_with_ack"])
         self.latency_s, self.jitter_s = emu["latency_us"] * 1e-6, emu["jitter_us"] * 1e-6
+        self.tick_ns = int(round(1e9 / float(emu["tick_hz"])))
         self._rng = np.random.default_rng(int(emu["seed"]))
         self._timed = [parse_fault(s) for s in list(emu["inject"]) + list(inject)]
         self._lock = threading.Lock()
@@ -152,12 +166,15 @@ class Emulator:
         self.port = 0
         self.t_start = 0.0
         self.requests = self.protocol_errors = self.connections = 0
+        self.service_ns = np.zeros(SERVICE_RING, dtype=np.int64)   # receive -> reply ready
+        self.n_served = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> int:
         """Bind, listen and start the threads; returns the bound port."""
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         srv.bind((self.host, self.requested_port))
         srv.listen(8)
         srv.settimeout(0.2)
@@ -165,11 +182,12 @@ class Emulator:
         self.t_start = time.monotonic()
         self._timed = [Fault(f.kind, f.args, 0.0 if f.at_s is None else f.at_s)
                        for f in self._timed]
-        for target in (self._accept_loop, self._servo_loop):
+        for target in (self._accept_loop, self._tick_loop):
             t = threading.Thread(target=target, daemon=True, name=f"emulator-{target.__name__}")
             t.start()
             self._threads.append(t)
-        log.info("emulator_listening", host=self.host, port=self.port)
+        log.info("emulator_listening", host=self.host, port=self.port,
+                 tick_hz=round(1e9 / self.tick_ns, 3))
         return self.port
 
     def serve_forever(self) -> None:
@@ -214,18 +232,23 @@ class Emulator:
             c.sock.close()
 
     # ------------------------------------------------------------------ threads
-    def _servo_loop(self) -> None:
-        period = self.card.servo_period_s
-        while not self._stop.is_set():
-            self.card.advance()
+    def _tick_loop(self) -> None:
+        """Every tick: scan the PLCs unless a client did within the tick; apply timed faults."""
+        card, tick = self.card, self.tick_ns
+        while not self._stop.wait(tick * 1e-9):
             if self._timed:
-                now = time.monotonic() - self.t_start
-                with self._lock:
-                    due = [f for f in self._timed if f.at_s <= now]
-                    self._timed = [f for f in self._timed if f.at_s > now]
-                for f in due:
-                    self.apply_fault(Fault(f.kind, f.args, None))
-            time.sleep(period)
+                self._apply_due()
+            if self.clock() - card.last_scan_ns >= tick:
+                card.scan_plcs()
+
+    def _apply_due(self) -> None:
+        now = time.monotonic() - self.t_start
+        with self._lock:
+            due = [f for f in self._timed if f.at_s <= now]
+            if due:
+                self._timed = [f for f in self._timed if f.at_s > now]
+        for f in sorted(due, key=lambda f: f.at_s):           # in their time order
+            self.apply_fault(Fault(f.kind, f.args, None))
 
     def _accept_loop(self) -> None:
         while not self._stop.is_set():
@@ -245,20 +268,31 @@ class Emulator:
             t.start()
 
     def _client_loop(self, c: _Client) -> None:
-        c.sock.settimeout(0.2)
+        # blocking socket without a timeout (one system call per receive): stop() and the
+        # drop fault shut the socket down, which ends the receive
+        c.sock.settimeout(None)
+        recv, send, feed, handle = c.sock.recv, c.sock.sendall, c.parser.feed, self._handle
+        clock, ring, card = time.perf_counter_ns, self.service_ns, self.card
         try:
             while not self._stop.is_set():
-                try:
-                    data = c.sock.recv(65536)
-                except socket.timeout:
-                    continue
+                data = recv(65536)
                 if not data:
                     break
-                for req in c.parser.feed(data):
-                    reply = self._handle(req, c)
+                t0, busy = clock(), 0
+                for req in feed(data):
+                    reply = handle(req, c)
+                    busy += clock() - t0
                     if reply:
-                        self._delay()
-                        c.sock.sendall(reply)
+                        if self.latency_s or self.jitter_s:
+                            self._delay()
+                        send(reply)
+                    t0 = clock()
+                ring[self.n_served % SERVICE_RING] = busy
+                self.n_served += 1
+                # the PLC scan that is due runs now, in the gap after a reply, rather than on
+                # the tick thread, where it could hold up the next request
+                if self.clock() - card.last_scan_ns >= self.tick_ns:
+                    card.scan_plcs()
         except OSError:
             pass
         finally:
@@ -281,6 +315,8 @@ class Emulator:
     # ------------------------------------------------------------------ requests
     def _handle(self, req: proto.Request, c: _Client) -> bytes | None:
         self.requests += 1
+        if self._timed:
+            self._apply_due()
         if req.error:
             self.protocol_errors += 1
             return None
@@ -315,6 +351,8 @@ class Emulator:
         return None
 
     def _take(self, kind: str) -> int:
+        if not self._next[kind]:
+            return 0
         with self._lock:
             value, self._next[kind] = self._next[kind], 0
         return value
@@ -385,11 +423,13 @@ class Emulator:
             self.card.add_encoder_jump(int(a[0]), float(a[1]))
 
     def clear_faults(self) -> None:
-        """Clear pending and latched faults and any stall."""
+        """Clear pending and latched faults and any stall, and restart the service-time
+        statistics."""
         with self._lock:
             self._next = dict.fromkeys(self._next, 0)
             self._timed = []
         self._stall_until = 0.0
+        self.n_served = 0
         self.card.clear_faults()
 
     def state(self) -> dict:
@@ -398,7 +438,20 @@ class Emulator:
         out.update(port=self.port, requests=self.requests, protocol_errors=self.protocol_errors,
                    connections=self.connections, clients=len(self._clients),
                    stalled=time.monotonic() < self._stall_until, pid=os.getpid())
+        out.update(self.service_stats())
         return out
+
+    def service_stats(self) -> dict:
+        """Time from a receive to its replies ready to send [us] (median, p99, max) over the
+        last SERVICE_RING receives: the emulator's own share of a round trip (without the
+        configured latency and the send)."""
+        n = min(self.n_served, SERVICE_RING)
+        if not n:
+            return {"served": 0}
+        us = self.service_ns[:n] * 1e-3
+        return {"served": self.n_served, "service_median_us": float(np.median(us)),
+                "service_p99_us": float(np.percentile(us, 99)),
+                "service_max_us": float(us.max())}
 
 
 # the process wrapper lives in sim_hal.emulator_process (re-exported here)

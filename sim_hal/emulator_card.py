@@ -3,9 +3,14 @@
 Model (what the emulator promises, and where it simplifies):
 
 * Time: the servo counter is ``floor(wall-clock time since start / servo period)`` with the
-  period from I10 at start (as on the card, a new I10 takes effect only after a reset). Before every command and on every tick of the servo thread the card
-  catches up: the plant (:mod:`sim_hal.plant`) is integrated to the current servo cycle with
-  the outputs held, the encoders are read, the protections and the PLC run.
+  period from I10 at start (as on the card, a new I10 takes effect only after a reset). The card
+  catches up lazily: before every command line, and on the server's low-rate background tick,
+  :func:`sim_hal.emulator_servo.servo_cycles` runs every servo cycle since the last catch-up in
+  one compiled call (without the GIL): the closed-loop holds, the outputs, the plant
+  (:mod:`sim_hal.plant`, one servo period per step, outputs held), the encoders and the
+  protections. The enabled PLCs then scan once (``scan_on_advance``), or, in the server, once
+  per background tick (:meth:`Card.scan_plcs`), as background PLCs run beside the host's
+  commands.
 * Output chain per motor: ``#nO{x}`` -> DAC = round(x/100 * Ixx69) -> volts = DAC/32767 * 10
   -> amplifier torque = clip(volts / V_amp, -1, 1) * T_max * PC13/100 -> slider force
   = sign * torque * 2 pi eta / lead (the physical values of ``hal.umac.drive``).
@@ -13,11 +18,17 @@ Model (what the emulator promises, and where it simplifies):
   ``A``: a PD hold at the position where the loop closed, gains ``hold_kp``/``hold_kd``).
 * Brakes: while any of the four amplifiers is off, the machine is held (velocity zero, no
   integration); the platform does not fall through its workspace.
-* Protections: soft limits Ixx13/Ixx14 [counts] (0 = off) and the fatal following error Ixx11
-  (closed loop, 1/16 count) kill the motor and set their status bits; I2T is a simplified
-  model: ``acc += ((DAC/32767)^2 - (Ixx57/32767)^2) * cycles``, a fault when acc > Ixx58.
+* Protections (every servo cycle): soft limits Ixx13/Ixx14 [counts] (0 = off) and the fatal
+  following error Ixx11 (closed loop, 1/16 count) kill the motor and set their status bits; I2T
+  is a simplified model: ``acc += (DAC/32767)^2 - (Ixx57/32767)^2`` per servo cycle, a fault when
+  acc > Ixx58.
 * Reply framing follows I3 (0..3) and I6 (0..3) as set at the end of each line; a command that
   fails answers its error and the rest of the line is not executed (UNCONFIRMED on the card).
+
+The motors' state lives in one array (``Card.mst``, rows ``MS_*`` of
+:mod:`sim_hal.emulator_servo`, column = motor number); :class:`Motor` is a view of one column.
+Per-motor I-variables that the servo uses (Ixx11, 13, 14, 57, 58, 69) are mirrored into
+``Card.ivar`` by :meth:`Card.set_var`: write them through it.
 """
 
 from __future__ import annotations
@@ -30,18 +41,16 @@ import time
 import numpy as np
 
 from rtctl import layout as L
-from sim_hal.emulator_plc import PlcError, PlcProgram, parse_expression
-from sim_hal.plant import PLANT_WS_MIN, plant_measure, plant_step, rng_seed
+from sim_hal import emulator_servo as S
+from sim_hal.emulator_commands import ERR_SYNTAX, MAX_RANGE, Commands
+from sim_hal.emulator_plc import PlcError, PlcProgram
+from sim_hal.emulator_servo import CLOSED, KILLED, OPEN
+from sim_hal.plant import rng_seed
 
-__all__ = ["Card", "Motor", "Port", "KILLED", "OPEN", "CLOSED"]
+__all__ = ["Card", "Motor", "Port", "KILLED", "OPEN", "CLOSED", "ERR_SYNTAX", "MAX_RANGE"]
 
-KILLED, OPEN, CLOSED = 0, 1, 2
-ERR_SYNTAX = 3          # ERR003: unrecognised command or bad data
-MAX_RANGE = 256         # values one range query may report
 _SERVO_COUNTER_DEF = re.compile(r"^X:\$?0+,0,24(,[US])?$")
-_VAR = re.compile(r"([IPQM])(\d+)(?:\.\.(\d+))?")
-_NUM = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)")
-_KEYWORD = re.compile(r"(VERSION|VERS|VER|CID|TYPE|DATE|(ENABLE|DISABLE)\s*PLC\s*(\d+))")
+_IV_ROW = {sub: row for row, sub in enumerate(S.IV_SUFFIX)}
 
 
 def _fmt(x: float) -> str:
@@ -54,21 +63,43 @@ def _fmt_counts(x: float) -> str:
     return f"{round(x * 32.0) / 32.0:.5f}".rstrip("0").rstrip(".")
 
 
-class Motor:
-    """One motor's card-side state (``slider`` = 0..3 when it drives a slider, else -1)."""
+def _column(row: int, kind):
+    def get(self):
+        return kind(self._s[row, self.number])
 
-    def __init__(self, number: int, slider: int = -1) -> None:
+    def put(self, value) -> None:
+        self._s[row, self.number] = value
+    return property(get, put)
+
+
+class Motor:
+    """One motor's card-side state, a view of column ``number`` of the motor-state array.
+
+    ``slider`` = 0..3 when it drives a slider, else -1. Without ``state`` the motor has an
+    array of its own.
+    """
+
+    __slots__ = ("number", "slider", "_s")
+
+    def __init__(self, number: int, slider: int = -1, state: np.ndarray | None = None) -> None:
+        if not 1 <= number <= S.N_MOTORS:
+            raise ValueError(f"motor number = {number!r}: allowed 1..{S.N_MOTORS}")
         self.number, self.slider = number, slider
-        self.mode = KILLED
-        self.out_pct = 0.0
-        self.dac = 0
-        self.target = 0.0          # closed-loop hold position [counts]
-        self.counts = 0.0
-        self.vel = 0.0             # counts per servo cycle
-        self.jump = 0.0            # injected encoder offset [counts]
-        self.amp_fault = self.i2t_fault = self.fe_fault = False
-        self.pos_limit = self.neg_limit = False
-        self.i2t = 0.0
+        self._s = np.zeros((S.MS_SIZE, S.N_MOTORS + 1)) if state is None else state
+
+    mode = _column(S.MS_MODE, int)
+    dac = _column(S.MS_DAC, int)
+    out_pct = _column(S.MS_OUT_PCT, float)
+    target = _column(S.MS_TARGET, float)      # closed-loop hold position [counts]
+    counts = _column(S.MS_COUNTS, float)
+    vel = _column(S.MS_VEL, float)            # counts per servo cycle
+    jump = _column(S.MS_JUMP, float)          # injected encoder offset [counts]
+    amp_fault = _column(S.MS_AMP_FAULT, bool)
+    i2t_fault = _column(S.MS_I2T_FAULT, bool)
+    fe_fault = _column(S.MS_FE_FAULT, bool)
+    pos_limit = _column(S.MS_POS_LIMIT, bool)
+    neg_limit = _column(S.MS_NEG_LIMIT, bool)
+    i2t = _column(S.MS_I2T, float)
 
     def kill(self) -> None:
         self.mode, self.out_pct, self.dac = KILLED, 0.0, 0
@@ -100,7 +131,10 @@ class Card:
         self.lock = threading.RLock()
         self.clock = clock
         self.numbers = [int(n) for n in u["motors"]["numbers"]]
-        self.motors = {n: Motor(n) for n in range(1, 33)}
+        self.sliders = np.array(self.numbers, dtype=np.int64)
+        self.mst = np.zeros((S.MS_SIZE, S.N_MOTORS + 1))
+        self.ivar = np.zeros((S.IV_SIZE, S.N_MOTORS + 1))
+        self.motors = {n: Motor(n, state=self.mst) for n in range(1, S.N_MOTORS + 1)}
         for i, n in enumerate(self.numbers):
             self.motors[n].slider = i
         drive, mot = u["drive"], u["motors"]
@@ -114,139 +148,126 @@ class Card:
         self.offset = np.array(mot["offset_m"], float)
         self.kp, self.kd = float(emu["hold_kp"]), float(emu["hold_kd"])
         self.firmware, self.cid, self.card_type = emu["firmware_version"], emu["cid"], emu["card_type"]
+        self.heartbeat_var = u["heartbeat"]["variable"].upper()
+        self.heartbeat_cycle = -1
+        self.servo_cycle = 0
         self.vars: dict[tuple[str, int], float] = {("I", 3): 1.0, ("I", 6): 3.0, ("I", 4): 1.0,
                                                    ("I", 5): 1.0, ("I", 10): float(emu["i10"])}
         for i, n in enumerate(self.numbers):
             for sub, value in ((0, 1), (11, emu["ixx11"]), (13, emu["ixx13"]),
                                (14, emu["ixx14"]), (57, emu["ixx57"]), (58, emu["ixx58"]),
                                (69, drive["ixx69"][i])):
-                self.vars[("I", 100 * n + sub)] = float(value)
+                self.set_var("I", 100 * n + sub, float(value))
         self.mdefs: dict[int, str] = {0: "X:$000000,0,24,U"}
+        self._counters = {0}                 # M-variables defined as the servo counter
         # the servo clock is set at power-on; writing I10 later changes nothing until a reset
         self.servo_period_s = float(emu["i10"]) / 8388608.0 * 1e-3
-        self.heartbeat_var = u["heartbeat"]["variable"].upper()
+        self.sp = S.servo_params(self.servo_period_s, self.kp, self.kd, self.v_amp, self.sign,
+                                 self.cpm, self.offset, self.lead, self.eta, self.t_amp)
         pa = build_plant_arrays(cfg)
         self.model, self.plant = pa.model, pa.plant
         self.pstate, self.rng = pa.pstate0.copy(), rng_seed(pa.seed)
-        self.ws = np.zeros(max(PLANT_WS_MIN, L.WS_SIZE))
+        self.ws = np.zeros(max(S.SERVO_WS_MIN, L.WS_SIZE))
         self.forces, self.zs = np.zeros(4), np.zeros(4)
+        self.flags = np.zeros(S.FL_SIZE)
         self.plcs_enabled: set[int] = set()
         self.program: PlcProgram | None = None
-        self.servo_cycle = 0
+        #: True: every catch-up scans the PLCs once; False: only :meth:`scan_plcs` does (the
+        #: server scans on its background tick, off the request path)
+        self.scan_on_advance = True
         self.t0 = clock()
-        self.plant_fault = False
+        self.last_advance_ns = self.last_scan_ns = self.t0
         self.killed_by_plc = False
         self.plc_kill_cycle = -1
-        self.heartbeat_cycle = -1
         self.commands = 0
+        self.interpreter = Commands(self)
         self._advancing = False
         self._plc_port = Port("plc")
-        plant_step(self.model, self.plant, self.pstate, self.forces, self.pstate[L.PS_T], self.ws)
+        S.servo_cycles(self.sp, self.model, self.plant, self.sliders, self.ivar, self.pstate,
+                       self.rng, self.mst, self.flags, 0, 0, self.ws, self.zs, self.forces)
         self._measure()
         for m in self.motors.values():
             m.target = m.counts
 
+    @property
+    def plant_fault(self) -> bool:
+        """True after the plant left its workspace (the sliders were killed)."""
+        return bool(self.flags[S.FL_PLANT_FAULT])
+
     # ------------------------------------------------------------------ variables
     def get_var(self, letter: str, number: int) -> float:
-        if letter == "M" and _SERVO_COUNTER_DEF.match(self.mdefs.get(number, "")):
+        if letter == "M" and number in self._counters:
             return float(self.servo_cycle % (1 << 24))
         return self.vars.get((letter, number), 0.0)
 
     def set_var(self, letter: str, number: int, value: float) -> None:
         key = (letter, number)
+        value = float(value)
+        if letter == "I" and 100 <= number < 100 * (S.N_MOTORS + 1):
+            row = _IV_ROW.get(number % 100)
+            if row is not None:
+                self.ivar[row, number // 100] = value
         if f"{letter}{number}" == self.heartbeat_var and self.vars.get(key) != value:
             self.heartbeat_cycle = self.servo_cycle
-        self.vars[key] = float(value)
+        self.vars[key] = value
 
     def _ivar(self, motor: Motor, sub: int) -> float:
         return self.vars.get(("I", 100 * motor.number + sub), 0.0)
 
+    def define(self, number: int, definition: str) -> None:
+        """``M{number}->{definition}``."""
+        self.mdefs[number] = definition
+        if _SERVO_COUNTER_DEF.match(definition):
+            self._counters.add(number)
+        else:
+            self._counters.discard(number)
+
     # ------------------------------------------------------------------ time and physics
     def advance(self) -> None:
-        """Catch the plant, encoders, protections and PLCs up to the wall clock."""
+        """Catch the motors, the plant, the encoders and the PLCs up to the wall clock."""
         with self.lock:
-            period = self.servo_period_s
-            target = int((self.clock() - self.t0) * 1e-9 / period)
+            now = self.clock()
+            target = int((now - self.t0) * 1e-9 / self.servo_period_s)
             n = target - self.servo_cycle
             if n <= 0 or self._advancing:
                 return
             self._advancing = True
             try:
-                self._advance(n, period)
+                S.servo_cycles(self.sp, self.model, self.plant, self.sliders, self.ivar,
+                               self.pstate, self.rng, self.mst, self.flags, self.servo_cycle, n,
+                               self.ws, self.zs, self.forces)
+                self.servo_cycle = target
+                self.last_advance_ns = now
+                if self.scan_on_advance:
+                    self._scan()
             finally:
                 self._advancing = False
 
-    def _advance(self, n: int, period: float) -> None:
-        closed = any(self.motors[k].mode == CLOSED for k in self.numbers)
-        steps = min(n, 64) if closed else 1        # a closed loop is stepped per servo cycle
-        for k in range(steps):
-            self._step(n - (steps - 1) if k == steps - 1 else 1, period)
+    def scan_plcs(self) -> None:
+        """Catch up, then run one scan of every enabled PLC (the server's background scans)."""
+        with self.lock:
+            self.advance()
+            if self._advancing:
+                return
+            self._advancing = True
+            try:
+                self._scan()
+            finally:
+                self._advancing = False
+                self.last_scan_ns = self.clock()
+
+    def _scan(self) -> None:
         if self.vars.get(("I", 5), 0.0) >= 2 and self.program is not None:
             for number in sorted(self.plcs_enabled):
                 self.program.scan(number, self, self._plc_command)
 
-    def _step(self, cycles: int, period: float) -> None:
-        sliders = [self.motors[n] for n in self.numbers]
-        for m in sliders:
-            if m.mode == CLOSED:
-                self._hold_output(m)
-            self.forces[m.slider] = self._force_from_dac(m) if m.mode != KILLED else 0.0
-        t_end = (self.servo_cycle + cycles) * period
-        if all(m.mode != KILLED for m in sliders) and not self.plant_fault:
-            st = plant_step(self.model, self.plant, self.pstate, self.forces, t_end, self.ws)
-            if st:
-                self.plant_fault = True
-                for m in sliders:
-                    m.kill()
-        self.pstate[L.PS_T] = t_end
-        if any(m.mode == KILLED for m in sliders):
-            self.pstate[L.PS_QD:L.PS_QD + 3] = 0.0          # brakes hold the machine
-        self.servo_cycle += cycles
-        prev = [m.counts for m in sliders]
-        self._measure()
-        for m, p in zip(sliders, prev):
-            m.vel = (m.counts - p) / cycles
-            self._protect(m, cycles)
-
     def _measure(self) -> None:
-        plant_measure(self.model, self.plant, self.pstate, self.rng, self.ws, self.zs)
-        for n in self.numbers:
-            m = self.motors[n]
-            i = m.slider
-            m.counts = self.sign[i] * (self.zs[i] - self.offset[i]) * self.cpm[i] + m.jump
+        S.servo_measure(self.sp, self.model, self.plant, self.sliders, self.pstate, self.rng,
+                        self.mst, self.ws, self.zs)
 
     def _force_from_dac(self, m: Motor) -> float:
-        i = m.slider
-        volts = m.dac / 32767.0 * 10.0
-        torque = max(-1.0, min(1.0, volts / self.v_amp)) * self.t_amp[i]
-        return self.sign[i] * torque * 2.0 * math.pi * self.eta[i] / self.lead[i]
-
-    def _hold_output(self, m: Motor) -> None:
-        i = m.slider
-        err_m = (m.target - m.counts) / self.cpm[i] * self.sign[i]
-        vel_m = m.vel / self.servo_period_s / self.cpm[i] * self.sign[i]
-        force = self.kp * err_m - self.kd * vel_m
-        volts = self.sign[i] * force * self.lead[i] / (2.0 * math.pi * self.eta[i]) \
-            / self.t_amp[i] * self.v_amp
-        limit = self._ivar(m, 69)
-        m.dac = int(round(max(-limit, min(limit, volts / 10.0 * 32767.0))))
-        m.out_pct = 100.0 * m.dac / limit if limit else 0.0
-
-    def _protect(self, m: Motor, cycles: int) -> None:
-        if m.mode == KILLED:
-            return
-        hi, lo = self._ivar(m, 13), self._ivar(m, 14)
-        m.pos_limit = hi != 0.0 and m.counts > hi
-        m.neg_limit = lo != 0.0 and m.counts < lo
-        fe_lim = self._ivar(m, 11)
-        if m.mode == CLOSED and fe_lim > 0 and abs(m.target - m.counts) * 16.0 > fe_lim:
-            m.fe_fault = True
-        cont, integ = self._ivar(m, 57) / 32767.0, self._ivar(m, 58)
-        m.i2t = max(0.0, m.i2t + ((m.dac / 32767.0) ** 2 - cont * cont) * cycles)
-        if integ > 0 and m.i2t > integ:
-            m.i2t_fault = True
-        if m.pos_limit or m.neg_limit or m.fe_fault or m.i2t_fault or m.amp_fault:
-            m.kill()
+        """Slider force [N] of motor ``m``'s present DAC value (0 when killed)."""
+        return float(S._force_from_dac(self.sp, self.mst, m.slider, m.number))
 
     def _plc_command(self, text: str) -> None:
         sliders = [self.motors[n] for n in self.numbers]
@@ -269,11 +290,15 @@ class Card:
 
     # ------------------------------------------------------------------ status words
     def motor_status(self, m: Motor) -> str:
-        w1 = ((self._ivar(m, 0) != 0) << 23 | m.neg_limit << 22 | m.pos_limit << 21
-              | (m.mode != KILLED) << 19 | (m.mode != CLOSED) << 18
-              | (m.mode == CLOSED) << 13)
-        in_pos = m.mode == CLOSED and abs(m.target - m.counts) < 10.0
-        w2 = m.i2t_fault << 5 | m.amp_fault << 3 | m.fe_fault << 2 | in_pos
+        """``#n?``: the two 24-bit status words as 12 hex digits (bits used by the backend)."""
+        col = self.mst[:, m.number].tolist()
+        mode = col[S.MS_MODE]
+        w1 = ((self._ivar(m, 0) != 0) << 23 | (col[S.MS_NEG_LIMIT] != 0) << 22
+              | (col[S.MS_POS_LIMIT] != 0) << 21 | (mode != KILLED) << 19
+              | (mode != CLOSED) << 18 | (mode == CLOSED) << 13)
+        in_pos = mode == CLOSED and abs(col[S.MS_TARGET] - col[S.MS_COUNTS]) < 10.0
+        w2 = ((col[S.MS_I2T_FAULT] != 0) << 5 | (col[S.MS_AMP_FAULT] != 0) << 3
+              | (col[S.MS_FE_FAULT] != 0) << 2 | in_pos)
         return f"{w1:06X}{w2:06X}"
 
     # ------------------------------------------------------------------ the interpreter
@@ -284,124 +309,26 @@ class Card:
             self.commands += 1
             lines: list[str] = []
             try:
-                err = self._run(text.upper(), port, lines)
+                err = self.interpreter.run(text.upper(), port, lines)
             except Exception:  # a card answers every line; the client thread must survive
                 err = ERR_SYNTAX
             return lines, err
 
-    def _run(self, text: str, port: Port, out: list[str]) -> int:
-        pos, n = 0, len(text)
-        while pos < n:
-            c = text[pos]
-            if c in " \t":
-                pos += 1
-                continue
-            if c < " ":
-                self._control(ord(c), out)
-                pos += 1
-                continue
-            try:
-                pos = self._one(text, pos, port, out)
-            except (PlcError, ValueError, OverflowError):
-                return ERR_SYNTAX
-            if pos < 0:
-                return -pos
-        return 0
+    # ------------------------------------------------------------------ what commands read
+    format_counts = staticmethod(_fmt_counts)
+    format_value = staticmethod(_fmt)
 
-    def _one(self, text: str, pos: int, port: Port, out: list[str]) -> int:
-        """Execute the command at ``pos``; the next position, or -errcode."""
-        if text.startswith("???", pos):
-            out.append("000000000000")
-            return pos + 3
-        if text.startswith("??", pos):
-            out.append("000000000000000000")
-            return pos + 2
-        m = self.motors.get(port.motor)
-        c = text[pos]
-        if c == "?":
-            out.append(self.motor_status(m))
-            return pos + 1
-        if c in "#&":
-            d = re.match(r"\d+", text[pos + 1:])
-            if d is None:
-                out.append(str(port.motor if c == "#" else port.cs))
-                return pos + 1
-            value = int(d.group())
-            if c == "#":
-                if value not in self.motors:
-                    return -ERR_SYNTAX
-                port.motor = value
-            else:
-                port.cs = value
-            return pos + 1 + len(d.group())
-        k = _KEYWORD.match(text, pos)
-        if k:
-            return self._keyword(k, out)
-        v = _VAR.match(text, pos)
-        if v:
-            return self._variable(text, v, out)
-        if c in "PVF":
-            value = {"P": m.counts, "V": m.vel,
-                     "F": (m.target - m.counts) if m.mode == CLOSED else 0.0}[c]
-            out.append(_fmt_counts(value) if c != "V" else f"{value:.3f}")
-            return pos + 1
-        if c == "O":
-            num = _NUM.match(text, pos + 1)
-            if num is None:
-                return -ERR_SYNTAX
-            self.output(m, float(num.group()))
-            return num.end()
-        if c == "K":
-            m.kill()
-            return pos + 1
-        if text.startswith("J/", pos):
-            self.close_loop(m)
-            return pos + 2
-        if c == "A":
-            self.abort_all()
-            return pos + 1
-        return -ERR_SYNTAX
+    def read_position(self, m: Motor) -> str:
+        """``P``: position [counts, 1/32 resolution]."""
+        return _fmt_counts(m.counts)
 
-    def _keyword(self, k, out: list[str]) -> int:
-        word = k.group(1)
-        if word.startswith("VER"):
-            out.append(self.firmware)
-        elif word == "CID":
-            out.append(str(self.cid))
-        elif word == "TYPE":
-            out.append(self.card_type)
-        elif word == "DATE":
-            out.append("01/01/2010")
-        elif k.group(2) == "ENABLE":
-            self.plcs_enabled.add(int(k.group(3)))
-        else:
-            self.plcs_enabled.discard(int(k.group(3)))
-        return k.end()
+    def read_velocity(self, m: Motor) -> str:
+        """``V``: velocity [counts per servo cycle]."""
+        return f"{m.vel:.3f}"
 
-    def _variable(self, text: str, v, out: list[str]) -> int:
-        letter, a = v.group(1), int(v.group(2))
-        b = int(v.group(3)) if v.group(3) else a
-        if b < a or b - a >= MAX_RANGE:
-            return -ERR_SYNTAX
-        pos = v.end()
-        if text.startswith("->", pos):
-            if letter != "M":
-                return -ERR_SYNTAX
-            d = re.match(r"[^\s]*", text[pos + 2:]).group()
-            if not d:
-                out.extend(self.mdefs.get(i, "*") for i in range(a, b + 1))
-            else:
-                for i in range(a, b + 1):
-                    self.mdefs[i] = d
-            return pos + 2 + len(d)
-        if pos < len(text) and text[pos] == "=":
-            fn, end = parse_expression(text, pos + 1)
-            value = fn(self)
-            for i in range(a, b + 1):
-                self.set_var(letter, i, value)
-            return end
-        out.extend(_fmt(self.get_var(letter, i)) for i in range(a, b + 1))
-        return pos
+    def read_following_error(self, m: Motor) -> str:
+        """``F``: following error [counts] (0 unless the loop is closed)."""
+        return _fmt_counts(m.target - m.counts if m.mode == CLOSED else 0.0)
 
     def _control(self, code: int, out: list[str]) -> None:
         sliders = [self.motors[n] for n in range(1, 9)]
@@ -423,13 +350,13 @@ class Card:
     # ------------------------------------------------------------------ motor actions
     def output(self, m: Motor, pct: float) -> None:
         """``#nO{pct}``: open loop, DAC = pct/100 * Ixx69 (pct clipped to +-100)."""
-        if m.amp_fault or m.i2t_fault:
+        s, j = self.mst, m.number
+        if s[S.MS_AMP_FAULT, j] or s[S.MS_I2T_FAULT, j]:
             m.kill()
             return
         pct = max(-100.0, min(100.0, pct))
-        m.mode, m.out_pct = OPEN, pct
-        m.dac = int(round(pct / 100.0 * self._ivar(m, 69)))
-        m.fe_fault = False
+        s[S.MS_MODE, j], s[S.MS_OUT_PCT, j], s[S.MS_FE_FAULT, j] = OPEN, pct, 0.0
+        s[S.MS_DAC, j] = round(pct / 100.0 * self.vars.get(("I", 100 * j + 69), 0.0))
 
     def close_loop(self, m: Motor) -> None:
         """``#nJ/``: close the loop at the present position."""
@@ -444,20 +371,25 @@ class Card:
                 m.mode, m.target = CLOSED, m.counts
 
     def set_amp_fault(self, number: int, on: bool = True) -> None:
+        """The amplifier of motor ``number`` faults (killed, status bit) from now on."""
         with self.lock:
+            self.advance()
             m = self.motors[number]
             m.amp_fault = on
             if on:
                 m.kill()
 
     def add_encoder_jump(self, number: int, counts: float) -> None:
+        """Motor ``number``'s position reads ``counts`` more from now on."""
         with self.lock:
+            self.advance()
             self.motors[number].jump += counts
             self._measure()
 
     def clear_faults(self) -> None:
         """Clear the motors' fault flags and the heartbeat-kill record."""
         with self.lock:
+            self.advance()
             self.killed_by_plc, self.plc_kill_cycle = False, -1
             for m in self.motors.values():
                 m.amp_fault = m.i2t_fault = m.fe_fault = False

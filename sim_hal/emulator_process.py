@@ -8,6 +8,7 @@ emulator's control commands (``EMU STATE``, ``EMU INJECT``), each on a fresh con
 
 from __future__ import annotations
 
+import gc
 import json
 import multiprocessing
 import signal
@@ -50,6 +51,8 @@ def _child_main(cfg_dict, source, host, port, inject, conn) -> None:
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     signal.signal(signal.SIGTERM, lambda *a: emu.stop())
+    gc.collect()
+    gc.freeze()          # start-up objects (numba, numpy) are never scanned again
     conn.send(("ready", bound))
     conn.close()
     emu.serve_forever()

@@ -16,12 +16,16 @@ import numpy as np
 import pytest
 
 from hal.umac import protocol as P
+from rtctl import layout as L
 from hal.umac.scaling import build_scale, force_from_percent
 from hal.umac.transport import Transport
 from rtctl.config.loader import config_from_dict
+from sim_hal import emulator_servo as SV
 from sim_hal.emulator import (DEFAULT_PLC_FILE, Emulator, parse_fault, start_emulator_process)
 from sim_hal.emulator_card import CLOSED, KILLED, OPEN, Card, Port
+from sim_hal.emulator_commands import Commands
 from sim_hal.emulator_plc import PlcError, PlcProgram, parse_condition, parse_expression
+from sim_hal.plant import plant_measure, plant_step
 
 QUIET_PLANT = {"gravity": 0.0, "disturbance": {"amplitude": [0.0, 0.0, 0.0]}}
 AMP_ENABLED, OPEN_LOOP = 1 << (24 + 19), 1 << (24 + 18)
@@ -143,6 +147,171 @@ def test_reply_framing_follows_i3_and_i6(card):
     assert card.format_reply([], 3) == b"\x07ERR003\r"
     run(card, "I6=0")
     assert card.format_reply([], 3) == b"\x07"
+
+
+# ----------------------------------------------------------------------------- servo batches
+def _servo_args(card):
+    return (card.sp, card.model, card.plant, card.sliders, card.ivar, card.pstate, card.rng,
+            card.mst, card.flags)
+
+
+def _twin_cycle(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle0, ws, zs, f):
+    """One servo cycle in plain Python (the plant and encoder kernels are tested elsewhere)."""
+    period = sp[SV.SP_PERIOD]
+    for i, m in enumerate(sliders):
+        sign, cpm, lead, eta, t_amp = (sp[k + i] for k in (SV.SP_SIGN, SV.SP_CPM, SV.SP_LEAD,
+                                                            SV.SP_ETA, SV.SP_T_AMP))
+        if mst[SV.MS_MODE, m] == CLOSED:
+            err = (mst[SV.MS_TARGET, m] - mst[SV.MS_COUNTS, m]) / cpm * sign
+            force = sp[SV.SP_KP] * err - sp[SV.SP_KD] * mst[SV.MS_VEL, m] / period / cpm * sign
+            volts = sign * force * lead / (2 * math.pi * eta) / t_amp * sp[SV.SP_V_AMP]
+            lim = ivar[SV.IV_DAC_MAX, m]
+            mst[SV.MS_DAC, m] = round(min(max(volts / 10 * 32767, -lim), lim))
+            mst[SV.MS_OUT_PCT, m] = 100.0 * mst[SV.MS_DAC, m] / lim
+        torque = min(max(mst[SV.MS_DAC, m] / 32767 * 10 / sp[SV.SP_V_AMP], -1.0), 1.0) * t_amp
+        f[i] = 0.0 if mst[SV.MS_MODE, m] == KILLED else sign * torque * 2 * math.pi * eta / lead
+    on = all(mst[SV.MS_MODE, m] != KILLED for m in sliders)
+    if on and not flags[0]:
+        assert plant_step(model, plant, pstate, f, (cycle0 + 1) * period, ws) == 0
+    pstate[L.PS_T] = (cycle0 + 1) * period
+    if not on:
+        pstate[L.PS_QD:L.PS_QD + 3] = 0.0
+    prev = mst[SV.MS_COUNTS, sliders].copy()
+    plant_measure(model, plant, pstate, rng, ws, zs)
+    for i, m in enumerate(sliders):
+        mst[SV.MS_COUNTS, m] = (sp[SV.SP_SIGN + i] * (zs[i] - sp[SV.SP_OFFSET + i])
+                                * sp[SV.SP_CPM + i] + mst[SV.MS_JUMP, m])
+        mst[SV.MS_VEL, m] = mst[SV.MS_COUNTS, m] - prev[i]
+        if mst[SV.MS_MODE, m] == KILLED:
+            continue
+        counts, hi, lo = mst[SV.MS_COUNTS, m], ivar[SV.IV_HI, m], ivar[SV.IV_LO, m]
+        mst[SV.MS_POS_LIMIT, m] = float(hi != 0 and counts > hi)
+        mst[SV.MS_NEG_LIMIT, m] = float(lo != 0 and counts < lo)
+        fe = ivar[SV.IV_FE, m]
+        if mst[SV.MS_MODE, m] == CLOSED and fe > 0 and abs(mst[SV.MS_TARGET, m] - counts) * 16 > fe:
+            mst[SV.MS_FE_FAULT, m] = 1.0
+        cont = ivar[SV.IV_I2T_CONT, m] / 32767
+        mst[SV.MS_I2T, m] = max(0.0, mst[SV.MS_I2T, m] + (mst[SV.MS_DAC, m] / 32767) ** 2
+                                - cont * cont)
+        if ivar[SV.IV_I2T_INT, m] > 0 and mst[SV.MS_I2T, m] > ivar[SV.IV_I2T_INT, m]:
+            mst[SV.MS_I2T_FAULT, m] = 1.0
+        if any(mst[k, m] for k in (SV.MS_POS_LIMIT, SV.MS_NEG_LIMIT, SV.MS_FE_FAULT,
+                                   SV.MS_I2T_FAULT, SV.MS_AMP_FAULT)):
+            mst[SV.MS_MODE, m], mst[SV.MS_OUT_PCT, m], mst[SV.MS_DAC, m] = KILLED, 0.0, 0.0
+
+
+def _driven_card(cfg, clock):
+    """A card with slider 1 in closed loop, 2..4 in open loop, and protections that trip
+    within 40 servo cycles: motor 3's soft limit, motor 4's I2T."""
+    card = Card(cfg, clock)
+    run(card, "#1J/ #2O20 #3O-35 #4O90 I458=2")
+    run(card, f"I313={card.motors[3].counts + 400:.0f} I314={card.motors[3].counts - 400:.0f}")
+    card.motors[1].target += 1000.0        # a step for the closed loop (FE limit: 2000 counts)
+    return card
+
+
+def test_a_servo_batch_is_the_python_twin_cycle_by_cycle(cfg, clock):
+    kernel, twin = _driven_card(cfg, clock), _driven_card(cfg, clock)
+    zs, f, zs2, f2 = np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4)
+    ws2 = np.zeros_like(twin.ws)
+    for k in range(40):
+        assert SV.servo_cycles(*_servo_args(kernel), k, 1, kernel.ws, zs, f) == 0
+        _twin_cycle(*_servo_args(twin), k, ws2, zs2, f2)
+        np.testing.assert_allclose(kernel.mst, twin.mst, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(kernel.pstate, twin.pstate, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(f, f2, rtol=1e-12)
+        assert np.array_equal(kernel.rng, twin.rng) and np.array_equal(zs, zs2)
+    m = [kernel.motors[n] for n in kernel.numbers]
+    assert m[0].mode == CLOSED and m[0].dac != 0 and m[1].mode == OPEN      # held, driven
+    assert m[2].mode == KILLED and (m[2].pos_limit or m[2].neg_limit)       # soft limit
+    assert m[3].mode == KILLED and m[3].i2t_fault                            # I2T
+    assert not np.any(kernel.pstate[L.PS_QD:L.PS_QD + 3])                  # brakes hold
+
+
+def test_one_batch_of_n_cycles_equals_n_single_cycles(cfg, clock):
+    batch, single = _driven_card(cfg, clock), _driven_card(cfg, clock)
+    for card in (batch, single):                        # no kill: the plant keeps moving
+        run(card, "I111=0 I313=0 I314=0 I458=0")
+    zs, f = np.zeros(4), np.zeros(4)
+    assert SV.servo_cycles(*_servo_args(batch), 0, 25, batch.ws, zs, f) == 0
+    for k in range(25):
+        SV.servo_cycles(*_servo_args(single), k, 1, single.ws, np.zeros(4), np.zeros(4))
+    assert np.array_equal(batch.mst, single.mst) and np.array_equal(batch.pstate, single.pstate)
+    assert batch.motors[1].mode == CLOSED and np.any(batch.pstate[L.PS_QD:L.PS_QD + 3])
+    assert batch.pstate[L.PS_T] == pytest.approx(25 * batch.servo_period_s)
+    assert SV.servo_cycles(*_servo_args(batch), 25, -1, batch.ws, zs, f) == L.ST_BAD_INPUT
+
+
+def test_a_killed_card_skips_to_the_last_cycle(cfg, clock):
+    """With every slider killed nothing evolves but the encoder noise: a day of servo cycles
+    takes one step (the servo counter's wrap test relies on it)."""
+    card = Card(cfg, clock)
+    t0 = time.perf_counter()
+    clock.t += int(86400e9)
+    card.advance()
+    assert time.perf_counter() - t0 < 0.5
+    assert card.servo_cycle == int(86400 / card.servo_period_s)
+    assert card.pstate[L.PS_T] == pytest.approx(card.servo_cycle * card.servo_period_s)
+
+
+# ----------------------------------------------------------------------------- program cache
+_PIECES = ["P100={i}", "#{m}O{x}", "#{m}P", "#{m}?", "M0", "#{m}J/", "#{m}K", "A", "VER", "I10",
+           "P{m}..{m2}={x}", "Q{m}=P1+{x}", "P7=-{x}", "P8={x}*2", "P9={x} -1", "M5->X:$0,0,24,U",
+           "M5", "M6->Y{i}={x}", "M6->", "&{m}", "#", "&", "O{x}", "#{m}O{x}#{m2}O{x}", "XYZ",
+           "I{m}13={big}", "I{m}14=-{big}", "#{m}V", "#{m}F", "??", "\x02", "\x10", "#{m}O",
+           "P{i}", "#99P", "O+{x}", "DISABLE PLC 10", "ENABLE PLC 10", "P1=={x}", "#{m}O{x}.5"]
+
+
+def _random_line(shape, values):
+    """Pieces, motor numbers and separators from ``shape``; the other numbers from ``values``."""
+    parts = []
+    for _ in range(int(shape.integers(1, 6))):
+        piece = _PIECES[int(shape.integers(len(_PIECES)))]
+        parts.append(piece.format(i=int(values.integers(0, 999)), m=int(shape.integers(1, 5)),
+                                  m2=int(shape.integers(5, 9)),
+                                  x=f"{values.uniform(-120, 120):.{int(values.integers(0, 5))}f}",
+                                  big=int(values.integers(10**6, 10**9))))
+    return ("" if shape.random() < 0.5 else " ").join(parts).encode().decode("unicode_escape")
+
+
+def test_cached_programs_replay_exactly_what_a_fresh_compile_does(cfg, clock):
+    """Lines that share a shape replay one compiled program with new values; every reply and
+    every bit of card state equals that of compiling each line afresh."""
+    cached, fresh = Card(cfg, clock), Card(cfg, clock)
+    fresh.interpreter = Commands(fresh, cache=False)
+    rng = np.random.default_rng(11)
+    lines = [_random_line(np.random.default_rng(int(rng.integers(60))), rng) for _ in range(300)]
+    ports = (Port(), Port())
+    for line in lines:
+        clock.t += int(rng.integers(0, 5) * cached.servo_period_s * 1e9)
+        assert cached.execute(line, ports[0]) == fresh.execute(line, ports[1]), line
+        assert np.array_equal(cached.mst, fresh.mst) and cached.vars == fresh.vars, line
+        assert cached.mdefs == fresh.mdefs and cached.plcs_enabled == fresh.plcs_enabled
+        assert (ports[0].motor, ports[0].cs) == (ports[1].motor, ports[1].cs)
+    programs = cached.interpreter._programs
+    assert 0 < len(programs) < 0.8 * len(set(lines))                # shapes were shared
+    shape = "P100=\ue000 #1O\ue000#2O\ue000 M0 #1P#2?"
+    for n in range(3):
+        cached.execute(f"P100={n} #1O{n}.5#2O-{n} M0 #1P#2?", Port())
+    assert shape in programs and cached.motors[2].out_pct == -2.0
+
+
+def test_timed_plc_scans_not_one_per_request(server, link):
+    """The heartbeat PLC scans at tick_hz whatever the request rate: after a reply when due, or
+    on the tick thread."""
+    def scans():
+        return float(ask(link, "P102")[0].lines[0])
+    tick_hz = 1e9 / server.tick_ns
+    first, t0, requests = scans(), time.monotonic(), 0
+    while time.monotonic() - t0 < 0.3:
+        ask(link, "M0")
+        requests += 1
+    done = (scans() - first) % 1_000_001
+    elapsed = time.monotonic() - t0
+    assert requests > 2 * elapsed * tick_hz                          # many more requests ...
+    assert 0.4 * elapsed * tick_hz <= done <= elapsed * tick_hz + 3   # ... than scans
+    state = server.state()
+    assert state["served"] >= requests and 0 < state["service_median_us"] < 50_000
 
 
 # ----------------------------------------------------------------------------- PLC

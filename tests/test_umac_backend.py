@@ -393,24 +393,78 @@ def test_killing_the_host_lets_the_heartbeat_plc_kill_the_motors(emu):
     assert timeout < silent <= timeout + 50, silent          # the PLC's timeout, not sooner
 
 
+# ----------------------------------------------------------------------------- reply parser
+def _plain_reply(rng) -> bytes:
+    lines = [bytes(rng.integers(0x20, 0x7f, size=int(rng.integers(0, 30))).astype(np.uint8))
+             for _ in range(int(rng.integers(0, 12)))]
+    return b"".join(line + b"\r" for line in lines) + b"\x06"
+
+
+def test_one_step_reply_parsing_equals_the_bytewise_parser():
+    """A whole plain reply in one chunk is parsed in one step. Its result is what the byte-wise
+    path gives for the same chunk and for the bytes one at a time; anything but a plain reply
+    within the bounds gives what the byte-wise path alone gives."""
+    from hal.umac import protocol as proto
+    rng = np.random.default_rng(4)
+    near_misses = [b"1\r2\r", b"\x07ERR003\r", b"1\r\x07ERR012\r", b"\n1\r\x06", b"1\r\x06\x06",
+                   b"x" * 1401 + b"\r\x06", b"\x021\r\x06", b"\xff\r\x06", b"\x00",
+                   b"\r" * (proto.MAX_LINES + 1) + b"\x06", b"a" * 50 + b"\r\x06"]
+    plain = [_plain_reply(rng) for _ in range(200)]
+
+    def parsers():
+        out = [proto.ReplyParser(max_line=40) for _ in range(3)]
+        out[1]._plain = out[2]._plain = lambda data: None          # byte-wise path only
+        for p in out:
+            p.expect(proto.VR_PMAC_GETRESPONSE)
+            p.expect(proto.VR_PMAC_GETRESPONSE)
+        return out
+    for data in plain + near_misses:
+        one_step, whole, single = parsers()
+        got = one_step.feed(memoryview(data))
+        assert got == whole.feed(memoryview(data)), data
+        if data in plain:
+            assert got == [r for i in range(len(data)) for r in single.feed(data[i:i + 1])]
+            assert got[0].kind == proto.ReplyKind.OK and one_step.pending == 1
+        assert (one_step.pending, one_step.busy) == (whole.pending, whole.busy), data
+
+
 # ----------------------------------------------------------------------------- round trip
-def test_round_trip_per_cycle(emu, make_hw, record_property):
+@pytest.mark.parametrize("pace_s", [0.0, pytest.param(0.002, marks=pytest.mark.realtime)],
+                         ids=["back_to_back", "paced_500hz"])
+def test_round_trip_per_cycle(emu, make_hw, record_property, pace_s):
+    """One cycle's exchange, 1000 times: back to back, and paced at 500 Hz as the loop paces
+    it (sleep, then spin the last 0.3 ms, as ``loop.spin_window_us``). Printed with ``-s``."""
     hw = make_hw()
     hw.configure()
     hw.activate()
     zs, forces = np.zeros(4), _null_force(emu, 100.0)
     samples = np.zeros(1000, dtype=np.int64)
+    emu.clear()                                   # restarts the emulator's service statistics
+    next_s = time.perf_counter()
     for k in range(-20, len(samples)):
+        if pace_s:
+            next_s += pace_s
+            if next_s - time.perf_counter() > 3e-4:
+                time.sleep(next_s - time.perf_counter() - 3e-4)
+            while time.perf_counter() < next_s:
+                pass
         w = hw.write(0, forces)
         t0 = time.perf_counter_ns()
         r = hw.read(0, zs)                        # one exchange: outputs, heartbeat, reads
         if k >= 0:
             samples[k] = time.perf_counter_ns() - t0
         assert (r | w) & ~HAL_STALE == 0
+    served = emu.state()
+    assert served["served"] >= len(samples)
     us = samples / 1e3
-    median, p99 = float(np.median(us)), float(np.percentile(us, 99))
-    record_property("umac_rtt_median_us", median)
-    record_property("umac_rtt_p99_us", p99)
-    sys.stderr.write(f"\nUMAC cycle round trip on loopback: median {median:.0f} us, "
-                     f"p99 {p99:.0f} us ({len(us)} cycles)\n")
+    median, p90, p99 = (float(np.percentile(us, q)) for q in (50, 90, 99))
+    name = "umac_rtt" + ("_paced" if pace_s else "")
+    for key, value in (("median", median), ("p90", p90), ("p99", p99), ("max", us.max())):
+        record_property(f"{name}_{key}_us", float(value))
+    sys.stderr.write(f"\nUMAC cycle round trip on loopback, "
+                     f"{'paced at %.0f Hz' % (1 / pace_s) if pace_s else 'back to back'}: "
+                     f"median {median:.0f} us, p90 {p90:.0f} us, p99 {p99:.0f} us, "
+                     f"max {us.max():.0f} us ({len(us)} cycles); the emulator's service time "
+                     f"(receive to reply ready): median {served['service_median_us']:.0f} us, "
+                     f"p99 {served['service_p99_us']:.0f} us\n")
     assert median < 0.8 * PERIOD_S * 1e6

@@ -236,6 +236,8 @@ class Reply:
 
 # a byte that needs attention in text mode: any control or non-ASCII byte
 _SPECIAL = re.compile(rb"[\x00-\x1f\x7f-\xff]")
+# a whole plain reply in one chunk: printable lines, each ended by CR, then ACK
+_PLAIN_REPLY = re.compile(rb"(?:[\x20-\x7e]*\r)*\x06")
 _ERR_RE = re.compile(r"ERR(\d{3})")
 
 
@@ -312,6 +314,11 @@ class ReplyParser:
     # -- feeding ---------------------------------------------------------------------
     def feed(self, data: bytes | bytearray | memoryview) -> list[Reply]:
         """Consume received bytes; return every reply they complete (possibly none)."""
+        if (self._queue and not self._total and not self._paused
+                and self._queue[0] not in _FIXED_REPLIES):
+            reply = self._plain(data)
+            if reply is not None:
+                return [reply]
         out: list[Reply] = []
         mv = memoryview(data)
         i, n = 0, len(mv)
@@ -330,6 +337,18 @@ class ReplyParser:
             else:
                 i = self._feed_text(mv, i, request, out)
         return out
+
+    def _plain(self, data) -> Reply | None:
+        """The common case in one step: ``data`` is exactly one plain reply (lines, ACK) to the
+        text request at the head of the queue, within every bound; its Reply is the one the
+        byte-wise path would give. None for anything else (the byte-wise path takes it)."""
+        n = len(data)
+        if n > MAX_CHUNK or n > self.max_reply or _PLAIN_REPLY.fullmatch(data) is None:
+            return None
+        lines = bytes(data[:-1]).decode("ascii").split("\r")[:-1]
+        if len(lines) > MAX_LINES or (lines and max(map(len, lines)) > self.max_line):
+            return None
+        return Reply(ReplyKind.OK, self._queue.popleft(), tuple(lines))
 
     def _finish(self, reply: Reply, out: list[Reply]) -> None:
         self._queue.popleft()

@@ -96,6 +96,9 @@ EMULATOR_SECTION = Section("The card emulator (sim_hal.emulator, 'rtctl emulate'
     "error_reply_ends_with_ack": Key(bool, False, doc="append ACK to <BELL>ERRnnn<CR>"),
     "latency_us": Key(float, 0.0, unit="us", lo=0, hi=1e6, doc="extra delay of every reply"),
     "jitter_us": Key(float, 0.0, unit="us", lo=0, hi=1e6, doc="uniform random extra delay"),
+    "tick_hz": Key(float, 200.0, unit="Hz", lo=1, hi=100_000,
+                   doc="rate of the PLC scans (the heartbeat watchdog) and of the catch-up "
+                       "while no command arrives; timed faults land within one tick"),
     "seed": Key(int, 1, lo=0, doc="RNG seed of the jitter"),
     "ixx11": Key(int, 32000, lo=0, doc="initial fatal following error limit (1/16 count)"),
     "ixx13": Key(float, 1.0e8, doc="initial positive soft limit [counts] (0 = off)"),

@@ -2,13 +2,14 @@
 
 Serves the Turbo PMAC Ethernet protocol on loopback TCP with the simulated plant behind it
 (``plant``, ``machine``) and the card described by ``hal.umac`` (its ``emulator`` section:
-servo rate, identity, latency, faults). Runs until Ctrl-C / SIGTERM. Point the controller at
-it with ``rtctl run --hal umac --set hal.umac.port=N``.
+servo rate, identity, latency, faults, background tick). Runs until Ctrl-C /
+SIGTERM. Point the controller at it with ``rtctl run --hal umac --set hal.umac.port=N``.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 
 from rtctl.cli import EXIT_OK, EXIT_USAGE, write_err
@@ -54,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
         write_err(f"rtctl emulate: {exc}")
         return EXIT_USAGE
     emu.start()
+    gc.collect()
+    gc.freeze()          # start-up objects (numba, numpy) are never scanned again
     previous = {sig: signal.signal(sig, lambda *a: emu.stop())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
