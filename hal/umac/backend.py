@@ -118,6 +118,7 @@ class UmacHardware(Hardware):
         self._zs = np.zeros(4)
         self._status = [0, 0, 0, 0]
         self._stopped = True
+        self._killed = True         # a kill went out since the last activation (no O0 after it)
         self._hb = 0
         self._servo = -1
         self.card: dict = {}
@@ -367,6 +368,7 @@ class UmacHardware(Hardware):
         if refuse:
             raise HalError("activation refused: " + "; ".join(refuse))
         self._stopped = False
+        self._killed = False
         self._query(f"{self.u['heartbeat']['variable']}={self._next_heartbeat()} "
                     + self._zero_line, 0, "enable")
         words = self._check_amplifiers("enable")
@@ -414,9 +416,14 @@ class UmacHardware(Hardware):
                     log.error("umac_stop_unconfirmed", reason=self.transport.latch_reason)
                     return
             deadline = self.clock() + int(self._setup_s * 1e9)
-            self.transport.exchange(proto.getresponse_request(self._zero_line), self.parser,
-                                    deadline)
+            if not self._killed:
+                # zero first (the heartbeat with it, so the PLC does not cut in mid-stop); once
+                # a kill has gone out, no O0 may follow: it would re-enable the amplifiers
+                hb = self.u["heartbeat"]["variable"]
+                line = f"{hb}={self._next_heartbeat()} {self._zero_line}"
+                self.transport.exchange(proto.getresponse_request(line), self.parser, deadline)
             self.transport.exchange(self._kill_request, self.parser, deadline)
+            self._killed = True
             if not self.transport.latched:
                 break
         if self.transport.latched:          # e.g. a kill form that answers nothing
@@ -442,6 +449,7 @@ class UmacHardware(Hardware):
     def _fail(self, status: int, reason: str) -> int:
         if self.state == HalState.ACTIVE:
             self.transport.send_now(self._emergency)
+            self._killed = True
         self._stopped = False
         self.transport.latch(status, reason)
         return self._latch(status, reason)
