@@ -15,6 +15,15 @@ uniform and can be checked by a test:
 Set ``NUMBA_DISABLE_JIT=1`` to run every kernel as plain Python (slow, but visible to
 coverage and debuggers).
 
+Inlining. ``@kernel(inline="always")`` (any numba option can be overridden this way; the
+flags above stay) inlines a kernel into its compiled callers at numba's IR level. Use it for
+small functions that take arrays and sit on the per-cycle path: an array passed to a separate
+compiled function, and every array view held across branches, costs an atomic reference-count
+increment and decrement per call (these were the largest cost of the fused step). Helpers
+that take and return only scalars and tuples need no flag: LLVM inlines them anyway. Every
+inlined call site is typed and compiled again, so inlining large kernels costs compile time
+(inlining every helper of the fused step took its cold compile from 4 s to 60 s).
+
 Cache location. numba's on-disk cache checks only the source file of the kernel it compiled,
 not the files of the kernels it calls (a kernel in ``core.py`` inlines kernels from
 ``kinematics.py``; editing the latter leaves a stale ``control_step`` in the cache). So the
@@ -67,7 +76,10 @@ JIT_FLAGS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", bo
 
 
 def kernel(fn=None, **overrides):
-    """Decorate ``fn`` as a compiled kernel with the project's flags (see module docstring)."""
+    """Decorate ``fn`` as a compiled kernel with the project's flags (see module docstring).
+
+    ``@kernel`` or ``@kernel(**overrides)``, e.g. ``@kernel(inline="always")``.
+    """
     flags = dict(JIT_FLAGS)
     flags.update(overrides)
     if fn is None:

@@ -29,7 +29,8 @@ One compiled call per cycle does, in order (arrays and slots of :mod:`rtctl.layo
     cycle's values are finite. Non-finite outputs are replaced by 0 (forces then all 0).
 
 The kernel returns the OR of every status; whether a status trips a stop is the supervisor's
-decision (``CoreArrays.trip_mask``). It allocates nothing (every matrix is carved from ``ws``),
+decision (``CoreArrays.trip_mask``). It allocates nothing (the intermediate vectors and
+matrices are tuples of floats; ``ws`` is the scratch of the infeasible allocation's search),
 raises nothing and reads no clock.
 """
 
@@ -43,51 +44,110 @@ import numpy as np
 
 from rtctl import layout as L
 from rtctl._jit import kernel
-from rtctl.control.allocation import allocate_bounded, allocate_min_norm
-from rtctl.control.laws import advance_integrals, contour_error, control_law, options_valid
-from rtctl.control.trajectory import plan_lead_in, reference, tangent_angle
-from rtctl.dynamics import dynamics_terms
-from rtctl.kinematics import forward_kinematics, inverse_kinematics, jacobian, workspace_margins
+from rtctl.control.allocation import ALLOC_WS_SIZE, allocate_bounded_t, finite_tuple, min_norm_t
+from rtctl.control.laws import advance_integrals_t, gain_tuple, control_law_t, options_valid
+from rtctl.control.trajectory import plan_lead_in, reference_t, tangent_angle_t, traj_tuple
+from rtctl.dynamics import coriolis9, gravity_of_legs, inertia_of_legs, mass_matrix9, mass_params
+from rtctl.kinematics import (
+    fk_inputs_status, fk_solve, inverse_kinematics, leg_geometry, legs, margins_of_legs,
+)
 from rtctl.layout import (
     ALLOC_BOUNDED, ALLOC_MIN_NORM, CS_AHAT, CS_ALPHA, CS_INIT, CS_QDOT, CS_QFK, CS_QHAT, CS_QPREV,
-    CS_RHO, CS_TAUHAT, CTRL_ASMC, GAIN_SIZE, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, IN_DT, IN_T,
-    IN_ZS, LIM_COND_MAX, LIM_ENC_RES, LIM_FE_MAX, LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN,
-    LIM_FTRIP, LIM_MARGIN_MIN, LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_SIZE, LIM_VMAX, MODEL_SIZE,
-    OFF_GAINS, OFF_LIMITS, OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER,
-    OPT_FK_EXCLUDE, OPT_TRAJ, OPT_VEL_EST, OUT_F, OUT_SIZE, SIG_ALLOC_ERR, SIG_ALPHA, SIG_COND,
-    SIG_E, SIG_EC, SIG_FK_ITER, SIG_FK_RES, SIG_MARGIN, SIG_Q, SIG_QD, SIG_QDOT, SIG_QD_DDOT,
-    SIG_QD_DOT, SIG_RHO, SIG_S, SIG_TAU, SIG_TAUHAT, ST_BAD_INPUT, ST_ENCODER_FAULT,
-    ST_FOLLOWING_ERROR, ST_FORCE_LIMIT, ST_NONFINITE, ST_OK, ST_POSITION_LIMIT, ST_SINGULAR,
-    ST_VELOCITY_LIMIT, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_P0,
-    TRAJ_SIZE, TRAJ_T0, VEL_DIFF, VEL_DIRTY, VEL_TRACK, WS_SIZE,
+    CS_RHO, CS_TAUHAT, CTRL_ASMC, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, IN_DT, IN_T, IN_ZS,
+    LIM_COND_MAX, LIM_ENC_RES, LIM_FE_MAX, LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN, LIM_FTRIP,
+    LIM_MARGIN_MIN, LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_VMAX, MODEL_RP3, MODEL_SIZE, OFF_GAINS,
+    OFF_LIMITS, OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER, OPT_FK_EXCLUDE,
+    OPT_LAW, OPT_RHO_NORM, OPT_SIGMA, OPT_SWITCH, OPT_TRAJ, OPT_VEL_EST, OUT_F, OUT_SIZE,
+    SIG_ALLOC_ERR, SIG_ALPHA, SIG_COND, SIG_E, SIG_EC, SIG_FK_ITER, SIG_FK_RES, SIG_MARGIN, SIG_Q,
+    SIG_QD, SIG_QDOT, SIG_QD_DDOT, SIG_QD_DOT, SIG_RHO, SIG_S, SIG_TAU, SIG_TAUHAT, ST_BAD_INPUT,
+    ST_ENCODER_FAULT, ST_FOLLOWING_ERROR, ST_FORCE_LIMIT, ST_NONFINITE, ST_OK, ST_POSITION_LIMIT,
+    ST_SINGULAR, ST_VELOCITY_LIMIT, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS,
+    TRAJ_LEAD_T, TRAJ_P0, TRAJ_SIZE, TRAJ_T0, VEL_DIFF, VEL_DIRTY, VEL_TRACK, WS_SIZE,
 )
 
 __all__ = ["control_step", "Core", "LeadIn", "CORE_WS_MIN", "tracker_gains", "tracker_step",
            "tracker_gains_checked", "track_checked"]
 
-# scratch layout of control_step: [0, _W_SUB) is lent to the called kernels (FK, margins,
-# allocation: 64 each at most), the rest holds this cycle's intermediate values.
-_W_SUB = 128
-_W_WEIGHTS = _W_SUB          # 4 FK weights
-_W_FKINFO = _W_WEIGHTS + 4   # 2 [residual, iterations]
-_W_MARGIN = _W_FKINFO + 2    # 4 [S1/L1^2, S2/L2^2, S3/L3^2, cond]
-_W_J = _W_MARGIN + 4         # 12 Jacobian (4, 3)
-_W_M = _W_J + 12             # 9 mass matrix
-_W_C = _W_M + 9              # 9 Coriolis matrix
-_W_G = _W_C + 9              # 3 gravity
-_W_A = _W_G + 3              # 9 I + Gamma sigma
-_W_AINFO = _W_A + 9          # 2 allocation info
-_W_LAW = _W_AINFO + 2        # 24 law scratch
-_W_POSE = _W_LAW + 24        # 3 FK output
-_W_TRK = _W_POSE + 3         # 12 tracker: new [q_hat (3), v_hat (3), a_hat (3)], gains (3)
-CORE_WS_MIN = _W_TRK + 12
+# The cycle creates no array view and passes no array between its helpers: the stages below
+# are inlined into control_step (kernel(inline="always")) and read and write the six arrays
+# at fixed slots; the physics comes from tuple helpers of the stage modules, which compile to
+# straight-line code without reference counting (every array view would cost an atomic
+# increment and decrement per use). ``params[MODEL_*]`` is the model: OFF_MODEL is 0.
+assert OFF_MODEL == 0
+CORE_WS_MIN = ALLOC_WS_SIZE   # scratch used by the step (the infeasible allocation's search)
 assert CORE_WS_MIN <= WS_SIZE
 
 _FATAL = ST_BAD_INPUT | ST_NONFINITE   # statuses after which no force is computed
+_LIM = OFF_LIMITS
+_GAIN = OFF_GAINS
+
+
+# ----------------------------------------------------------------------------- tracker
+@kernel
+def tracker_gains_t(bandwidth_hz, dt):
+    """``(status, alpha, beta, gamma)`` of :func:`tracker_gains` (zero gains when refused)."""
+    if not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0.0 and math.isfinite(dt)
+            and dt > 0.0):
+        return ST_BAD_INPUT, 0.0, 0.0, 0.0
+    th = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
+    u = 1.0 - th
+    return ST_OK, 1.0 - th * th * th, 1.5 * u * u * (1.0 + th), 0.5 * u * u * u
+
+
+@kernel
+def tracker_axis(g_alpha, g_beta, g_gamma, dt, q_hat, v_hat, a_hat, y):
+    """One axis of :func:`tracker_step`: ``(q+, v+, a+)``."""
+    qp = q_hat + dt * v_hat + 0.5 * dt * dt * a_hat
+    vp = v_hat + dt * a_hat
+    r = y - qp
+    return qp + g_alpha * r, vp + g_beta * r / dt, a_hat + 2.0 * g_gamma * r / (dt * dt)
+
+
+@kernel
+def tracker_gains(bandwidth_hz, dt, out_g):
+    """Steady-state gains ``out_g = [alpha, beta, gamma]`` of the critically damped tracker.
+
+    ``theta = exp(-2 pi f_b dt)``; ``alpha = 1 - theta^3``, ``beta = 1.5 (1 - theta)^2 (1 +
+    theta)``, ``gamma = 0.5 (1 - theta)^3``: the estimation error of :func:`tracker_step` then
+    has a triple pole at ``z = theta`` (the continuous triple pole ``-2 pi f_b`` sampled at
+    ``dt``). ``bandwidth_hz`` [Hz] and ``dt`` [s] must be finite and > 0, else ``ST_BAD_INPUT``
+    (and ``out_g`` = 0: no correction).
+    """
+    st, out_g[0], out_g[1], out_g[2] = tracker_gains_t(bandwidth_hz, dt)
+    return st
+
+
+@kernel
+def tracker_step(bandwidth_hz, dt, q_hat, v_hat, a_hat, y, ws, out):
+    """One predict-correct cycle of the alpha-beta-gamma tracker, per axis.
+
+    Predict over ``dt``: ``q_p = q_hat + dt v_hat + dt^2/2 a_hat``, ``v_p = v_hat + dt a_hat``;
+    correct with the residual ``r = y - q_p``: ``q+ = q_p + alpha r``, ``v+ = v_p + beta r / dt``,
+    ``a+ = a_hat + 2 gamma r / dt^2`` (gains of :func:`tracker_gains`).
+
+    Parameters
+    ----------
+    bandwidth_hz : float [Hz]; dt : float [s], time since the previous measurement.
+    q_hat, v_hat, a_hat : (n,) previous estimates [m or rad, /s, /s^2] (read only).
+    y : (n,) measured pose.
+    ws : (>= 3,) scratch (unused at present, kept for the contract). out : (3 n,) modified in
+        place: ``[q+ (n), v+ (n), a+ (n)]``; it may be the very array the estimates are views
+        of (each axis is read before written).
+
+    Returns
+    -------
+    int : ``ST_BAD_INPUT`` for a bad bandwidth or dt (then ``out`` = the prediction), else 0.
+    """
+    st, ga, gb, gg = tracker_gains_t(bandwidth_hz, dt)
+    n = y.shape[0]
+    for i in range(n):
+        out[i], out[n + i], out[2 * n + i] = tracker_axis(ga, gb, gg, dt, q_hat[i], v_hat[i],
+                                                          a_hat[i], y[i])
+    return st
 
 
 # ----------------------------------------------------------------------------- cycle stages
-@kernel
+@kernel(inline="always")
 def _check_inputs(opts, cstate, inp):
     """ST_BAD_INPUT for a bad dt / t / option, ST_NONFINITE for a bad reading or state."""
     st = ST_OK
@@ -115,139 +175,174 @@ def _check_inputs(opts, cstate, inp):
     return st
 
 
-@kernel
-def tracker_gains(bandwidth_hz, dt, out_g):
-    """Steady-state gains ``out_g = [alpha, beta, gamma]`` of the critically damped tracker.
-
-    ``theta = exp(-2 pi f_b dt)``; ``alpha = 1 - theta^3``, ``beta = 1.5 (1 - theta)^2 (1 +
-    theta)``, ``gamma = 0.5 (1 - theta)^3``: the estimation error of :func:`tracker_step` then
-    has a triple pole at ``z = theta`` (the continuous triple pole ``-2 pi f_b`` sampled at
-    ``dt``). ``bandwidth_hz`` [Hz] and ``dt`` [s] must be finite and > 0, else ``ST_BAD_INPUT``
-    (and ``out_g`` = 0: no correction).
-    """
-    out_g[0] = out_g[1] = out_g[2] = 0.0
-    if not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0.0 and math.isfinite(dt)
-            and dt > 0.0):
-        return ST_BAD_INPUT
-    th = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
-    u = 1.0 - th
-    out_g[0] = 1.0 - th * th * th
-    out_g[1] = 1.5 * u * u * (1.0 + th)
-    out_g[2] = 0.5 * u * u * u
-    return ST_OK
-
-
-@kernel
-def tracker_step(bandwidth_hz, dt, q_hat, v_hat, a_hat, y, ws, out):
-    """One predict-correct cycle of the alpha-beta-gamma tracker, per axis.
-
-    Predict over ``dt``: ``q_p = q_hat + dt v_hat + dt^2/2 a_hat``, ``v_p = v_hat + dt a_hat``;
-    correct with the residual ``r = y - q_p``: ``q+ = q_p + alpha r``, ``v+ = v_p + beta r / dt``,
-    ``a+ = a_hat + 2 gamma r / dt^2`` (gains of :func:`tracker_gains`).
-
-    Parameters
-    ----------
-    bandwidth_hz : float [Hz]; dt : float [s], time since the previous measurement.
-    q_hat, v_hat, a_hat : (n,) previous estimates [m or rad, /s, /s^2] (read only).
-    y : (n,) measured pose.
-    ws : (>= 3,) scratch. out : (3 n,) modified in place: ``[q+ (n), v+ (n), a+ (n)]``; it
-        may be the very array the estimates are views of (each axis is read before written).
-
-    Returns
-    -------
-    int : ``ST_BAD_INPUT`` for a bad bandwidth or dt (then ``out`` = the prediction), else 0.
-    """
-    st = tracker_gains(bandwidth_hz, dt, ws)
-    n = y.shape[0]
-    for i in range(n):
-        qp = q_hat[i] + dt * v_hat[i] + 0.5 * dt * dt * a_hat[i]
-        vp = v_hat[i] + dt * a_hat[i]
-        r = y[i] - qp
-        out[i] = qp + ws[0] * r
-        out[n + i] = vp + ws[1] * r / dt
-        out[2 * n + i] = a_hat[i] + 2.0 * ws[2] * r / (dt * dt)
-    return st
-
-
-@kernel
-def _measure(model, gains, lim, opts, cstate, inp, ws, out):
-    """FK, encoder residual and velocity estimate into ``out[SIG_Q]``, ``out[SIG_QDOT]``."""
-    weights = ws[_W_WEIGHTS:_W_WEIGHTS + 4]
-    info = ws[_W_FKINFO:_W_FKINFO + 2]
-    pose = ws[_W_POSE:_W_POSE + 3]
+@kernel(inline="always")
+def _pose_from_sliders(params, opts, cstate, inp):
+    """FK of the cycle (stage 2): ``(status, pose, residual, iterations, legs at the pose)``."""
     excl = opts[OPT_FK_EXCLUDE]
-    for i in range(4):
-        weights[i] = 0.0 if excl == i + 1 else 1.0
-    st = forward_kinematics(model, inp[IN_ZS:IN_ZS + 4], weights, cstate[CS_QFK:CS_QFK + 3],
-                            lim[LIM_FK_ITER], lim[LIM_FK_TOL], ws[0:_W_SUB], pose, info)
-    out[SIG_FK_RES] = info[0]
-    out[SIG_FK_ITER] = info[1]
-    if not info[0] <= lim[LIM_ENC_RES]:
+    w = (0.0 if excl == 1 else 1.0, 0.0 if excl == 2 else 1.0, 0.0 if excl == 3 else 1.0,
+         0.0 if excl == 4 else 1.0)
+    zs = (inp[IN_ZS], inp[IN_ZS + 1], inp[IN_ZS + 2], inp[IN_ZS + 3])
+    guess = (cstate[CS_QFK], cstate[CS_QFK + 1], cstate[CS_QFK + 2])
+    max_iter = params[_LIM + LIM_FK_ITER]
+    geo = leg_geometry(params)
+    st = fk_inputs_status(zs, w, guess, max_iter)
+    if st == ST_OK:
+        st, y, z, b, res, iters, lt = fk_solve(geo, zs, w, guess, max_iter,
+                                               params[_LIM + LIM_FK_TOL])
+    else:                                # the guess (finite: checked with the state), no fit
+        y, z, b, res, iters = guess[0], guess[1], guess[2], np.inf, 0.0
+        lt = legs(geo, y, b)
+    return st, (y, z, b), res, iters, lt
+
+
+@kernel(inline="always")
+def _measure(params, opts, cstate, inp, out):
+    """FK, encoder residual and velocity estimate into ``out[SIG_Q]``, ``out[SIG_QDOT]``.
+
+    Returns ``(status, legs at the pose, the tracker's new state (9-tuple))``.
+    """
+    st, pose, res, iters, lt = _pose_from_sliders(params, opts, cstate, inp)
+    out[SIG_FK_RES] = res
+    out[SIG_FK_ITER] = iters
+    if not res <= params[_LIM + LIM_ENC_RES]:
         st |= ST_ENCODER_FAULT
     dt = inp[IN_DT]
-    a = math.exp(-2.0 * math.pi * gains[GAIN_VEL_CUTOFF] * dt)
-    trk = ws[_W_TRK:_W_TRK + 9]          # the tracker's new state, stored by _advance_state
-    for i in range(3):                   # (first cycle: the measured pose, at rest)
-        trk[i] = pose[i]
-        trk[3 + i] = trk[6 + i] = 0.0
-    if opts[OPT_VEL_EST] == VEL_TRACK:
-        if cstate[CS_INIT] != 0.0:
-            st |= tracker_step(gains[GAIN_VEL_BANDWIDTH], dt, cstate[CS_QHAT:CS_QHAT + 3],
-                               cstate[CS_QDOT:CS_QDOT + 3], cstate[CS_AHAT:CS_AHAT + 3], pose,
-                               ws[_W_TRK + 9:_W_TRK + 12], trk)
-        else:                            # a bad bandwidth is refused from the first cycle on
-            st |= tracker_gains(gains[GAIN_VEL_BANDWIDTH], dt, ws[_W_TRK + 9:_W_TRK + 12])
+    a = math.exp(-2.0 * math.pi * params[_GAIN + GAIN_VEL_CUTOFF] * dt)
+    vel = opts[OPT_VEL_EST]
+    init = cstate[CS_INIT] != 0.0
+    trk = (pose[0], pose[1], pose[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # first cycle: at rest
+    if vel == VEL_TRACK:                 # a bad bandwidth is refused from the first cycle on
+        st_g, ga, gb, gg = tracker_gains_t(params[_GAIN + GAIN_VEL_BANDWIDTH], dt)
+        st |= st_g
+        if init:
+            y = tracker_axis(ga, gb, gg, dt, cstate[CS_QHAT], cstate[CS_QDOT],
+                             cstate[CS_AHAT], pose[0])
+            z = tracker_axis(ga, gb, gg, dt, cstate[CS_QHAT + 1], cstate[CS_QDOT + 1],
+                             cstate[CS_AHAT + 1], pose[1])
+            b = tracker_axis(ga, gb, gg, dt, cstate[CS_QHAT + 2], cstate[CS_QDOT + 2],
+                             cstate[CS_AHAT + 2], pose[2])
+            trk = (y[0], z[0], b[0], y[1], z[1], b[1], y[2], z[2], b[2])
     for i in range(3):
         out[SIG_Q + i] = pose[i]
         if not math.isfinite(pose[i]):
             st |= ST_NONFINITE
-        if cstate[CS_INIT] == 0.0:
+        if not init:
             out[SIG_QDOT + i] = 0.0
-        elif opts[OPT_VEL_EST] == VEL_TRACK:
+        elif vel == VEL_TRACK:
             out[SIG_QDOT + i] = trk[3 + i]
         else:
             raw = (pose[i] - cstate[CS_QPREV + i]) / dt
-            if opts[OPT_VEL_EST] == VEL_DIRTY:
+            if vel == VEL_DIRTY:
                 out[SIG_QDOT + i] = a * cstate[CS_QDOT + i] + (1.0 - a) * raw
             else:
                 out[SIG_QDOT + i] = raw
-    return st
+    return st, lt, trk
+
+
+@kernel(inline="always")
+def _reference_and_model(params, opts, cstate, inp, out, lt):
+    """Margins, reference, tangent angle (stages 4, 5) into ``out``; the model at the pose
+    (stage 6). Returns ``(status, alpha, M, C, G)`` (M, C row-major 9-tuples)."""
+    geo = leg_geometry(params)
+    mass = mass_params(params)
+    st, m1, m2, m3, cond = margins_of_legs(geo, lt, params[_LIM + LIM_MARGIN_MIN],
+                                           params[_LIM + LIM_COND_MAX])
+    out[SIG_MARGIN] = min(m1, m2, m3)
+    out[SIG_COND] = cond
+    zero = (0.0, 0.0, 0.0)
+    st_r, qd, qd_dot, qd_ddot = reference_t(traj_tuple(params, OFF_TRAJ), opts[OPT_TRAJ],
+                                            inp[IN_T], (zero, zero, zero))
+    for i in range(3):
+        out[SIG_QD + i] = qd[i]
+        out[SIG_QD_DOT + i] = qd_dot[i]
+        out[SIG_QD_DDOT + i] = qd_ddot[i]
+    alpha = tangent_angle_t(qd_dot[0], qd_dot[1], cstate[CS_ALPHA])
+    out[SIG_ALPHA] = alpha
+    st_m, m11, m12, m22, m23, m33, a, b, c, d = inertia_of_legs(geo, mass, lt)
+    if not (math.isfinite(out[SIG_QDOT]) and math.isfinite(out[SIG_QDOT + 1])
+            and math.isfinite(out[SIG_QDOT + 2]) and math.isfinite(out[SIG_Q + 1])):
+        st_m |= ST_NONFINITE
+    _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
+    return (st | st_r | st_m, alpha, mass_matrix9(m11, m12, m22, m23, m33),
+            coriolis9(a, b, c, d, out[SIG_QDOT], out[SIG_QDOT + 2]), (g1, g2, g3))
+
+
+@kernel(inline="always")
+def _law(params, opts, cstate, out, alpha, M, C, G):
+    """The control law (stage 7) into ``out[SIG_E]``, ``out[SIG_S]``, ``out[SIG_TAU]`` and the
+    contour error. Returns ``(status, A, tau)``."""
+    sa = math.sin(alpha)
+    ca = math.cos(alpha)
+    st, A, e, s, tau = control_law_t(
+        gain_tuple(params, _GAIN), opts[OPT_CONTROLLER], opts[OPT_LAW], opts[OPT_SIGMA],
+        opts[OPT_SWITCH], opts[OPT_RHO_NORM],
+        (cstate[CS_RHO], cstate[CS_RHO + 1], cstate[CS_RHO + 2]),
+        (cstate[CS_TAUHAT], cstate[CS_TAUHAT + 1], cstate[CS_TAUHAT + 2]),
+        (out[SIG_QD], out[SIG_QD + 1], out[SIG_QD + 2]),
+        (out[SIG_QD_DOT], out[SIG_QD_DOT + 1], out[SIG_QD_DOT + 2]),
+        (out[SIG_QD_DDOT], out[SIG_QD_DDOT + 1], out[SIG_QD_DDOT + 2]),
+        (out[SIG_Q], out[SIG_Q + 1], out[SIG_Q + 2]),
+        (out[SIG_QDOT], out[SIG_QDOT + 1], out[SIG_QDOT + 2]), alpha, sa, ca, M, C, G)
+    for i in range(3):
+        out[SIG_E + i] = e[i]
+        out[SIG_S + i] = s[i]
+        out[SIG_TAU + i] = tau[i]
+    out[SIG_EC] = -e[0] * sa + e[1] * ca          # contour_error(e, alpha)
+    return st, A, tau
 
 
 @kernel
-def _allocate(lim, opts, J, tau, ws, out_F, info):
-    """Slider forces for ``tau`` by ``opts[OPT_ALLOC]``; ``info[0] = ||J^T F - tau||``."""
-    if opts[OPT_ALLOC] == ALLOC_BOUNDED:
-        return allocate_bounded(J, tau, lim[LIM_FMIN:LIM_FMIN + 4], lim[LIM_FMAX:LIM_FMAX + 4],
-                                lim[LIM_PRELOAD:LIM_PRELOAD + 4], ws, out_F, info)
-    st = allocate_min_norm(J, tau, ws, out_F)
+def _min_norm_with_error(j, tau):
+    """ALLOC_MIN_NORM: ``(status, F, ||J^T F - tau||)`` (F = 0 on a non-finite input)."""
+    if not (finite_tuple(j) and finite_tuple(tau)):
+        st, f = ST_NONFINITE, (0.0, 0.0, 0.0, 0.0)
+    else:
+        st, f = min_norm_t(j, tau)
     err = 0.0
-    for j in range(3):
-        r = J[0, j] * out_F[0] + J[1, j] * out_F[1] + J[2, j] * out_F[2] + J[3, j] * out_F[3]
-        err += (r - tau[j]) * (r - tau[j])
-    info[0] = math.sqrt(err)
-    return st
+    for k in range(3):
+        r = j[k] * f[0] + j[3 + k] * f[1] + j[6 + k] * f[2] + j[9 + k] * f[3]
+        err += (r - tau[k]) * (r - tau[k])
+    return st, f, math.sqrt(err)
 
 
-@kernel
-def _limit_checks(lim, out):
+@kernel(inline="always")
+def _allocate(params, opts, ws, out, lt, tau):
+    """Jacobian at the pose and slider forces for ``tau`` by ``opts[OPT_ALLOC]`` (stage 8)."""
+    _, _, _, _, _, _, _, d1, d2, d3, _, _, cb = lt
+    j = (-d1, 1.0, 0.0, -d2, 1.0, 0.0, 0.0, 1.0, params[MODEL_RP3] * cb - d3, -1.0, 0.0, 0.0)
+    if opts[OPT_ALLOC] == ALLOC_BOUNDED:
+        lo, hi, pre = _LIM + LIM_FMIN, _LIM + LIM_FMAX, _LIM + LIM_PRELOAD
+        st, f, err, _ = allocate_bounded_t(
+            j, tau, (params[lo], params[lo + 1], params[lo + 2], params[lo + 3]),
+            (params[hi], params[hi + 1], params[hi + 2], params[hi + 3]),
+            (params[pre], params[pre + 1], params[pre + 2], params[pre + 3]), ws)
+    else:
+        st, f, err = _min_norm_with_error(j, tau)
+    for i in range(4):
+        out[OUT_F + i] = f[i]
+    out[SIG_ALLOC_ERR] = err
+    return st | lt[0]                    # jacobian(): the legs' status
+
+
+@kernel(inline="always")
+def _limit_checks(params, out):
     """Force trip, pose, velocity and following-error limits on the values in ``out``."""
     st = ST_OK
     for i in range(4):
-        if not abs(out[OUT_F + i]) <= lim[LIM_FTRIP + i]:
+        if not abs(out[OUT_F + i]) <= params[_LIM + LIM_FTRIP + i]:
             st |= ST_FORCE_LIMIT
     for i in range(3):
         q = out[SIG_Q + i]
-        if not (lim[LIM_QMIN + i] <= q <= lim[LIM_QMAX + i]):
+        if not (params[_LIM + LIM_QMIN + i] <= q <= params[_LIM + LIM_QMAX + i]):
             st |= ST_POSITION_LIMIT
-        if not abs(out[SIG_QDOT + i]) <= lim[LIM_VMAX + i]:
+        if not abs(out[SIG_QDOT + i]) <= params[_LIM + LIM_VMAX + i]:
             st |= ST_VELOCITY_LIMIT
-        if not abs(out[SIG_E + i]) <= lim[LIM_FE_MAX + i]:
+        if not abs(out[SIG_E + i]) <= params[_LIM + LIM_FE_MAX + i]:
             st |= ST_FOLLOWING_ERROR
     return st
 
 
-@kernel
+@kernel(inline="always")
 def _sanitize(st, out):
     """Non-finite signals -> 0 (and ST_NONFINITE); forces -> 0 after a fatal status."""
     for i in range(OUT_SIZE):
@@ -260,19 +355,24 @@ def _sanitize(st, out):
     return st
 
 
-@kernel
-def _advance_state(gains, opts, cstate, inp, ws, out, alpha):
+@kernel(inline="always")
+def _advance_state(params, opts, cstate, inp, out, alpha, A, trk):
     """Carry this cycle's values into ``cstate`` (called only for a finite cycle)."""
     if opts[OPT_CONTROLLER] == CTRL_ASMC:
-        advance_integrals(gains, opts[OPT_ADAPT], cstate[CS_RHO:CS_RHO + 3],
-                          cstate[CS_TAUHAT:CS_TAUHAT + 3], inp[IN_DT],
-                          ws[_W_A:_W_A + 9].reshape((3, 3)), out[SIG_S:SIG_S + 3])
+        _, rho, th = advance_integrals_t(
+            gain_tuple(params, _GAIN), opts[OPT_ADAPT],
+            (cstate[CS_RHO], cstate[CS_RHO + 1], cstate[CS_RHO + 2]),
+            (cstate[CS_TAUHAT], cstate[CS_TAUHAT + 1], cstate[CS_TAUHAT + 2]), inp[IN_DT], A,
+            (out[SIG_S], out[SIG_S + 1], out[SIG_S + 2]))
+        for i in range(3):
+            cstate[CS_RHO + i] = rho[i]
+            cstate[CS_TAUHAT + i] = th[i]
     for i in range(3):
         cstate[CS_QPREV + i] = out[SIG_Q + i]
         cstate[CS_QDOT + i] = out[SIG_QDOT + i]
         cstate[CS_QFK + i] = out[SIG_Q + i]
-        cstate[CS_QHAT + i] = ws[_W_TRK + i]
-        cstate[CS_AHAT + i] = ws[_W_TRK + 6 + i]
+        cstate[CS_QHAT + i] = trk[i]
+        cstate[CS_AHAT + i] = trk[6 + i]
     cstate[CS_ALPHA] = alpha
     cstate[CS_INIT] = 1.0
 
@@ -296,52 +396,25 @@ def control_step(params, opts, cstate, inp, ws, out):
     -------
     int : OR of the ``ST_*`` bits met in the cycle (0 = ok). See the module docstring.
     """
-    model = params[OFF_MODEL:OFF_MODEL + MODEL_SIZE]
-    gains = params[OFF_GAINS:OFF_GAINS + GAIN_SIZE]
-    lim = params[OFF_LIMITS:OFF_LIMITS + LIM_SIZE]
-    traj = params[OFF_TRAJ:OFF_TRAJ + TRAJ_SIZE]
     for i in range(OUT_SIZE):
         out[i] = 0.0
     st = _check_inputs(opts, cstate, inp)
     if st != ST_OK:
         return _sanitize(st, out)
-    st |= _measure(model, gains, lim, opts, cstate, inp, ws, out)
-    q = out[SIG_Q:SIG_Q + 3]
-    qdot = out[SIG_QDOT:SIG_QDOT + 3]
+    st_m, lt, trk = _measure(params, opts, cstate, inp, out)
+    st |= st_m
     if st & (ST_NONFINITE | ST_SINGULAR | ST_BAD_INPUT):
         return _sanitize(st, out)   # forces stay zero: no usable pose
-    margins = ws[_W_MARGIN:_W_MARGIN + 4]
-    st |= workspace_margins(model, q, lim[LIM_MARGIN_MIN], lim[LIM_COND_MAX], ws[0:_W_SUB], margins)
-    out[SIG_MARGIN] = min(margins[0], margins[1], margins[2])
-    out[SIG_COND] = margins[3]
-    qd = out[SIG_QD:SIG_QD + 3]
-    qd_dot = out[SIG_QD_DOT:SIG_QD_DOT + 3]
-    qd_ddot = out[SIG_QD_DDOT:SIG_QD_DDOT + 3]
-    st |= reference(traj, opts[OPT_TRAJ], inp[IN_T], qd, qd_dot, qd_ddot)
-    alpha = tangent_angle(qd_dot, qd_ddot, cstate[CS_ALPHA])
-    out[SIG_ALPHA] = alpha
-    M = ws[_W_M:_W_M + 9].reshape((3, 3))
-    C = ws[_W_C:_W_C + 9].reshape((3, 3))
-    G = ws[_W_G:_W_G + 3]
-    A = ws[_W_A:_W_A + 9].reshape((3, 3))
-    J = ws[_W_J:_W_J + 12].reshape((4, 3))
-    st |= dynamics_terms(model, q, qdot, M, C, G)
-    tau = out[SIG_TAU:SIG_TAU + 3]
-    st |= control_law(gains, opts, cstate[CS_RHO:CS_RHO + 3], cstate[CS_TAUHAT:CS_TAUHAT + 3],
-                      qd, qd_dot, qd_ddot, q, qdot, alpha, M, C, G, ws[_W_LAW:_W_LAW + 24], A,
-                      out[SIG_E:SIG_E + 3], out[SIG_S:SIG_S + 3], tau)
-    out[SIG_EC] = contour_error(out[SIG_E:SIG_E + 3], alpha)
-    st |= jacobian(model, q, J)
-    info = ws[_W_AINFO:_W_AINFO + 2]
-    st |= _allocate(lim, opts, J, tau, ws[0:_W_SUB], out[OUT_F:OUT_F + 4], info)
-    out[SIG_ALLOC_ERR] = info[0]
+    st_r, alpha, M, C, G = _reference_and_model(params, opts, cstate, inp, out, lt)
+    st_l, A, tau = _law(params, opts, cstate, out, alpha, M, C, G)
+    st |= st_r | st_l | _allocate(params, opts, ws, out, lt, tau)
     for i in range(3):
         out[SIG_TAUHAT + i] = cstate[CS_TAUHAT + i]
         out[SIG_RHO + i] = cstate[CS_RHO + i]
-    st |= _limit_checks(lim, out)
+    st |= _limit_checks(params, out)
     st = _sanitize(st, out)
     if not st & ST_NONFINITE:
-        _advance_state(gains, opts, cstate, inp, ws, out, alpha)
+        _advance_state(params, opts, cstate, inp, out, alpha, A, trk)
     return st
 
 

@@ -34,33 +34,35 @@ import math
 import numpy as np
 
 from rtctl._jit import kernel
-from rtctl.kinematics import _vec, check_model, check_pose, leg_term_derivatives, leg_terms
+from rtctl.kinematics import (
+    _vec, check_model, check_pose, leg_derivatives, leg_geometry, leg_terms, legs,
+)
 from rtctl.layout import (
     MODEL_G, MODEL_IP, MODEL_LEG_ROT, MODEL_MB1, MODEL_MB2, MODEL_MB3, MODEL_MB4, MODEL_ML1,
     MODEL_ML2, MODEL_ML3, MODEL_MP, MODEL_RP3, ST_BAD_INPUT, ST_NONFINITE, ST_OK,
 )
 
 
-@kernel
-def inertia_terms(model, y, beta):
-    """Independent entries of M and of its derivatives at ``(y, beta)``.
+@kernel(inline="always")
+def mass_params(model):
+    """``(m_p, m_b1, m_b2, m_b3, m_b4, m_l1, m_l2, m_l3, I_p, g, LEG_ROT)`` of a MODEL_* vector
+    (the ``mass`` tuple of :func:`inertia_of_legs` and :func:`gravity_of_legs`)."""
+    return (model[MODEL_MP], model[MODEL_MB1], model[MODEL_MB2], model[MODEL_MB3],
+            model[MODEL_MB4], model[MODEL_ML1], model[MODEL_ML2], model[MODEL_ML3],
+            model[MODEL_IP], model[MODEL_G], model[MODEL_LEG_ROT])
 
-    Returns ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with ``a = dM11/dy``,
-    ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
-    derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is not 0 or 1.
-    """
-    st, b1, b2, b3, _, _, s3, d1, d2, d3, aa = leg_terms(model, y, beta)
-    if st & ST_NONFINITE:
-        return st, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    rot = model[MODEL_LEG_ROT]
+
+@kernel
+def inertia_of_legs(geo, mass, lt):
+    """:func:`inertia_terms` from the tuples of :func:`rtctl.kinematics.legs` (``lt``, at a
+    finite pose), :func:`rtctl.kinematics.leg_geometry` and :func:`mass_params`."""
+    st, _, _, _, _, _, _, d1, d2, d3, _, sb, cb = lt
+    mp, mb1, mb2, mb3, mb4, ml1, ml2, ml3, ip, _, rot = mass
     if rot != 0.0 and rot != 1.0:
         st |= ST_BAD_INPUT
         rot = 0.0
-    dd1, dd2, dd3 = leg_term_derivatives(model, beta, b1, b2, b3, s3, aa)
-    mp, ml1, ml2, ml3 = model[MODEL_MP], model[MODEL_ML1], model[MODEL_ML2], model[MODEL_ML3]
-    mb1, mb2, mb3, mb4 = model[MODEL_MB1], model[MODEL_MB2], model[MODEL_MB3], model[MODEL_MB4]
-    r3 = model[MODEL_RP3]
-    sb, cb = math.sin(beta), math.cos(beta)
+    dd1, dd2, dd3 = leg_derivatives(geo, lt)
+    r3 = geo[6]
     # y-dependent block (legs 1, 2 and sliders 1, 2, 4)
     c1 = mb1 + ml1 / 4.0 + rot * ml1 / 12.0
     c2 = mb2 + ml2 / 4.0 + rot * ml2 / 12.0
@@ -77,7 +79,7 @@ def inertia_terms(model, y, beta):
     dh3 = -r3 * sb - 0.5 * dd3
     m23 = mb3 * k3 + ml3 * h3
     c = mb3 * dk3 + ml3 * dh3
-    m33 = (model[MODEL_IP] + mb3 * k3 * k3 + ml3 * (0.25 * r3 * r3 * sb * sb + h3 * h3)
+    m33 = (ip + mb3 * k3 * k3 + ml3 * (0.25 * r3 * r3 * sb * sb + h3 * h3)
            + rot * ml3 * (r3 * r3 * sb * sb + d3 * d3) / 12.0)
     d = (2.0 * mb3 * k3 * dk3 + ml3 * (0.5 * r3 * r3 * sb * cb + 2.0 * h3 * dh3)
          + rot * ml3 * (2.0 * r3 * r3 * sb * cb + 2.0 * d3 * dd3) / 12.0)
@@ -85,17 +87,50 @@ def inertia_terms(model, y, beta):
 
 
 @kernel
-def gravity_terms(model, y, beta):
-    """``(status, G1, G2, G3)`` [N, N, N m], the gradient of U (gravity along -Z)."""
-    st, _, _, _, _, _, _, d1, d2, d3, _ = leg_terms(model, y, beta)
-    g = model[MODEL_G]
-    ml1, ml2, ml3 = model[MODEL_ML1], model[MODEL_ML2], model[MODEL_ML3]
-    mb1, mb2, mb3 = model[MODEL_MB1], model[MODEL_MB2], model[MODEL_MB3]
-    k3 = model[MODEL_RP3] * math.cos(beta) - d3
+def inertia_terms(model, y, beta):
+    """Independent entries of M and of its derivatives at ``(y, beta)``.
+
+    Returns ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with ``a = dM11/dy``,
+    ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
+    derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is not 0 or 1.
+    """
+    geo = leg_geometry(model)
+    lt = legs(geo, y, beta)
+    if lt[0] & ST_NONFINITE:
+        return lt[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return inertia_of_legs(geo, mass_params(model), lt)
+
+
+@kernel
+def gravity_of_legs(geo, mass, lt):
+    """``(status, G1, G2, G3)`` of :func:`gravity_terms` from the tuples of
+    :func:`inertia_of_legs`."""
+    st, _, _, _, _, _, _, d1, d2, d3, _, _, cb = lt
+    mp, mb1, mb2, mb3, _, ml1, ml2, ml3, _, g, _ = mass
+    k3 = geo[6] * cb - d3
     g1 = -g * ((mb1 + 0.5 * ml1) * d1 + (mb2 + 0.5 * ml2) * d2)
-    g2 = g * (model[MODEL_MP] + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
+    g2 = g * (mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
     g3 = g * (mb3 * k3 + ml3 * (k3 + 0.5 * d3))
     return st, g1, g2, g3
+
+
+@kernel
+def gravity_terms(model, y, beta):
+    """``(status, G1, G2, G3)`` [N, N, N m], the gradient of U (gravity along -Z)."""
+    geo = leg_geometry(model)
+    return gravity_of_legs(geo, mass_params(model), legs(geo, y, beta))
+
+
+@kernel
+def mass_matrix9(m11, m12, m22, m23, m33):
+    """M as a row-major 9-tuple from its independent entries."""
+    return (m11, m12, 0.0, m12, m22, m23, 0.0, m23, m33)
+
+
+@kernel
+def coriolis9(a, b, c, d, qd0, qd2):
+    """C (Christoffel form) as a row-major 9-tuple from ``a, b, c, d`` and ``ydot, betadot``."""
+    return (0.5 * a * qd0, 0.0, 0.0, b * qd0, 0.0, c * qd2, 0.0, 0.0, 0.5 * d * qd2)
 
 
 @kernel
@@ -185,10 +220,15 @@ def gravity_vector(model, pose, out_G):
 @kernel
 def dynamics_terms(model, pose, qd, out_M, out_C, out_G):
     """M (3, 3), C (3, 3) and G (3,) together, sharing the leg terms; status as the three."""
-    st, m11, m12, m22, m23, m33, a, b, c, d = inertia_terms(model, pose[0], pose[2])
-    if st & ST_NONFINITE or not (_finite3(qd) and math.isfinite(pose[1])):
+    geo = leg_geometry(model)
+    mass = mass_params(model)
+    lt = legs(geo, pose[0], pose[2])
+    if lt[0] & ST_NONFINITE:
+        return lt[0]
+    st, m11, m12, m22, m23, m33, a, b, c, d = inertia_of_legs(geo, mass, lt)
+    if not (_finite3(qd) and math.isfinite(pose[1])):
         return st | ST_NONFINITE
-    _, g1, g2, g3 = gravity_terms(model, pose[0], pose[2])
+    _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
     _write_M(m11, m12, m22, m23, m33, out_M)
     _write_C(a, b, c, d, qd, out_C)
     out_G[0] = g1

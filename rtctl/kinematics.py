@@ -36,6 +36,47 @@ FK_WS_MIN = 64
 
 
 # ----------------------------------------------------------------------------- shared helpers
+# The per-cycle code passes the geometry as a tuple of floats (no array crosses a call, so the
+# compiled helpers inline without reference counting) and reuses one evaluation of the legs
+# per pose; the array kernels below are thin adapters over the same scalar code.
+@kernel(inline="always")
+def leg_geometry(model):
+    """``(r1, R1, L1, r2, R2, L2, r3, R3, L3)`` [m] of a MODEL_* vector (for :func:`legs`)."""
+    return (model[MODEL_RP1], model[MODEL_RB1], model[MODEL_L1], model[MODEL_RP2],
+            model[MODEL_RB2], model[MODEL_L2], model[MODEL_RP3], model[MODEL_RB3],
+            model[MODEL_L3])
+
+
+@kernel
+def legs(geo, y, beta):
+    """:func:`leg_terms` on the geometry tuple of :func:`leg_geometry`, with ``sin, cos(beta)``.
+
+    Returns ``(status, S1, S2, S3, s1, s2, s3, D1, D2, D3, A, sin(beta), cos(beta))`` (a
+    non-finite ``(y, beta)``: ST_NONFINITE, zeros, then the sine and cosine of ``beta``).
+    """
+    rp1, rb1, l1, rp2, rb2, l2, r3, rb3, l3 = geo
+    sb = math.sin(beta)
+    cb = math.cos(beta)
+    if not (math.isfinite(y) and math.isfinite(beta)):
+        return ST_NONFINITE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, sb, cb
+    st = ST_OK
+    e1 = y - rp1 + rb1
+    e2 = y + rp2 - rb2
+    a = rb3 - r3 * cb
+    big_s1 = l1 ** 2 - e1 * e1
+    big_s2 = l2 ** 2 - e2 * e2
+    big_s3 = l3 ** 2 - a * a
+    if not (big_s1 > 0.0 and big_s2 > 0.0 and big_s3 > 0.0):
+        st = ST_SINGULAR
+    s1 = math.sqrt(max(big_s1, 0.0))
+    s2 = math.sqrt(max(big_s2, 0.0))
+    s3 = math.sqrt(max(big_s3, 0.0))
+    d1 = e1 / s1 if big_s1 > 0.0 else 0.0
+    d2 = e2 / s2 if big_s2 > 0.0 else 0.0
+    d3 = a * r3 * sb / s3 if big_s3 > 0.0 else 0.0
+    return st, big_s1, big_s2, big_s3, s1, s2, s3, d1, d2, d3, a, sb, cb
+
+
 @kernel
 def leg_terms(model, y, beta):
     """Square-root arguments and Jacobian entries of the three legs at ``(y, beta)``.
@@ -45,25 +86,20 @@ def leg_terms(model, y, beta):
     A leg with ``S_i <= 0`` gives ``s_i = 0, D_i = 0`` and ``ST_SINGULAR``; a non-finite
     ``(y, beta)`` gives ``ST_NONFINITE``.
     """
-    st = ST_OK
-    if not (math.isfinite(y) and math.isfinite(beta)):
-        return ST_NONFINITE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    e1 = y - model[MODEL_RP1] + model[MODEL_RB1]
-    e2 = y + model[MODEL_RP2] - model[MODEL_RB2]
-    r3 = model[MODEL_RP3]
-    a = model[MODEL_RB3] - r3 * math.cos(beta)
-    big_s1 = model[MODEL_L1] ** 2 - e1 * e1
-    big_s2 = model[MODEL_L2] ** 2 - e2 * e2
-    big_s3 = model[MODEL_L3] ** 2 - a * a
-    if not (big_s1 > 0.0 and big_s2 > 0.0 and big_s3 > 0.0):
-        st = ST_SINGULAR
-    s1 = math.sqrt(max(big_s1, 0.0))
-    s2 = math.sqrt(max(big_s2, 0.0))
-    s3 = math.sqrt(max(big_s3, 0.0))
-    d1 = e1 / s1 if big_s1 > 0.0 else 0.0
-    d2 = e2 / s2 if big_s2 > 0.0 else 0.0
-    d3 = a * r3 * math.sin(beta) / s3 if big_s3 > 0.0 else 0.0
-    return st, big_s1, big_s2, big_s3, s1, s2, s3, d1, d2, d3, a
+    return legs(leg_geometry(model), y, beta)[:11]
+
+
+@kernel
+def leg_derivatives(geo, lt):
+    """``(dD1/dy, dD2/dy, dD3/dbeta)`` from the tuple ``lt`` of :func:`legs` (see below)."""
+    _, big_s1, big_s2, big_s3, s1, s2, s3, _, _, _, a, sb, cb = lt
+    l1, l2, r3, l3 = geo[2], geo[5], geo[6], geo[8]
+    dd1 = l1 ** 2 / (big_s1 * s1) if big_s1 > 0.0 else 0.0
+    dd2 = l2 ** 2 / (big_s2 * s2) if big_s2 > 0.0 else 0.0
+    dd3 = 0.0
+    if big_s3 > 0.0:
+        dd3 = l3 ** 2 * r3 * r3 * sb * sb / (big_s3 * s3) + r3 * a * cb / s3
+    return dd1, dd2, dd3
 
 
 @kernel
@@ -74,16 +110,9 @@ def leg_term_derivatives(model, beta, big_s1, big_s2, big_s3, s3, a):
     ``dD3/dbeta = L3^2 r3^2 sin^2(beta) / S3^(3/2) + r3 A cos(beta) / S3^(1/2)``
     (the corrected Delta_5 and Delta_6 of the paper). A singular leg gives 0.
     """
-    r3 = model[MODEL_RP3]
-    sb = math.sin(beta)
-    dd1 = model[MODEL_L1] ** 2 / (big_s1 * math.sqrt(big_s1)) if big_s1 > 0.0 else 0.0
-    dd2 = model[MODEL_L2] ** 2 / (big_s2 * math.sqrt(big_s2)) if big_s2 > 0.0 else 0.0
-    dd3 = 0.0
-    if big_s3 > 0.0:
-        dd3 = (model[MODEL_L3] ** 2 * r3 * r3 * sb * sb / (big_s3 * s3)
-               + r3 * a * math.cos(beta) / s3)
-    return dd1, dd2, dd3
-
+    lt = (ST_OK, big_s1, big_s2, big_s3, math.sqrt(max(big_s1, 0.0)),
+          math.sqrt(max(big_s2, 0.0)), s3, 0.0, 0.0, 0.0, a, math.sin(beta), math.cos(beta))
+    return leg_derivatives(leg_geometry(model), lt)
 
 @kernel
 def solve_spd3(h11, h12, h13, h22, h23, h33, g1, g2, g3):
@@ -237,6 +266,33 @@ def _sym3_extreme_eigs(a11, a12, a13, a22, a23, a33, det):
 
 
 @kernel
+def margins_of_legs(geo, lt, margin_min, cond_max):
+    """:func:`workspace_margins` from the tuple ``lt`` of :func:`legs` at a finite pose.
+
+    Returns ``(status, S1/L1^2, S2/L2^2, S3/L3^2, cond(J))``.
+    """
+    st, b1, b2, b3, _, _, _, d1, d2, d3, _, _, cb = lt
+    m1 = b1 / geo[2] ** 2
+    m2 = b2 / geo[5] ** 2
+    m3 = b3 / geo[8] ** 2
+    k3 = geo[6] * cb - d3
+    cond = np.inf
+    if st == ST_OK:
+        # J^T J and, by Cauchy-Binet, det(J^T J) = sum of the squared 3x3 minors of J
+        det = k3 * k3 * ((d2 - d1) ** 2 + 2.0)
+        lmax, lmin = _sym3_extreme_eigs(1.0 + d1 * d1 + d2 * d2, -(d1 + d2), 0.0, 3.0, k3,
+                                        k3 * k3, det)
+        if lmin > 0.0:
+            cond = math.sqrt(lmax / lmin)
+        else:
+            st |= ST_SINGULAR
+    mmin = min(m1, min(m2, m3))
+    if st & ST_SINGULAR or mmin < margin_min or cond > cond_max:
+        st |= ST_NEAR_SINGULAR
+    return st, m1, m2, m3, cond
+
+
+@kernel
 def workspace_margins(model, pose, margin_min, cond_max, ws, out_m):
     """Distance to the workspace boundary and conditioning of J.
 
@@ -256,54 +312,36 @@ def workspace_margins(model, pose, margin_min, cond_max, ws, out_m):
     int : ST_NEAR_SINGULAR if ``min(S_i/L_i^2) < margin_min`` or ``cond > cond_max``;
     ST_SINGULAR (with ST_NEAR_SINGULAR) if some ``S_i <= 0`` or J loses rank; ST_NONFINITE.
     """
-    st, b1, b2, b3, _, _, _, d1, d2, d3, _ = leg_terms(model, pose[0], pose[2])
-    if st & ST_NONFINITE:
-        return st
-    out_m[0] = b1 / model[MODEL_L1] ** 2
-    out_m[1] = b2 / model[MODEL_L2] ** 2
-    out_m[2] = b3 / model[MODEL_L3] ** 2
-    k3 = model[MODEL_RP3] * math.cos(pose[2]) - d3
-    cond = np.inf
-    if st == ST_OK:
-        # J^T J and, by Cauchy-Binet, det(J^T J) = sum of the squared 3x3 minors of J
-        det = k3 * k3 * ((d2 - d1) ** 2 + 2.0)
-        lmax, lmin = _sym3_extreme_eigs(1.0 + d1 * d1 + d2 * d2, -(d1 + d2), 0.0, 3.0, k3,
-                                        k3 * k3, det)
-        if lmin > 0.0:
-            cond = math.sqrt(lmax / lmin)
-        else:
-            st |= ST_SINGULAR
-    out_m[3] = cond
-    mmin = min(out_m[0], min(out_m[1], out_m[2]))
-    if st & ST_SINGULAR or mmin < margin_min or cond > cond_max:
-        st |= ST_NEAR_SINGULAR
+    geo = leg_geometry(model)
+    lt = legs(geo, pose[0], pose[2])
+    if lt[0] & ST_NONFINITE:
+        return lt[0]
+    st, out_m[0], out_m[1], out_m[2], out_m[3] = margins_of_legs(geo, lt, margin_min, cond_max)
     return st
 
 
 # ----------------------------------------------------------------------------- forward kinematics
 @kernel
-def _fk_residuals(model, zs, y, z, beta):
-    """``IK([y, z, beta]) - zs`` and the varying Jacobian entries.
+def _fk_residuals(geo, zs, lt, y, z):
+    """``IK([y, z, beta]) - zs`` (zs a 4-tuple) from the legs ``lt`` at ``(y, beta)``.
 
-    Returns ``(status, r1, r2, r3, r4, D1, D2, K3)`` (residuals in m).
+    Returns ``(lt, r1, r2, r3, r4, D1, D2, K3)`` (residuals in m).
     """
-    st, _, _, _, s1, s2, s3, d1, d2, d3, _ = leg_terms(model, y, beta)
-    r3p = model[MODEL_RP3]
-    res1 = z + s1 - zs[0]
-    res2 = z + s2 - zs[1]
-    res3 = z + r3p * math.sin(beta) + s3 - zs[2]
+    r3p = geo[6]
+    res1 = z + lt[4] - zs[0]
+    res2 = z + lt[5] - zs[1]
+    res3 = z + r3p * lt[11] + lt[6] - zs[2]
     res4 = -y - zs[3]
-    return st, res1, res2, res3, res4, d1, d2, r3p * math.cos(beta) - d3
+    return lt, res1, res2, res3, res4, lt[7], lt[8], r3p * lt[12] - lt[9]
 
 
 @kernel
-def _fk_gauss_newton_step(model, zs, weights, y, z, beta):
-    """Gauss-Newton step ``(J^T W J) dq = -J^T W r`` at a pose inside the workspace.
-
-    Returns ``(ok, cost, dy, dz, dbeta)`` with ``cost = sum w_i r_i^2`` [m^2].
-    """
-    _, r1, r2, r3, r4, d1, d2, k3 = _fk_residuals(model, zs, y, z, beta)
-    w1, w2, w3, w4 = weights[0], weights[1], weights[2], weights[3]
+def _fk_gauss_newton_step(w, ev):
+    """Gauss-Newton step ``(J^T W J) dq = -J^T W r`` from the residuals ``ev`` of a pose inside
+    the workspace (:func:`_fk_residuals`). Returns ``(ok, cost, dy, dz, dbeta)``, ``cost =
+    sum w_i r_i^2`` [m^2]."""
+    _, r1, r2, r3, r4, d1, d2, k3 = ev
+    w1, w2, w3, w4 = w
     cost = w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3 + w4 * r4 * r4
     # rows of J: [-d1, 1, 0], [-d2, 1, 0], [0, 1, k3], [-1, 0, 0]
     h11 = w1 * d1 * d1 + w2 * d2 * d2 + w4
@@ -319,38 +357,81 @@ def _fk_gauss_newton_step(model, zs, weights, y, z, beta):
 
 
 @kernel
-def _fk_line_search(model, zs, weights, y, z, beta, cost, dy, dz, db, tol):
+def _fk_line_search(geo, zs, w, y, z, beta, cost, dy, dz, db, tol, ev):
     """Largest step ``t in {1, 1/2, ...}`` that stays in the workspace and does not raise the cost.
 
-    Returns ``(ok, t)``; a step shorter than ``tol`` is accepted as it is.
+    Returns ``(ok, t, residuals at the new pose)`` (``ev``, those of the current pose, when
+    no step is found); a step shorter than ``tol`` is accepted as it is.
     """
     t = 1.0
     for _ in range(30):
-        st, r1, r2, r3, r4, _, _, _ = _fk_residuals(model, zs, y + t * dy, z + t * dz,
-                                                    beta + t * db)
-        if st == ST_OK:
-            c = (weights[0] * r1 * r1 + weights[1] * r2 * r2 + weights[2] * r3 * r3
-                 + weights[3] * r4 * r4)
+        yt = y + t * dy
+        bt = beta + t * db
+        lt = legs(geo, yt, bt)
+        if lt[0] == ST_OK:
+            trial = _fk_residuals(geo, zs, lt, yt, z + t * dz)
+            _, r1, r2, r3, r4, _, _, _ = trial
+            c = w[0] * r1 * r1 + w[1] * r2 * r2 + w[2] * r3 * r3 + w[3] * r4 * r4
             if c <= cost or t * math.sqrt(dy * dy + dz * dz + db * db) < tol:
-                return True, t
+                return True, t, trial
         t *= 0.5
-    return False, 0.0
+    return False, 0.0, ev
 
 
 @kernel
-def _fk_inputs_status(zs, weights, pose_guess, max_iter):
-    """ST_NONFINITE / ST_BAD_INPUT (ST_BAD_INPUT: a negative weight or ``max_iter < 1``)."""
+def fk_inputs_status(zs, w, guess, max_iter):
+    """ST_NONFINITE / ST_BAD_INPUT (a negative weight or ``max_iter < 1``); tuples in."""
     for i in range(4):
-        if not (math.isfinite(zs[i]) and math.isfinite(weights[i])):
+        if not (math.isfinite(zs[i]) and math.isfinite(w[i])):
             return ST_NONFINITE
-        if weights[i] < 0.0:
+        if w[i] < 0.0:
             return ST_BAD_INPUT
     for i in range(3):
-        if not math.isfinite(pose_guess[i]):
+        if not math.isfinite(guess[i]):
             return ST_NONFINITE
     if not (max_iter >= 1):
         return ST_BAD_INPUT
     return ST_OK
+
+
+@kernel
+def fk_solve(geo, zs, w, guess, max_iter, tol):
+    """The solve of :func:`forward_kinematics` on tuples, for inputs that passed
+    :func:`fk_inputs_status`: ``zs``, ``w`` 4-tuples, ``guess`` a 3-tuple.
+
+    Returns ``(status, y, z, beta, residual, iterations, lt)`` with ``lt`` the :func:`legs` of
+    the pose found (each pose is evaluated once: the line search's accepted point is the next
+    step's start). When no start pose is inside the workspace: ST_SINGULAR, the guess, inf, 0.
+    """
+    y, z, beta = guess
+    lt = legs(geo, y, beta)
+    if lt[0] != ST_OK:
+        y, beta = 0.0, 0.0
+        lt = legs(geo, y, beta)
+        if lt[0] != ST_OK:
+            return ST_SINGULAR, guess[0], guess[1], guess[2], np.inf, 0.0, lt
+    ev = _fk_residuals(geo, zs, lt, y, z)
+    st = ST_NOT_CONVERGED
+    n_iter = int(max_iter)
+    k = 0
+    while k < n_iter:
+        k += 1
+        ok, cost, dy, dz, db = _fk_gauss_newton_step(w, ev)
+        if not ok:
+            st = ST_SINGULAR
+            break
+        ok, t, ev_new = _fk_line_search(geo, zs, w, y, z, beta, cost, dy, dz, db, tol, ev)
+        if not ok:
+            break
+        y += t * dy
+        z += t * dz
+        beta += t * db
+        ev = ev_new
+        if math.sqrt(dy * dy + dz * dz + db * db) < tol:
+            st = ST_OK
+            break
+    lt, r1, r2, r3, r4, _, _, _ = ev
+    return st, y, z, beta, math.sqrt(r1 * r1 + r2 * r2 + r3 * r3 + r4 * r4), float(k), lt
 
 
 @kernel
@@ -379,40 +460,18 @@ def forward_kinematics(model, zs, weights, pose_guess, max_iter, tol, ws, out_po
     inside the workspace; ST_NONFINITE / ST_BAD_INPUT for bad inputs. On an early failure
     out_pose is the guess (when finite).
     """
-    st = _fk_inputs_status(zs, weights, pose_guess, max_iter)
+    z4 = (zs[0], zs[1], zs[2], zs[3])
+    w4 = (weights[0], weights[1], weights[2], weights[3])
+    guess = (pose_guess[0], pose_guess[1], pose_guess[2])
+    st = fk_inputs_status(z4, w4, guess, max_iter)
     out_info[0] = np.inf
     out_info[1] = 0.0
-    y, z, beta = pose_guess[0], pose_guess[1], pose_guess[2]
-    if math.isfinite(y) and math.isfinite(z) and math.isfinite(beta):
-        out_pose[0], out_pose[1], out_pose[2] = y, z, beta
+    if math.isfinite(guess[0]) and math.isfinite(guess[1]) and math.isfinite(guess[2]):
+        out_pose[0], out_pose[1], out_pose[2] = guess
     if st != ST_OK:
         return st
-    if leg_terms(model, y, beta)[0] != ST_OK:
-        y, beta = 0.0, 0.0
-        if leg_terms(model, y, beta)[0] != ST_OK:
-            return ST_SINGULAR
-    st = ST_NOT_CONVERGED
-    n_iter = int(max_iter)
-    k = 0
-    while k < n_iter:
-        k += 1
-        ok, cost, dy, dz, db = _fk_gauss_newton_step(model, zs, weights, y, z, beta)
-        if not ok:
-            st = ST_SINGULAR
-            break
-        ok, t = _fk_line_search(model, zs, weights, y, z, beta, cost, dy, dz, db, tol)
-        if not ok:
-            break
-        y += t * dy
-        z += t * dz
-        beta += t * db
-        if math.sqrt(dy * dy + dz * dz + db * db) < tol:
-            st = ST_OK
-            break
-    out_pose[0], out_pose[1], out_pose[2] = y, z, beta
-    _, r1, r2, r3, r4, _, _, _ = _fk_residuals(model, zs, y, z, beta)
-    out_info[0] = math.sqrt(r1 * r1 + r2 * r2 + r3 * r3 + r4 * r4)
-    out_info[1] = float(k)
+    st, out_pose[0], out_pose[1], out_pose[2], out_info[0], out_info[1], _ = fk_solve(
+        leg_geometry(model), z4, w4, guess, max_iter, tol)
     return st
 
 

@@ -41,7 +41,13 @@ from rtctl import layout as L
 from rtctl._jit import kernel
 from sim_hal.plant import plant_measure, plant_step, rng_seed
 
-__all__ = ["SimHardware", "SimFaults", "saturate_forces"]
+__all__ = ["SimHardware", "SimFaults", "saturate_forces", "sim_write"]
+
+# the states as module constants: an Enum member lookup (HalState.ACTIVE) costs about as much
+# as the rest of a read
+_UNCONFIGURED, _INACTIVE, _ACTIVE = HalState.UNCONFIGURED, HalState.INACTIVE, HalState.ACTIVE
+_ERROR, _FINALIZED = HalState.ERROR, HalState.FINALIZED
+_ST_NONFINITE = L.ST_NONFINITE
 
 
 @dataclass(frozen=True)
@@ -126,6 +132,41 @@ def saturate_forces(plant, forces, out_f):
     return st
 
 
+@kernel
+def sim_write(model, plant, pstate, forces, mode, t_end, rng_state, ws, applied, out_zs):
+    """One write of the simulated machine in one call: forces, integration, next reading.
+
+    Parameters
+    ----------
+    model, plant : (MODEL_SIZE,), (PL_SIZE,) float64, the plant's vectors.
+    pstate : (PS_SIZE,) float64, plant state, modified in place (:func:`plant_step`; when the
+        integration fails the pose stays the last good one and the clock goes to ``t_end``).
+    forces : (4,) float64, commanded slider forces [N] (read for ``mode`` 1 only).
+    mode : int, 1: ``applied`` = :func:`saturate_forces` of ``forces``; 0: ``applied`` as it
+        is; -1: ``applied`` = 0.
+    t_end : float, plant time to integrate to [s].
+    rng_state : (2,) uint64, encoder-noise generator, advanced in place.
+    ws : (>= PLANT_WS_MIN,) float64 scratch.
+    applied : (4,) float64, the forces held over the interval [N], modified in place.
+    out_zs : (4,) float64, the reading at ``t_end`` (:func:`plant_measure`), modified in place.
+
+    Returns
+    -------
+    int : ``saturation status | integration status << 16`` (ST_* bits of each).
+    """
+    sat = L.ST_OK
+    if mode > 0:
+        sat = saturate_forces(plant, forces, applied)
+    elif mode < 0:
+        for i in range(4):
+            applied[i] = 0.0
+    st = plant_step(model, plant, pstate, applied, t_end, ws)
+    if st:
+        pstate[L.PS_T] = t_end
+    plant_measure(model, plant, pstate, rng_state, ws, out_zs)
+    return sat | (st << 16)
+
+
 class SimHardware(Hardware):
     """The simulated machine behind the HAL interface.
 
@@ -172,7 +213,7 @@ class SimHardware(Hardware):
         self.delay_cycles = int(delay_cycles)
         self.measurement_delay_cycles = int(delay_cycles)
         self.pacing = pacing
-        self.faults = faults if faults is not None else NO_FAULTS
+        self.faults = faults if faults is not None else NO_FAULTS   # (property: see below)
         self.pstate = self._pstate0.copy()
         self.applied = np.zeros(4)          # forces applied to the plant by the last write
         self.writes = 0
@@ -209,6 +250,16 @@ class SimHardware(Hardware):
         return cls(pa.model, pa.plant, pa.pstate0, pa.seed, period_s=period_s,
                    delay_cycles=int(sim["delay_cycles"]), pacing=pacing, faults=faults)
 
+    @property
+    def faults(self) -> SimFaults:
+        """The faults injected (:class:`SimFaults`)."""
+        return self._faults
+
+    @faults.setter
+    def faults(self, value: SimFaults) -> None:
+        self._faults = value
+        self._faulty = value != NO_FAULTS     # False: read() skips the fault checks
+
     # ------------------------------------------------------------------ lifecycle
     def configure(self) -> None:
         """Reset the plant, seed the encoders, compile the kernels, take the first reading."""
@@ -222,6 +273,9 @@ class SimHardware(Hardware):
         saturate_forces(self.plant, self._zero, self._cmd)
         plant_step(self.model, self.plant, ps, self._zero, ps[L.PS_T] + self.period_s, self._ws)
         plant_measure(self.model, self.plant, ps, rng, self._ws, self._rows[0])
+        for mode in (1, 0):
+            sim_write(self.model, self.plant, ps, self._zero, mode, ps[L.PS_T] + self.period_s,
+                      rng, self._ws, self._cmd, self._rows[0])
         st = plant_measure(self.model, self.plant, self.pstate, self._rng, self._ws,
                            self._rows[0])
         if st & L.ST_SINGULAR or not np.all(np.isfinite(self._ring[0])):
@@ -249,29 +303,32 @@ class SimHardware(Hardware):
     def read(self, t_ns: int, out_zs: np.ndarray) -> int:
         """Fill ``out_zs`` (4,) with the delayed encoder reading [m]; returns HAL_* bits."""
         state = self.state
-        if state == HalState.UNCONFIGURED or state == HalState.FINALIZED:
+        if state == _UNCONFIGURED or state == _FINALIZED:
             return HAL_NOT_ACTIVE
         status = HAL_OK
-        f = self.faults
-        if state == HalState.ACTIVE:
+        active = state == _ACTIVE
+        if active:
             self.cycle += 1
             k = self.cycle
-            if k == f.hal_fault_cycle:
-                out_zs[:] = self._rows[self._head]
-                return self._latch(f.hal_fault_status, f"injected HAL fault at cycle {k}: "
-                                   f"{', '.join(hal_status_names(f.hal_fault_status))}")
-            if 0 <= f.stale_cycle <= k < f.stale_cycle + f.stale_cycles:
-                return HAL_STALE              # out_zs keeps the previous reading
+            if self._faulty:
+                f = self._faults
+                if k == f.hal_fault_cycle:
+                    out_zs[:] = self._rows[self._head]
+                    return self._latch(f.hal_fault_status, f"injected HAL fault at cycle {k}: "
+                                       f"{', '.join(hal_status_names(f.hal_fault_status))}")
+                if 0 <= f.stale_cycle <= k < f.stale_cycle + f.stale_cycles:
+                    return HAL_STALE              # out_zs keeps the previous reading
             if self.pacing == "realtime" and self._origin_ns >= 0:
                 self._catch_up(t_ns)
-        elif state == HalState.ERROR:
+        elif state == _ERROR:
             status = self.error_status
         idx = self._head - self.delay_cycles
         if idx < 0:
             idx += self.delay_cycles + 1
-        out_zs[:] = self._rows[idx]
-        k = self.cycle
-        if state == HalState.ACTIVE:
+        out_zs[...] = self._rows[idx]
+        if active and self._faulty:
+            f = self._faults
+            k = self.cycle
             if f.jump_slider and 0 <= f.jump_cycle <= k:
                 out_zs[f.jump_slider - 1] += f.jump_m
             if f.nan_slider and 0 <= f.nan_cycle <= k:
@@ -281,25 +338,21 @@ class SimHardware(Hardware):
     def write(self, t_ns: int, forces: np.ndarray) -> int:
         """Hold ``forces`` (4,) [N] and integrate the plant to the next cycle's time."""
         state = self.state
-        if state == HalState.UNCONFIGURED or state == HalState.FINALIZED:
+        if state == _UNCONFIGURED or state == _FINALIZED:
             return HAL_NOT_ACTIVE
-        status = HAL_OK
-        if state == HalState.ACTIVE:
-            sat = saturate_forces(self.plant, forces, self.applied)
-            if sat & L.ST_NONFINITE:
-                status = self._latch(HAL_BAD_VALUE, "non-finite force commanded")
-        else:
-            self.applied[:] = 0.0
-            status = HAL_NOT_ACTIVE if state == HalState.INACTIVE else self.error_status
-        # the plant's clock: one period per write (lockstep) or follow the loop's time
-        if self.pacing == "realtime" and state == HalState.ACTIVE:
-            if self._origin_ns < 0:
-                self._origin_ns = t_ns
-            tick = (t_ns - self._origin_ns) // self.period_ns + 1
-            self._tick = tick if tick > self._tick else self._tick + 1
-        else:
-            self._tick += 1
-        status |= self._advance(self._t_base + self._tick * self.period_s)
+        if state == _ACTIVE:        # saturated forces; a non-finite one latches (_advance)
+            status, mode = HAL_OK, 1
+            if self.pacing == "realtime":     # follow the loop's time
+                if self._origin_ns < 0:
+                    self._origin_ns = t_ns
+                tick = (t_ns - self._origin_ns) // self.period_ns + 1
+                self._tick = tick = tick if tick > self._tick else self._tick + 1
+            else:                             # one period per write
+                self._tick = tick = self._tick + 1
+        else:                       # zero forces; the plant's clock goes on
+            status, mode = (HAL_NOT_ACTIVE if state == _INACTIVE else self.error_status), -1
+            self._tick = tick = self._tick + 1
+        status |= self._advance(self._t_base + tick * self.period_s, forces, mode)
         self.writes += 1
         return status
 
@@ -313,28 +366,31 @@ class SimHardware(Hardware):
         self._tick = tick
         self._advance(self._t_base + tick * self.period_s)
 
-    def _advance(self, t_end: float) -> int:
-        """Integrate the plant to ``t_end`` with the applied forces and push the next reading."""
-        status = HAL_OK
-        ps = self.pstate
-        st = plant_step(self.model, self.plant, ps, self.applied, t_end, self._ws)
-        if st:
-            ps[L.PS_T] = t_end                # the clock goes on; the pose stays the last good
-            if self.state == HalState.ACTIVE:
-                status = self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
-                                     f"({', '.join(L.status_names(st))}) at t = {t_end:.6f} s")
+    def _advance(self, t_end: float, forces: np.ndarray | None = None, mode: int = 0) -> int:
+        """Apply the forces (``mode`` of :func:`sim_write`), integrate the plant to ``t_end``
+        and push the next reading; latches a non-finite force or a failed integration."""
         head = self._head + 1
         if head > self.delay_cycles:
             head = 0
-        plant_measure(self.model, self.plant, ps, self._rng, self._ws, self._rows[head])
         self._head = head
+        r = sim_write(self.model, self.plant, self.pstate, self.applied if forces is None else
+                      forces, mode, t_end, self._rng, self._ws, self.applied, self._rows[head])
+        if not r:
+            return HAL_OK
+        status = HAL_OK
+        if r & _ST_NONFINITE and mode > 0:
+            status = self._latch(HAL_BAD_VALUE, "non-finite force commanded")
+        st = r >> 16
+        if st and self.state == _ACTIVE:  # the clock went on; the pose stays the last good
+            status = self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
+                                 f"({', '.join(L.status_names(st))}) at t = {t_end:.6f} s")
         return status
 
     def deactivate(self) -> None:
         """Zero the outputs and disable; callable in any state, idempotent, never raises."""
         self.applied[:] = 0.0
-        if self.state in (HalState.ACTIVE, HalState.ERROR):
-            self.state = HalState.INACTIVE
+        if self.state in (_ACTIVE, _ERROR):
+            self.state = _INACTIVE
 
     def close(self) -> None:
         """Finalise; idempotent, never raises."""

@@ -25,8 +25,10 @@ import math
 import numpy as np
 
 from rtctl._jit import kernel
-from rtctl.dynamics import gravity_terms, inertia_terms, kinetic_energy, potential_energy
-from rtctl.kinematics import check_model, inverse_kinematics, leg_terms, solve_spd3
+from rtctl.dynamics import (
+    gravity_of_legs, inertia_of_legs, kinetic_energy, mass_params, potential_energy,
+)
+from rtctl.kinematics import check_model, leg_geometry, legs, solve_spd3
 from rtctl.layout import (
     MODEL_RP3, PL_COUL, PL_CPM, PL_DIST_AMP, PL_DIST_BIAS, PL_DIST_FREQ, PL_DIST_PHASE, PL_DT_SUB,
     PL_ENC_OFFSET, PL_FSAT, PL_NOISE, PL_SIZE, PL_VEPS, PL_VISC, PS_Q, PS_QD, PS_SIZE, PS_T,
@@ -37,25 +39,83 @@ from rtctl.layout import (
 PLANT_WS_MIN = 64
 
 
+# The integration runs on tuples of floats (the plant's parameters read once per call, the
+# state and the RK4 stages as 6-tuples): no array crosses a call inside the substeps, and one
+# evaluation of the legs per derivative serves M, C, G and J. The array kernels are adapters.
+@kernel(inline="always")
+def plant_tuple(plant):
+    """The PL_* vector as a tuple (``pl`` of the tuple helpers)."""
+    return (plant[0], plant[1], plant[2], plant[3], plant[4], plant[5], plant[6], plant[7],
+            plant[8], plant[9], plant[10], plant[11], plant[12], plant[13], plant[14], plant[15],
+            plant[16], plant[17], plant[18], plant[19], plant[20], plant[21], plant[22],
+            plant[23], plant[24], plant[25], plant[26], plant[27], plant[28], plant[29],
+            plant[30], plant[31], plant[32], plant[33], plant[34], plant[35], plant[36],
+            plant[37])
+
+
+assert PL_SIZE == 38
+
+
 @kernel
-def _net_slider_force(plant, i, force, zsdot):
+def _net_slider_force(pl, i, force, zsdot):
     """Saturated actuator force minus friction on slider ``i`` [N]."""
-    fs = plant[PL_FSAT + i]
+    fs = pl[PL_FSAT + i]
     f = min(max(force, -fs), fs)
-    veps = plant[PL_VEPS]
+    veps = pl[PL_VEPS]
+    coul = pl[PL_COUL + i]
     if veps > 0.0:
-        sgn = math.tanh(zsdot / veps)
+        u = zsdot / veps
+        # no Coulomb friction: 0 * tanh(u) is the zero of 0 * u's sign, bit for bit (tanh keeps
+        # the sign and is finite), so the tanh is skipped
+        sgn = math.tanh(u) if coul != 0.0 else min(max(u, -1.0), 1.0)
     else:
         sgn = 1.0 if zsdot > 0.0 else (-1.0 if zsdot < 0.0 else 0.0)
-    return f - plant[PL_VISC + i] * zsdot - plant[PL_COUL + i] * sgn
+    return f - pl[PL_VISC + i] * zsdot - coul * sgn
 
 
 @kernel
-def _disturbance(plant, i, t):
+def _disturbance(pl, i, t):
     """tau_d component ``i`` at time ``t`` [N or N m]."""
-    return (plant[PL_DIST_AMP + i] * math.sin(2.0 * math.pi * plant[PL_DIST_FREQ + i] * t
-                                              + plant[PL_DIST_PHASE + i])
-            + plant[PL_DIST_BIAS + i])
+    amp, bias = pl[PL_DIST_AMP + i], pl[PL_DIST_BIAS + i]
+    # no sine: amp * sin(..) is a signed zero and adding it to bias gives bias + 0.0 (the
+    # sign of the zero only matters when bias is -0.0), so the sine is skipped
+    if amp == 0.0 and (bias != 0.0 or math.copysign(1.0, bias) > 0.0):
+        return bias + 0.0
+    return (amp * math.sin(2.0 * math.pi * pl[PL_DIST_FREQ + i] * t + pl[PL_DIST_PHASE + i])
+            + bias)
+
+
+@kernel
+def plant_derivative_t(geo, mass, pl, x, forces, t):
+    """:func:`plant_derivative` on tuples: ``(status, xdot)`` (``xdot`` = ``x`` when refused)."""
+    for v in x:
+        if not math.isfinite(v):
+            return ST_NONFINITE, x
+    for f in forces:
+        if math.isnan(f):
+            return ST_NONFINITE, x
+    y, b, yd, zd, bd = x[0], x[2], x[3], x[4], x[5]
+    lt = legs(geo, y, b)
+    if lt[0] & ST_NONFINITE:
+        return lt[0], x
+    st, m11, m12, m22, m23, m33, a, bb, c, d = inertia_of_legs(geo, mass, lt)
+    if st != ST_OK:
+        return st, x
+    _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
+    d1, d2 = lt[7], lt[8]
+    k3 = geo[6] * lt[12] - lt[9]
+    f1 = _net_slider_force(pl, 0, forces[0], zd - d1 * yd)
+    f2 = _net_slider_force(pl, 1, forces[1], zd - d2 * yd)
+    f3 = _net_slider_force(pl, 2, forces[2], zd + k3 * bd)
+    f4 = _net_slider_force(pl, 3, forces[3], -yd)
+    # rhs = J^T f - tau_d - C qd - G, with C qd = [a yd^2/2, b yd^2 + c bd^2, d bd^2/2]
+    r1 = -d1 * f1 - d2 * f2 - f4 - _disturbance(pl, 0, t) - 0.5 * a * yd * yd - g1
+    r2 = f1 + f2 + f3 - _disturbance(pl, 1, t) - bb * yd * yd - c * bd * bd - g2
+    r3 = k3 * f3 - _disturbance(pl, 2, t) - 0.5 * d * bd * bd - g3
+    ok, a1, a2, a3 = solve_spd3(m11, m12, 0.0, m22, m23, m33, r1, r2, r3)
+    if not ok:
+        return ST_SINGULAR, x
+    return ST_OK, (yd, zd, bd, a1, a2, a3)
 
 
 @kernel
@@ -77,66 +137,49 @@ def plant_derivative(model, plant, x, forces, t, ws, out_xdot):
     int : ST_OK; ST_SINGULAR outside the workspace or with M not positive definite,
     ST_NONFINITE for non-finite x or forces (out_xdot untouched in both cases).
     """
-    for i in range(6):
-        if not math.isfinite(x[i]):
-            return ST_NONFINITE
-    for i in range(4):
-        if math.isnan(forces[i]):
-            return ST_NONFINITE
-    y, b, yd, zd, bd = x[0], x[2], x[3], x[4], x[5]
-    st, m11, m12, m22, m23, m33, a, bb, c, d = inertia_terms(model, y, b)
-    if st != ST_OK:
-        return st
-    _, _, _, _, _, _, _, d1, d2, d3, _ = leg_terms(model, y, b)
-    _, g1, g2, g3 = gravity_terms(model, y, b)
-    k3 = model[MODEL_RP3] * math.cos(b) - d3
-    f1 = _net_slider_force(plant, 0, forces[0], zd - d1 * yd)
-    f2 = _net_slider_force(plant, 1, forces[1], zd - d2 * yd)
-    f3 = _net_slider_force(plant, 2, forces[2], zd + k3 * bd)
-    f4 = _net_slider_force(plant, 3, forces[3], -yd)
-    # rhs = J^T f - tau_d - C qd - G, with C qd = [a yd^2/2, b yd^2 + c bd^2, d bd^2/2]
-    r1 = -d1 * f1 - d2 * f2 - f4 - _disturbance(plant, 0, t) - 0.5 * a * yd * yd - g1
-    r2 = f1 + f2 + f3 - _disturbance(plant, 1, t) - bb * yd * yd - c * bd * bd - g2
-    r3 = k3 * f3 - _disturbance(plant, 2, t) - 0.5 * d * bd * bd - g3
-    ok, a1, a2, a3 = solve_spd3(m11, m12, 0.0, m22, m23, m33, r1, r2, r3)
-    if not ok:
-        return ST_SINGULAR
-    out_xdot[0], out_xdot[1], out_xdot[2] = yd, zd, bd
-    out_xdot[3], out_xdot[4], out_xdot[5] = a1, a2, a3
-    return ST_OK
+    st, xd = plant_derivative_t(leg_geometry(model), mass_params(model), plant_tuple(plant),
+                                (x[0], x[1], x[2], x[3], x[4], x[5]),
+                                (forces[0], forces[1], forces[2], forces[3]), t)
+    if st == ST_OK:
+        for i in range(6):
+            out_xdot[i] = xd[i]
+    return st
 
 
 @kernel
-def _rk4_substep(model, plant, x, forces, t, h, ws):
-    """One RK4 step of length ``h`` from ``x`` at ``t``; the new state goes to ``ws[36:42]``.
+def _axpy6(x, a, k):
+    """``x + a k`` for 6-tuples."""
+    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3], x[4] + a * k[4],
+            x[5] + a * k[5])
 
-    ``ws[0:36]`` holds the four stages and the stage state. Returns the first stage status.
-    """
-    k1, k2, k3, k4 = ws[0:6], ws[6:12], ws[12:18], ws[18:24]
-    xs, xn = ws[24:30], ws[36:42]
-    st = plant_derivative(model, plant, x, forces, t, ws[42:], k1)
+
+@kernel
+def _rk4_substep(geo, mass, pl, x, forces, t, h):
+    """One RK4 step of length ``h`` from ``x`` at ``t``: ``(status, new state)`` (the first
+    stage status, ST_NONFINITE for a non-finite result, or the legs' status at the new pose)."""
+    st, k1 = plant_derivative_t(geo, mass, pl, x, forces, t)
     if st:
-        return st
-    for i in range(6):
-        xs[i] = x[i] + 0.5 * h * k1[i]
-    st = plant_derivative(model, plant, xs, forces, t + 0.5 * h, ws[42:], k2)
+        return st, x
+    st, k2 = plant_derivative_t(geo, mass, pl, _axpy6(x, 0.5 * h, k1), forces, t + 0.5 * h)
     if st:
-        return st
-    for i in range(6):
-        xs[i] = x[i] + 0.5 * h * k2[i]
-    st = plant_derivative(model, plant, xs, forces, t + 0.5 * h, ws[42:], k3)
+        return st, x
+    st, k3 = plant_derivative_t(geo, mass, pl, _axpy6(x, 0.5 * h, k2), forces, t + 0.5 * h)
     if st:
-        return st
-    for i in range(6):
-        xs[i] = x[i] + h * k3[i]
-    st = plant_derivative(model, plant, xs, forces, t + h, ws[42:], k4)
+        return st, x
+    st, k4 = plant_derivative_t(geo, mass, pl, _axpy6(x, h, k3), forces, t + h)
     if st:
-        return st
-    for i in range(6):
-        xn[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if not math.isfinite(xn[i]):
-            return ST_NONFINITE
-    return leg_terms(model, xn[0], xn[2])[0]
+        return st, x
+    w = h / 6.0
+    xn = (x[0] + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+          x[1] + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+          x[2] + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+          x[3] + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+          x[4] + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+          x[5] + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]))
+    for v in xn:
+        if not math.isfinite(v):
+            return ST_NONFINITE, x
+    return legs(geo, xn[0], xn[2])[0], xn
 
 
 @kernel
@@ -149,7 +192,7 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
     pstate : (PS_SIZE,) float64, ``[q, qd, t]``, modified in place.
     forces : (4,) float64, slider forces [N] (zero-order hold over the interval).
     t_end : float, end time [s], >= pstate[PS_T].
-    ws : (>= PLANT_WS_MIN,) float64 scratch.
+    ws : (>= PLANT_WS_MIN,) float64 scratch (unused at present, kept for the contract).
 
     Returns
     -------
@@ -165,21 +208,24 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
             return ST_NONFINITE
     if t_end == t0:
         return ST_OK
+    geo, mass, pl = leg_geometry(model), mass_params(model), plant_tuple(plant)
+    f = (forces[0], forces[1], forces[2], forces[3])
+    x = (pstate[PS_Q], pstate[PS_Q + 1], pstate[PS_Q + 2], pstate[PS_QD], pstate[PS_QD + 1],
+         pstate[PS_QD + 2])
     n = max(1, int(math.ceil((t_end - t0) / h - 1e-6)))
-    x, xn = pstate[PS_Q:PS_QD + 3], ws[36:42]
     for i in range(n):
         ti = t0 + i * h
         hh = h if i < n - 1 else t_end - ti
-        st = _rk4_substep(model, plant, x, forces, ti, hh, ws)
+        st, x = _rk4_substep(geo, mass, pl, x, f, ti, hh)
         if st:
             return st
         for j in range(6):
-            x[j] = xn[j]
+            pstate[PS_Q + j] = x[j]
         pstate[PS_T] = ti + hh if i < n - 1 else t_end
     return ST_OK
 
 
-@kernel
+@kernel(inline="always")
 def _next_uniform(rng_state):
     """xorshift128+: a uniform draw in (0, 1], advancing ``rng_state`` (2,) uint64 in place."""
     s1 = rng_state[0]
@@ -213,24 +259,32 @@ def plant_measure(model, plant, pstate, rng_state, ws, out_zs):
     int : ST_OK; ST_SINGULAR outside the workspace (readings finite); ST_NONFINITE for a
     non-finite pose; ST_BAD_INPUT if PL_NOISE > 0 on a slider with PL_CPM = 0 (noise skipped).
     """
-    st = inverse_kinematics(model, pstate[PS_Q:PS_Q + 3], ws[0:4])
-    if st & ST_NONFINITE:
-        return st
-    for k in range(2):
-        u1 = _next_uniform(rng_state)
-        u2 = _next_uniform(rng_state)
-        rad = math.sqrt(-2.0 * math.log(u1))
-        ws[4 + 2 * k] = rad * math.cos(2.0 * math.pi * u2)
-        ws[5 + 2 * k] = rad * math.sin(2.0 * math.pi * u2)
+    y, z, beta = pstate[PS_Q], pstate[PS_Q + 1], pstate[PS_Q + 2]
+    lt = legs(leg_geometry(model), y, beta)       # inverse_kinematics() of the true pose
+    st = lt[0]
+    if st & ST_NONFINITE or not math.isfinite(z):
+        return ST_NONFINITE
+    ws[0] = z + lt[4]
+    ws[1] = z + lt[5]
+    ws[2] = z + model[MODEL_RP3] * lt[11] + lt[6]
+    ws[3] = -y
+    u1 = _next_uniform(rng_state)
+    u2 = _next_uniform(rng_state)
+    rad = math.sqrt(-2.0 * math.log(u1))
+    n1, n2 = rad * math.cos(2.0 * math.pi * u2), rad * math.sin(2.0 * math.pi * u2)
+    u1 = _next_uniform(rng_state)
+    u2 = _next_uniform(rng_state)
+    rad = math.sqrt(-2.0 * math.log(u1))
+    noise = (n1, n2, rad * math.cos(2.0 * math.pi * u2), rad * math.sin(2.0 * math.pi * u2))
     for i in range(4):
-        z = ws[i] + plant[PL_ENC_OFFSET + i]
+        zi = ws[i] + plant[PL_ENC_OFFSET + i]
         cpm, sigma = plant[PL_CPM + i], plant[PL_NOISE + i]
         if cpm > 0.0:
-            out_zs[i] = np.floor(z * cpm + sigma * ws[4 + i] + 0.5) / cpm
+            out_zs[i] = np.floor(zi * cpm + sigma * noise[i] + 0.5) / cpm
         else:
             if sigma != 0.0:
                 st |= ST_BAD_INPUT
-            out_zs[i] = z
+            out_zs[i] = zi
     return st
 
 

@@ -52,9 +52,57 @@ _N_ZERO = 1e-14         # |n_i| below this: slider i does not move along the nul
 _SIGN_RTOL = 1e-6       # components below this fraction of max|n_i| do not fix the sign
 _FEAS_RTOL = 1e-12      # slack when testing a bound (absorbs rounding of F0 and n)
 
-# ws carving (offsets into ws)
-_W_F0, _W_N, _W_LO, _W_HI, _W_BEST, _W_TRY, _W_G, _W_X, _W_R = 0, 4, 8, 12, 16, 20, 24, 33, 36
+# ws carving (offsets into ws), used by the infeasible case only: its result, then the
+# enumeration's best and trial forces, normal equations, solution and right-hand side
+_W_F0, _W_BEST, _W_TRY, _W_G, _W_X, _W_R = 0, 16, 20, 24, 33, 36
 _W_GR = 39              # 20 slots: Gram of the rows of J (16) and J tau (4); ends at 59
+
+
+@kernel
+def j_tuple(J):
+    """J (4, 3) as a row-major 12-tuple."""
+    return (J[0, 0], J[0, 1], J[0, 2], J[1, 0], J[1, 1], J[1, 2], J[2, 0], J[2, 1], J[2, 2],
+            J[3, 0], J[3, 1], J[3, 2])
+
+
+@kernel
+def _t4(v):
+    return (v[0], v[1], v[2], v[3])
+
+
+@kernel
+def finite_tuple(t):
+    """True when every element of the tuple ``t`` is finite."""
+    for v in t:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@kernel
+def _col_dot(j, a, b):
+    """``sum_i J[i, a] J[i, b]`` summed from 0.0 in row order."""
+    return 0.0 + j[a] * j[b] + j[3 + a] * j[3 + b] + j[6 + a] * j[6 + b] + j[9 + a] * j[9 + b]
+
+
+@kernel
+def _solve3_t(g, rhs):
+    """:func:`_solve3` on tuples: ``(ok, x0, x1, x2)``."""
+    c00 = g[4] * g[8] - g[5] * g[7]
+    c01 = g[5] * g[6] - g[3] * g[8]
+    c02 = g[3] * g[7] - g[4] * g[6]
+    det = g[0] * c00 + g[1] * c01 + g[2] * c02
+    if not det > SINGULAR_RTOL * abs(g[0] * g[4] * g[8]):
+        return False, 0.0, 0.0, 0.0
+    c10 = g[2] * g[7] - g[1] * g[8]
+    c11 = g[0] * g[8] - g[2] * g[6]
+    c12 = g[1] * g[6] - g[0] * g[7]
+    c20 = g[1] * g[5] - g[2] * g[4]
+    c21 = g[2] * g[3] - g[0] * g[5]
+    c22 = g[0] * g[4] - g[1] * g[3]
+    return (True, (c00 * rhs[0] + c10 * rhs[1] + c20 * rhs[2]) / det,
+            (c01 * rhs[0] + c11 * rhs[1] + c21 * rhs[2]) / det,
+            (c02 * rhs[0] + c12 * rhs[1] + c22 * rhs[2]) / det)
 
 
 @kernel
@@ -64,32 +112,19 @@ def _solve3(g, rhs, out_x):
     Returns False (out_x untouched) when ``det(g) <= SINGULAR_RTOL * g00 g11 g22``
     (Hadamard's bound makes this a scale-free rank test for a Gram matrix).
     """
-    c00 = g[4] * g[8] - g[5] * g[7]
-    c01 = g[5] * g[6] - g[3] * g[8]
-    c02 = g[3] * g[7] - g[4] * g[6]
-    det = g[0] * c00 + g[1] * c01 + g[2] * c02
-    if not det > SINGULAR_RTOL * abs(g[0] * g[4] * g[8]):
-        return False
-    c10 = g[2] * g[7] - g[1] * g[8]
-    c11 = g[0] * g[8] - g[2] * g[6]
-    c12 = g[1] * g[6] - g[0] * g[7]
-    c20 = g[1] * g[5] - g[2] * g[4]
-    c21 = g[2] * g[3] - g[0] * g[5]
-    c22 = g[0] * g[4] - g[1] * g[3]
-    out_x[0] = (c00 * rhs[0] + c10 * rhs[1] + c20 * rhs[2]) / det
-    out_x[1] = (c01 * rhs[0] + c11 * rhs[1] + c21 * rhs[2]) / det
-    out_x[2] = (c02 * rhs[0] + c12 * rhs[1] + c22 * rhs[2]) / det
-    return True
+    ok, x0, x1, x2 = _solve3_t((g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8]),
+                               (rhs[0], rhs[1], rhs[2]))
+    if ok:
+        out_x[0], out_x[1], out_x[2] = x0, x1, x2
+    return ok
 
 
 @kernel
-def _residual_norm(J, F, tau):
-    """``||J^T F - tau||_2`` (scalar loops)."""
+def residual_norm_t(j, f, tau):
+    """``||J^T F - tau||_2`` for a 12-tuple J, 4-tuple F and 3-tuple tau."""
     acc = 0.0
     for k in range(3):
-        r = -tau[k]
-        for i in range(4):
-            r += J[i, k] * F[i]
+        r = -tau[k] + j[k] * f[0] + j[3 + k] * f[1] + j[6 + k] * f[2] + j[9 + k] * f[3]
         acc += r * r
     return np.sqrt(acc)
 
@@ -100,6 +135,35 @@ def _all_finite(a):
         if not np.isfinite(v):
             return False
     return True
+
+
+@kernel
+def _minor(j, r0, r1, r2):
+    """Determinant of the rows ``r0, r1, r2`` of J."""
+    a, b, c = 3 * r0, 3 * r1, 3 * r2
+    return (j[a] * (j[b + 1] * j[c + 2] - j[b + 2] * j[c + 1])
+            - j[a + 1] * (j[b] * j[c + 2] - j[b + 2] * j[c])
+            + j[a + 2] * (j[b] * j[c + 1] - j[b + 1] * j[c]))
+
+
+@kernel
+def null_vector_t(j):
+    """``(status, n)`` of :func:`null_vector` for a finite 12-tuple J."""
+    zero = (0.0, 0.0, 0.0, 0.0)
+    d0, d1 = _minor(j, 1, 2, 3), _minor(j, 0, 2, 3)
+    d2, d3 = _minor(j, 0, 1, 3), _minor(j, 0, 1, 2)
+    nn = 0.0 + d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
+    if not nn > SINGULAR_RTOL * _col_dot(j, 0, 0) * _col_dot(j, 1, 1) * _col_dot(j, 2, 2):
+        return ST_SINGULAR, zero
+    n = (d0, -d1, d2, -d3)
+    scale = 1.0 / np.sqrt(nn)
+    amax = max(max(abs(n[0]), abs(n[1])), max(abs(n[2]), abs(n[3])))
+    for i in range(4):                    # the first non-negligible component is positive
+        if abs(n[i]) > _SIGN_RTOL * amax:
+            if n[i] < 0.0:
+                scale = -scale
+            break
+    return ST_OK, (n[0] * scale, n[1] * scale, n[2] * scale, n[3] * scale)
 
 
 @kernel
@@ -131,37 +195,32 @@ def null_vector(J, out_n):
         out_n[i] = 0.0
     if not _all_finite(J):
         return ST_NONFINITE
-    g00 = 0.0
-    g11 = 0.0
-    g22 = 0.0
-    for i in range(4):
-        g00 += J[i, 0] * J[i, 0]
-        g11 += J[i, 1] * J[i, 1]
-        g22 += J[i, 2] * J[i, 2]
-    nn = 0.0
-    for i in range(4):
-        r0 = 1 if i == 0 else 0           # the three rows other than i
-        r1 = 2 if i <= 1 else 1
-        r2 = 3 if i <= 2 else 2
-        d = (J[r0, 0] * (J[r1, 1] * J[r2, 2] - J[r1, 2] * J[r2, 1])
-             - J[r0, 1] * (J[r1, 0] * J[r2, 2] - J[r1, 2] * J[r2, 0])
-             + J[r0, 2] * (J[r1, 0] * J[r2, 1] - J[r1, 1] * J[r2, 0]))
-        out_n[i] = d if i % 2 == 0 else -d
-        nn += d * d
-    if not nn > SINGULAR_RTOL * g00 * g11 * g22:
-        for i in range(4):
-            out_n[i] = 0.0
-        return ST_SINGULAR
-    scale = 1.0 / np.sqrt(nn)
-    amax = max(max(abs(out_n[0]), abs(out_n[1])), max(abs(out_n[2]), abs(out_n[3])))
-    for i in range(4):                    # the first non-negligible component is positive
-        if abs(out_n[i]) > _SIGN_RTOL * amax:
-            if out_n[i] < 0.0:
-                scale = -scale
-            break
-    for i in range(4):
-        out_n[i] *= scale
-    return ST_OK
+    st, n = null_vector_t(j_tuple(J))
+    out_n[0], out_n[1], out_n[2], out_n[3] = n
+    return st
+
+
+@kernel
+def min_norm_t(j, tau):
+    """``(status, F)`` of :func:`allocate_min_norm` for a finite 12-tuple J and 3-tuple tau."""
+    zero = (0.0, 0.0, 0.0, 0.0)
+    g = (_col_dot(j, 0, 0), _col_dot(j, 0, 1), _col_dot(j, 0, 2), _col_dot(j, 1, 0),
+         _col_dot(j, 1, 1), _col_dot(j, 1, 2), _col_dot(j, 2, 0), _col_dot(j, 2, 1),
+         _col_dot(j, 2, 2))
+    f = zero
+    r = tau
+    for _ in range(2):                      # solve, then refine once on the residual
+        ok, x0, x1, x2 = _solve3_t(g, r)
+        if not ok:
+            return ST_SINGULAR, zero
+        f = (f[0] + (j[0] * x0 + j[1] * x1 + j[2] * x2),
+             f[1] + (j[3] * x0 + j[4] * x1 + j[5] * x2),
+             f[2] + (j[6] * x0 + j[7] * x1 + j[8] * x2),
+             f[3] + (j[9] * x0 + j[10] * x1 + j[11] * x2))
+        r = (tau[0] - j[0] * f[0] - j[3] * f[1] - j[6] * f[2] - j[9] * f[3],
+             tau[1] - j[1] * f[0] - j[4] * f[1] - j[7] * f[2] - j[10] * f[3],
+             tau[2] - j[2] * f[0] - j[5] * f[1] - j[8] * f[2] - j[11] * f[3])
+    return ST_OK, f
 
 
 @kernel
@@ -193,53 +252,37 @@ def allocate_min_norm(J, tau, ws, out_F):
         out_F[i] = 0.0
     if not (_all_finite(J) and _all_finite(tau)):
         return ST_NONFINITE
-    g = ws[_W_G:_W_G + 9]
-    x = ws[_W_X:_W_X + 3]
-    r = ws[_W_R:_W_R + 3]
-    for j in range(3):
-        for k in range(3):
-            acc = 0.0
-            for i in range(4):
-                acc += J[i, j] * J[i, k]
-            g[3 * j + k] = acc
-        r[j] = tau[j]
-    for _ in range(2):                      # solve, then refine once on the residual
-        if not _solve3(g, r, x):
-            for i in range(4):
-                out_F[i] = 0.0
-            return ST_SINGULAR
-        for i in range(4):
-            out_F[i] += J[i, 0] * x[0] + J[i, 1] * x[1] + J[i, 2] * x[2]
-        for k in range(3):
-            acc = tau[k]
-            for i in range(4):
-                acc -= J[i, k] * out_F[i]
-            r[k] = acc
-    return ST_OK
+    st, f = min_norm_t(j_tuple(J), (tau[0], tau[1], tau[2]))
+    out_F[0], out_F[1], out_F[2], out_F[3] = f
+    return st
 
 
 @kernel
-def _effective_bounds(fmin, fmax, preload, out_lo, out_hi):
-    """Per-slider box ``[lo, hi]`` from limits and signed preload; False if any lo > hi."""
-    ok = True
-    for i in range(4):
-        lo = fmin[i]
-        hi = fmax[i]
-        p = preload[i]
-        if p > 0.0 and p > lo:
-            lo = p
-        elif p < 0.0 and p < hi:
-            hi = p
-        out_lo[i] = lo
-        out_hi[i] = hi
-        if not lo <= hi:
-            ok = False
-    return ok
+def _bound(fmin, fmax, p):
+    """``(lo, hi)`` of one slider from its limits and signed preload."""
+    if p > 0.0 and p > fmin:
+        return p, fmax
+    if p < 0.0 and p < fmax:
+        return fmin, p
+    return fmin, fmax
+
+
+@kernel
+def effective_bounds_t(fmin, fmax, preload):
+    """Per-slider box ``(ok, lo, hi)`` from limits and signed preload (4-tuples); ``ok`` is
+    False if any ``lo > hi``."""
+    lo0, hi0 = _bound(fmin[0], fmax[0], preload[0])
+    lo1, hi1 = _bound(fmin[1], fmax[1], preload[1])
+    lo2, hi2 = _bound(fmin[2], fmax[2], preload[2])
+    lo3, hi3 = _bound(fmin[3], fmax[3], preload[3])
+    ok = lo0 <= hi0 and lo1 <= hi1 and lo2 <= hi2 and lo3 <= hi3
+    return ok, (lo0, lo1, lo2, lo3), (hi0, hi1, hi2, hi3)
 
 
 @kernel
 def _line_interval(F, n, lo, hi):
-    """Interval ``[a, b]`` of ``lam`` with ``lo <= F + lam n <= hi`` (a > b: empty)."""
+    """Interval ``[a, b]`` of ``lam`` with ``lo <= F + lam n <= hi`` (a > b: empty); arrays or
+    4-tuples."""
     a = -np.inf
     b = np.inf
     for i in range(4):
@@ -260,9 +303,10 @@ def _line_interval(F, n, lo, hi):
 
 
 @kernel
-def _move_along_null(F, n, lo, hi, target):
-    """``F += lam n`` with ``lam`` the point of the box's interval nearest ``target``, clipped."""
-    a, b = _line_interval(F, n, lo, hi)
+def move_along_null_t(f, n, lo, hi, target):
+    """``F + lam n`` (4-tuple) with ``lam`` the point of the box's interval nearest ``target``,
+    clipped to the box (see :func:`_move_along_null`)."""
+    a, b = _line_interval(f, n, lo, hi)
     lam = target
     if lam < a:
         lam = a
@@ -270,9 +314,19 @@ def _move_along_null(F, n, lo, hi, target):
         lam = b
     if not a <= b:
         lam = 0.0
-    for i in range(4):
-        v = F[i] + lam * n[i]
-        F[i] = min(max(v, lo[i]), hi[i])
+    return (min(max(f[0] + lam * n[0], lo[0]), hi[0]), min(max(f[1] + lam * n[1], lo[1]), hi[1]),
+            min(max(f[2] + lam * n[2], lo[2]), hi[2]), min(max(f[3] + lam * n[3], lo[3]), hi[3]))
+
+
+@kernel
+def _move_along_null(F, n, lo, hi, target):
+    """``F += lam n`` with ``lam`` the point of the box's interval nearest ``target``, clipped."""
+    F[0], F[1], F[2], F[3] = move_along_null_t(_t4(F), _t4(n), _t4(lo), _t4(hi), target)
+
+
+@kernel
+def _dot4_0(a, b):
+    return 0.0 + a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
 
 
 @kernel
@@ -310,7 +364,7 @@ def _pattern_free_set(lo, hi, n, code, out_F):
 
 
 @kernel
-def _pattern_solve(J, tau, lo, hi, n, code, gr, g, x, rhs, out_F):
+def _pattern_solve(jt, tau, lo, hi, n, code, gr, g, x, rhs, out_F):
     """Least squares of one active-set pattern (see :func:`_pattern_free_set`).
 
     Returns the residual, or ``inf`` when the pattern is not admissible (infinite bound,
@@ -369,11 +423,11 @@ def _pattern_solve(J, tau, lo, hi, n, code, gr, g, x, rhs, out_F):
             if out_F[i] < lo[i] - tol or out_F[i] > hi[i] + tol:
                 return np.inf
             out_F[i] = min(max(out_F[i], lo[i]), hi[i])
-    return _residual_norm(J, out_F, tau)
+    return residual_norm_t(jt, _t4(out_F), tau)
 
 
 @kernel
-def _box_least_squares(J, tau, lo, hi, n, ws, out_F):
+def _box_least_squares(jt, tau, lo, hi, n, ws, out_F):
     """Minimise ``||J^T F - tau||`` over the box by active-set enumeration (smallest ``||F||``
     among near-equal residuals). Returns False if no pattern was admissible."""
     best = ws[_W_BEST:_W_BEST + 4]
@@ -383,13 +437,15 @@ def _box_least_squares(J, tau, lo, hi, n, ws, out_F):
     rhs = ws[_W_R:_W_R + 3]
     gr = ws[_W_GR:_W_GR + 20]
     for i in range(4):
-        for j in range(4):
-            gr[4 * i + j] = J[i, 0] * J[j, 0] + J[i, 1] * J[j, 1] + J[i, 2] * J[j, 2]
-        gr[16 + i] = J[i, 0] * tau[0] + J[i, 1] * tau[1] + J[i, 2] * tau[2]
+        a = 3 * i
+        for k in range(4):
+            b = 3 * k
+            gr[4 * i + k] = jt[a] * jt[b] + jt[a + 1] * jt[b + 1] + jt[a + 2] * jt[b + 2]
+        gr[16 + i] = jt[a] * tau[0] + jt[a + 1] * tau[1] + jt[a + 2] * tau[2]
     best_r = np.inf
     best_nrm = np.inf
     for code in range(81):
-        r = _pattern_solve(J, tau, lo, hi, n, code, gr, g, x, rhs, trial)
+        r = _pattern_solve(jt, tau, lo, hi, n, code, gr, g, x, rhs, trial)
         if not r < np.inf:
             continue
         nrm = 0.0
@@ -406,6 +462,52 @@ def _box_least_squares(J, tau, lo, hi, n, ws, out_F):
     for i in range(4):
         out_F[i] = best[i]
     return True
+
+
+@kernel
+def box_forces_t(j, tau, lo, hi, n, f0, ws):
+    """Forces of the infeasible case (step 2 of the module docstring) on tuples; ``ws``
+    (>= ALLOC_WS_SIZE,) holds the enumeration's scratch. Returns F (4-tuple)."""
+    fb = ws[_W_F0:_W_F0 + 4]
+    if _box_least_squares(j, tau, lo, hi, n, ws, fb):
+        f = (fb[0], fb[1], fb[2], fb[3])
+    else:
+        f = (min(max(f0[0], lo[0]), hi[0]), min(max(f0[1], lo[1]), hi[1]),
+             min(max(f0[2], lo[2]), hi[2]), min(max(f0[3], lo[3]), hi[3]))
+    return move_along_null_t(f, n, lo, hi, -_dot4_0(f, n))
+
+
+@kernel
+def allocate_bounded_t(j, tau, fmin, fmax, preload, ws):
+    """:func:`allocate_bounded` on tuples (J a row-major 12-tuple, tau a 3-tuple, limits
+    4-tuples); ``ws`` is only used when the allocation is infeasible.
+
+    Returns ``(status, F, info0, info1)``.
+    """
+    zero = (0.0, 0.0, 0.0, 0.0)
+    if not (finite_tuple(j) and finite_tuple(tau) and finite_tuple(preload)):
+        return ST_NONFINITE, zero, -1.0, 0.0
+    for i in range(4):
+        if np.isnan(fmin[i]) or np.isnan(fmax[i]):
+            return ST_NONFINITE, zero, -1.0, 0.0
+    ok, lo, hi = effective_bounds_t(fmin, fmax, preload)
+    if not ok:
+        return ST_BAD_INPUT, zero, -1.0, 0.0
+    st_m, f0 = min_norm_t(j, tau)
+    st_n, n = null_vector_t(j)
+    st = st_m | st_n
+    if st != ST_OK:
+        return st, zero, residual_norm_t(j, zero, tau), 0.0
+    a, b = _line_interval(f0, n, lo, hi)
+    if a <= b:
+        f = move_along_null_t(f0, n, lo, hi, 0.0)
+        for i in range(4):
+            if f[i] <= lo[i] or f[i] >= hi[i]:
+                st = ST_FORCE_SATURATED
+    else:
+        f = box_forces_t(j, tau, lo, hi, n, f0, ws)
+        st = ST_ALLOC_INFEASIBLE
+    return st, f, residual_norm_t(j, f, tau), _dot4_0(f, n)
 
 
 @kernel
@@ -440,50 +542,9 @@ def allocate_bounded(J, tau, fmin, fmax, preload, ws, out_F, out_info):
         ``ST_NONFINITE`` (NaN/inf in J or tau, NaN in the limits, non-finite preload) or
         ``ST_BAD_INPUT`` (some ``lo_i > hi_i``).
     """
-    for i in range(4):
-        out_F[i] = 0.0
-    out_info[0] = -1.0
-    out_info[1] = 0.0
-    if not (_all_finite(J) and _all_finite(tau) and _all_finite(preload)):
-        return ST_NONFINITE
-    for i in range(4):
-        if np.isnan(fmin[i]) or np.isnan(fmax[i]):
-            return ST_NONFINITE
-    f0 = ws[_W_F0:_W_F0 + 4]
-    n = ws[_W_N:_W_N + 4]
-    lo = ws[_W_LO:_W_LO + 4]
-    hi = ws[_W_HI:_W_HI + 4]
-    if not _effective_bounds(fmin, fmax, preload, lo, hi):
-        return ST_BAD_INPUT
-    st = allocate_min_norm(J, tau, ws, f0) | null_vector(J, n)
-    if st != ST_OK:
-        for i in range(4):
-            out_F[i] = 0.0
-        out_info[0] = _residual_norm(J, out_F, tau)
-        return st
-    a, b = _line_interval(f0, n, lo, hi)
-    if a <= b:
-        for i in range(4):
-            out_F[i] = f0[i]
-        _move_along_null(out_F, n, lo, hi, 0.0)
-        st = ST_OK
-        for i in range(4):
-            if out_F[i] <= lo[i] or out_F[i] >= hi[i]:
-                st = ST_FORCE_SATURATED
-    else:
-        if not _box_least_squares(J, tau, lo, hi, n, ws, out_F):
-            for i in range(4):
-                out_F[i] = min(max(f0[i], lo[i]), hi[i])
-        fn = 0.0
-        for i in range(4):
-            fn += out_F[i] * n[i]
-        _move_along_null(out_F, n, lo, hi, -fn)
-        st = ST_ALLOC_INFEASIBLE
-    lam = 0.0
-    for i in range(4):
-        lam += out_F[i] * n[i]
-    out_info[0] = _residual_norm(J, out_F, tau)
-    out_info[1] = lam
+    st, f, out_info[0], out_info[1] = allocate_bounded_t(
+        j_tuple(J), (tau[0], tau[1], tau[2]), _t4(fmin), _t4(fmax), _t4(preload), ws)
+    out_F[0], out_F[1], out_F[2], out_F[3] = f
     return st
 
 

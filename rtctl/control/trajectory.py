@@ -52,6 +52,8 @@ _KINDS = (TRAJ_KIND_CIRCLE, TRAJ_KIND_POINTS, TRAJ_KIND_HOLD)
 
 
 # ----------------------------------------------------------------------------- kernels
+# The reference is computed on tuples of floats (the TRAJ_* vector read once): no array
+# crosses a call, so it inlines into the fused cycle; the array kernels are adapters.
 @kernel
 def quintic(u):
     """``(s, ds/du, d2s/du2)`` of ``s = 10u^3 - 15u^4 + 6u^5``, u clipped to [0, 1]."""
@@ -61,52 +63,96 @@ def quintic(u):
             60.0 * u * (1.0 + u * (-3.0 + 2.0 * u)))
 
 
+@kernel(inline="always")
+def traj_tuple(traj, o):
+    """The TRAJ_* vector ``traj[o:o + TRAJ_SIZE]`` as a tuple (``tr`` of :func:`reference_t`)."""
+    return (traj[o], traj[o + 1], traj[o + 2], traj[o + 3], traj[o + 4], traj[o + 5],
+            traj[o + 6], traj[o + 7], traj[o + 8], traj[o + 9], traj[o + 10], traj[o + 11],
+            traj[o + 12], traj[o + 13])
+
+
 @kernel
-def _on_circle(traj, theta, w, wd, out_q, out_qd, out_qdd):
-    """Point at angle theta [rad] with angular rate w [rad/s] and acceleration wd [rad/s^2]."""
-    r = traj[TRAJ_RADIUS]
+def _on_circle(tr, theta, w, wd):
+    """Point at angle theta [rad] with angular rate w [rad/s] and acceleration wd [rad/s^2]:
+    ``(q, qd, qdd)`` (3-tuples)."""
+    r = tr[TRAJ_RADIUS]
     c = np.cos(theta)
     s = np.sin(theta)
-    out_q[0] = traj[TRAJ_CENTER] + r * c
-    out_q[1] = traj[TRAJ_CENTER + 1] + r * s
-    out_q[2] = traj[TRAJ_BETA]
-    out_qd[0] = -r * s * w
-    out_qd[1] = r * c * w
-    out_qd[2] = 0.0
-    out_qdd[0] = -r * c * w * w - r * s * wd
-    out_qdd[1] = -r * s * w * w + r * c * wd
-    out_qdd[2] = 0.0
+    return ((tr[TRAJ_CENTER] + r * c, tr[TRAJ_CENTER + 1] + r * s, tr[TRAJ_BETA]),
+            (-r * s * w, r * c * w, 0.0),
+            (-r * c * w * w - r * s * wd, -r * s * w * w + r * c * wd, 0.0))
 
 
 @kernel
-def _target(traj, kind, tt, out_q, out_qd, out_qdd):
-    """The target X(T0 + tt), tt >= 0, without lead-in. Returns a status."""
+def _target(tr, kind, tt, prev):
+    """The target X(T0 + tt), tt >= 0, without lead-in: ``(status, q, qd, qdd)``; ``prev``
+    (the three 3-tuples) is returned when the parameters are refused before any output."""
     if kind == TRAJ_KIND_CIRCLE:
-        cyc = traj[TRAJ_FREQ] * tt
+        cyc = tr[TRAJ_FREQ] * tt
         cyc -= np.floor(cyc)                      # keeps theta accurate for long runs
-        w = _TWO_PI * traj[TRAJ_FREQ]
-        _on_circle(traj, _TWO_PI * cyc + traj[TRAJ_PHASE], w, 0.0, out_q, out_qd, out_qdd)
-        return ST_OK
+        w = _TWO_PI * tr[TRAJ_FREQ]
+        q, qd, qdd = _on_circle(tr, _TWO_PI * cyc + tr[TRAJ_PHASE], w, 0.0)
+        return ST_OK, q, qd, qdd
     if kind == TRAJ_KIND_POINTS:
-        npt = np.floor(traj[TRAJ_NPOINTS] + 0.5)
-        move = traj[TRAJ_MOVE_T]
-        dwell = traj[TRAJ_DWELL_T]
+        npt = np.floor(tr[TRAJ_NPOINTS] + 0.5)
+        move = tr[TRAJ_MOVE_T]
+        dwell = tr[TRAJ_DWELL_T]
         if not (npt >= 1.0 and move > 0.0 and dwell >= 0.0):
-            return ST_BAD_INPUT
+            return ST_BAD_INPUT, prev[0], prev[1], prev[2]
         seg = dwell + move
         k = np.floor(tt / seg)
         local = tt - k * seg
         k -= npt * np.floor(k / npt)              # point index modulo N
         step = _TWO_PI / npt
         s, s1, s2 = quintic((local - dwell) / move)
-        _on_circle(traj, traj[TRAJ_PHASE] + step * (k + s), step * s1 / move,
-                   step * s2 / (move * move), out_q, out_qd, out_qdd)
-        return ST_OK
-    for i in range(3):
-        out_q[i] = traj[TRAJ_P0 + i]
-        out_qd[i] = 0.0
-        out_qdd[i] = 0.0
-    return ST_OK if kind == TRAJ_KIND_HOLD else ST_BAD_INPUT
+        q, qd, qdd = _on_circle(tr, tr[TRAJ_PHASE] + step * (k + s), step * s1 / move,
+                                step * s2 / (move * move))
+        return ST_OK, q, qd, qdd
+    p0 = (tr[TRAJ_P0], tr[TRAJ_P0 + 1], tr[TRAJ_P0 + 2])
+    zero = (0.0, 0.0, 0.0)
+    return (ST_OK if kind == TRAJ_KIND_HOLD else ST_BAD_INPUT), p0, zero, zero
+
+
+@kernel
+def _blend(h, h1, h2, p, x, xd, xdd):
+    """One axis of the lead-in blend: ``(q, qd, qdd)`` from P0 ``p`` and the target's values."""
+    d = x - p
+    return p + h * d, h1 * d + h * xd, h2 * d + 2.0 * h1 * xd + h * xdd
+
+
+@kernel
+def reference_t(tr, kind, t, prev):
+    """:func:`reference` on the tuple ``tr`` of :func:`traj_tuple`: ``(status, qd, qd_dot,
+    qd_ddot)`` (3-tuples). ``prev`` = the output's values before the call (see _target)."""
+    st = ST_OK
+    for v in tr:
+        if not np.isfinite(v):
+            st = ST_NONFINITE
+    if not np.isfinite(t):
+        st = ST_NONFINITE
+    lead = tr[TRAJ_LEAD_T]
+    tt = t - tr[TRAJ_T0]
+    if st == ST_OK and not lead >= 0.0:
+        st = ST_BAD_INPUT
+    if st == ST_OK and tt >= 0.0:
+        st, q, qd, qdd = _target(tr, kind, tt, prev)
+        if st == ST_OK and tt < lead:
+            h, h1, h2 = quintic(tt / lead)
+            h1 /= lead
+            h2 /= lead * lead
+            y = _blend(h, h1, h2, tr[TRAJ_P0], q[0], qd[0], qdd[0])
+            z = _blend(h, h1, h2, tr[TRAJ_P0 + 1], q[1], qd[1], qdd[1])
+            b = _blend(h, h1, h2, tr[TRAJ_P0 + 2], q[2], qd[2], qdd[2])
+            q, qd, qdd = (y[0], z[0], b[0]), (y[1], z[1], b[1]), (y[2], z[2], b[2])
+        for i in range(3):
+            if not (np.isfinite(q[i]) and np.isfinite(qd[i]) and np.isfinite(qdd[i])):
+                st = ST_NONFINITE
+        if st == ST_OK:
+            return ST_OK, q, qd, qdd
+    p = (tr[TRAJ_P0], tr[TRAJ_P0 + 1], tr[TRAJ_P0 + 2])   # before T0, or on any fault: P0 at rest
+    zero = (0.0, 0.0, 0.0)
+    return (st, (p[0] if np.isfinite(p[0]) else 0.0, p[1] if np.isfinite(p[1]) else 0.0,
+                 p[2] if np.isfinite(p[2]) else 0.0), zero, zero)
 
 
 @kernel
@@ -132,39 +178,21 @@ def reference(traj, kind, t, out_qd, out_qd_dot, out_qd_ddot):
         ``ST_BAD_INPUT`` (unknown kind, N < 1, move time <= 0, dwell or lead-in < 0). On a
         non-zero status the output is P0 at rest (zeros where P0 is not finite).
     """
-    st = ST_OK
-    for i in range(TRAJ_SIZE):
-        if not np.isfinite(traj[i]):
-            st = ST_NONFINITE
-    if not np.isfinite(t):
-        st = ST_NONFINITE
-    lead = traj[TRAJ_LEAD_T]
-    tt = t - traj[TRAJ_T0]
-    if st == ST_OK and not lead >= 0.0:
-        st = ST_BAD_INPUT
-    if st == ST_OK and tt >= 0.0:
-        st = _target(traj, kind, tt, out_qd, out_qd_dot, out_qd_ddot)
-        if st == ST_OK and tt < lead:
-            h, h1, h2 = quintic(tt / lead)
-            h1 /= lead
-            h2 /= lead * lead
-            for i in range(3):
-                d = out_qd[i] - traj[TRAJ_P0 + i]
-                out_qd_ddot[i] = h2 * d + 2.0 * h1 * out_qd_dot[i] + h * out_qd_ddot[i]
-                out_qd_dot[i] = h1 * d + h * out_qd_dot[i]
-                out_qd[i] = traj[TRAJ_P0 + i] + h * d
-        for i in range(3):
-            if not (np.isfinite(out_qd[i]) and np.isfinite(out_qd_dot[i])
-                    and np.isfinite(out_qd_ddot[i])):
-                st = ST_NONFINITE
-        if st == ST_OK:
-            return ST_OK
-    for i in range(3):                            # before T0, or on any fault: P0 at rest
-        p = traj[TRAJ_P0 + i]
-        out_qd[i] = p if np.isfinite(p) else 0.0
-        out_qd_dot[i] = 0.0
-        out_qd_ddot[i] = 0.0
+    prev = ((out_qd[0], out_qd[1], out_qd[2]), (out_qd_dot[0], out_qd_dot[1], out_qd_dot[2]),
+            (out_qd_ddot[0], out_qd_ddot[1], out_qd_ddot[2]))
+    st, q, qd, qdd = reference_t(traj_tuple(traj, 0), kind, t, prev)
+    out_qd[0], out_qd[1], out_qd[2] = q
+    out_qd_dot[0], out_qd_dot[1], out_qd_dot[2] = qd
+    out_qd_ddot[0], out_qd_ddot[1], out_qd_ddot[2] = qdd
     return st
+
+
+@kernel
+def tangent_angle_t(vy, vz, alpha_prev):
+    """:func:`tangent_angle` from the desired Y-Z velocity ``(vy, vz)``."""
+    if np.isfinite(vy) and np.isfinite(vz) and vy * vy + vz * vz > TANGENT_SPEED_MIN**2:
+        return np.arctan2(vz, vy)
+    return alpha_prev if np.isfinite(alpha_prev) else 0.0
 
 
 @kernel
@@ -187,11 +215,7 @@ def tangent_angle(qd_dot, qd_ddot, alpha_prev):
     float
         alpha in (-pi, pi] (0.0 if it would be kept but alpha_prev is not finite).
     """
-    vy = qd_dot[0]
-    vz = qd_dot[1]
-    if np.isfinite(vy) and np.isfinite(vz) and vy * vy + vz * vz > TANGENT_SPEED_MIN**2:
-        return np.arctan2(vz, vy)
-    return alpha_prev if np.isfinite(alpha_prev) else 0.0
+    return tangent_angle_t(qd_dot[0], qd_dot[1], alpha_prev)
 
 
 @kernel
