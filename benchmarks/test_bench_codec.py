@@ -73,8 +73,8 @@ class CycleCodec:
         hw = self.hw
         percent_from_force(hw.scale, forces, hw._pct)
         p = hw._pct
-        request = proto.getresponse_request(hw._fmt_write % (hw._next_heartbeat(), p[0], p[1],
-                                                             p[2], p[3]))
+        request = proto.getresponse_cycle_request(hw._fmt_write % (hw._next_heartbeat(), p[0],
+                                                                   p[1], p[2], p[3]))
         self.parser.expect(request[1])
         return request
 

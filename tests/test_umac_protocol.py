@@ -303,3 +303,12 @@ def test_request_parser_buffer_is_bounded():
     out = parser.feed(b"x" * 200)
     assert len(out) == 1 and "buffered" in out[0].error and len(parser._buf) == 0
     assert parser.feed(P.flush_request())[0].request == P.VR_PMAC_FLUSH
+
+
+def test_cycle_request_equals_the_checked_request():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        vals = rng.uniform(-100, 100, size=4)
+        line = (f"P100={int(rng.integers(1, 10**6))} M0 "
+                + "".join(f"#{n}O{v:.4f}" for n, v in zip((1, 2, 3, 4), vals)) + " #1P#2P#3P#4P")
+        assert P.getresponse_cycle_request(line) == P.getresponse_request(line)

@@ -461,7 +461,7 @@ class UmacHardware(Hardware):
             line = self._fmt_write % (self._next_heartbeat(), p[0], p[1], p[2], p[3])
         else:
             line = self._fmt_read % self._next_heartbeat()
-        replies = self.transport.exchange(proto.getresponse_request(line), self.parser,
+        replies = self.transport.exchange(proto.getresponse_cycle_request(line), self.parser,
                                           self.clock() + self._deadline_ns)
         if isinstance(replies, int):
             return self._fail(replies, self.transport.latch_reason)
@@ -478,11 +478,11 @@ class UmacHardware(Hardware):
             return self._fail(HAL_PROTOCOL, f"{len(lines)} reply lines, expected {self.n_reply}")
         try:
             servo = int(float(lines[0]))
-            for i in range(4):
-                self._counts[i] = float(lines[1 + i])
+            self._counts[:] = (float(lines[1]), float(lines[2]), float(lines[3]), float(lines[4]))
             if self.n_reply == 9:
-                for i in range(4):
-                    self._status[i] = int(lines[5 + i], 16)
+                st = self._status
+                st[0], st[1], st[2], st[3] = (int(lines[5], 16), int(lines[6], 16),
+                                              int(lines[7], 16), int(lines[8], 16))
         except ValueError:
             return self._fail(HAL_PROTOCOL, f"unreadable cycle reply {list(lines)!r}")
         if metres_from_counts(self.scale, self._counts, self._zs) & ST_NONFINITE:
@@ -495,12 +495,13 @@ class UmacHardware(Hardware):
         self.n_cycles += 1
         if self.n_reply == 9:
             faults = 0
+            active = self.state == HalState.ACTIVE
             for w in self._status:
                 faults |= w & _FAULT_MASK
-                if self.state == HalState.ACTIVE and not w & STATUS_AMP_ENABLED:
+                if active and not w & STATUS_AMP_ENABLED:
                     faults |= 1 << 24
             if faults:
-                if self.state == HalState.ACTIVE:
+                if active:
                     return self._fail(HAL_AMP_FAULT, "amplifier disabled or faulted: status "
                                       + " ".join(f"{w:012X}" for w in self._status))
                 status |= HAL_AMP_FAULT

@@ -163,6 +163,20 @@ def getresponse_request(command: str | bytes, *, byteorder: str = "big") -> byte
                         byteorder=byteorder) + data
 
 
+_GETRESPONSE_HEAD = bytes((VR_DOWNLOAD, VR_PMAC_GETRESPONSE, 0, 0, 0, 0))
+
+
+def getresponse_cycle_request(line: str) -> bytes:
+    """:func:`getresponse_request` for the per-cycle line, without its checks.
+
+    The cycle line is built from a format checked once at configure time (ASCII, one line,
+    short), so the hot path only packs it: wValue = wIndex = 0 (no byte-order question),
+    wLength big-endian. ``tests/test_umac_protocol.py`` checks it equals the checked form.
+    """
+    data = line.encode("ascii")
+    return _GETRESPONSE_HEAD + len(data).to_bytes(2, "big") + data
+
+
 def getbuffer_request(max_len: int = MAX_CHUNK) -> bytes:
     """A GETBUFFER request asking for at most ``max_len`` (1..1400) further reply bytes."""
     if not isinstance(max_len, int) or not 1 <= max_len <= MAX_CHUNK:
