@@ -35,6 +35,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from rtctl.telemetry import jsonable
+
 __all__ = ["BUDGETS", "FUSED_SPEEDUP_MIN", "KERNEL_SPEEDUP_MIN", "FAST_RUN_MEAN_FRAC",
            "WARM_START_MAX_S", "Bench", "assert_budget", "Figures", "Results", "RESULTS",
            "figures_from", "sample_calls", "cpu_model", "machine_info", "RESULTS_DIR"]
@@ -209,20 +211,7 @@ def _git_commit(root: Path) -> str | None:
 
 
 def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if np.isfinite(v) else str(v)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    return obj
+    return jsonable(obj, strict=True)
 
 
 # ----------------------------------------------------------------------------- the record

@@ -31,6 +31,7 @@ see :data:`OUT_COLUMNS`), the stage timings ``lateness_ns``, ``read_ns``, ``comp
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import shutil
@@ -158,17 +159,25 @@ def partial_dir_for(record_path: str | os.PathLike) -> Path:
     return p.with_name(stem + ".partial")
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any, *, strict: bool = False) -> Any:
+    """``obj`` as plain JSON types (numpy scalars and arrays, tuples, paths converted).
+
+    ``strict=True`` also writes non-finite floats as strings ("nan", "inf"), for readers that
+    accept only standard JSON; otherwise they stay floats (``json`` writes NaN / Infinity).
+    """
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v, strict=strict) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v, strict=strict) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist(), strict=strict)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
     if isinstance(obj, (np.integer,)):
         return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return str(v) if strict and not math.isfinite(v) else v
     if isinstance(obj, Path):
         return str(obj)
     if obj is None or isinstance(obj, (bool, int, float, str)):
@@ -236,7 +245,7 @@ class Telemetry:
     def _write_meta_json(self) -> None:
         if self.run_dir is None:
             return
-        doc = {"columns": list(COLUMNS), "format": FORMAT_VERSION, "meta": _jsonable(self.meta)}
+        doc = {"columns": list(COLUMNS), "format": FORMAT_VERSION, "meta": jsonable(self.meta)}
         tmp = self.run_dir / "meta.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.run_dir / "meta.json")
@@ -302,7 +311,7 @@ class Telemetry:
             path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp.npz")
-        meta_json = json.dumps(_jsonable(self.meta))
+        meta_json = json.dumps(jsonable(self.meta))
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, data=np.ascontiguousarray(self.rows()),
                                 columns=np.array(COLUMNS), meta=np.array(meta_json))
