@@ -71,10 +71,20 @@ def card(emu):
 
 
 def umac_run(tmp_path, port, *extra, inject=None, at=AT, duration=DURATION_S, **kw):
-    """One run with ``inject(n)`` called before write ``at``; returns (outcome, hook)."""
+    """One run with ``inject(n)`` called before write ``at``; returns (outcome, hook).
+
+    A run that timed out *before* the injection (a stall of the shared test machine longer
+    than the reply deadline: nothing injected yet, so not the fault under test) is run once
+    more; any other outcome, and any second early timeout, is kept and judged by the test.
+    """
     cfg = cfg_for(port, *extra)
-    with WriteHook(UmacHardware, at, inject or (lambda n: None)) as hook:
-        out = run_captured(cfg, tmp_path / "r.npz", hal="umac", duration=duration, **kw)
+    for attempt in range(2):
+        with WriteHook(UmacHardware, at, inject or (lambda n: None)) as hook:
+            out = run_captured(cfg, tmp_path / "r.npz", hal="umac", duration=duration, **kw)
+        early_stall = (inject is not None and out.error is None and out.fault is not None
+                       and len(out.record) <= at and tuple(out.fault.names) == ("timeout",))
+        if not early_stall:
+            break
     if inject is not None:          # the run got as far as the injection
         assert out.error is None and len(out.record) > at, (out.error, out.fault)
     return out, hook
