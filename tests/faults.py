@@ -359,6 +359,18 @@ def proto_ack_end(buf: bytearray) -> bool:
     return i >= 0 and buf.endswith(b"\r") and b"ERR" in buf[i:]
 
 
+def assert_signal_stop(run: "SubprocessRun", code: int, sig: int) -> list[dict]:
+    """A CLI run stopped by ``sig``: exit 128 + sig, a logged ``safe_stop`` naming the signal
+    and no fault; returns the run's log events."""
+    import signal as _signal
+    name = _signal.Signals(sig).name
+    assert code == 128 + sig, run.stderr()[-3000:]
+    log = run.log()
+    stop = [e for e in log if e.get("event") == "safe_stop"]
+    assert stop and stop[-1]["reason"] == f"signal {name}" and stop[-1]["fault"] is None
+    return log
+
+
 # ----------------------------------------------------------------------------- subprocess runs
 class SubprocessRun:
     """``python -m rtctl.cli.main --log-json <args>`` with stdout/stderr on files in ``tmp``."""

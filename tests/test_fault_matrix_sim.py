@@ -32,7 +32,7 @@ from rtctl.config.loader import load_default
 from rtctl.supervisor import RAMPING, RUNNING, STOPPED
 from sim_hal.backend import SimFaults, SimHardware
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
-                          events, run_captured)
+                          assert_signal_stop, events, run_captured)
 
 DURATION_S = 0.6          # 1200 cycles at the default 2 kHz, fast mode
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
@@ -431,9 +431,7 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
             code = run.wait(60.0)
         finally:
             run.kill()
-        assert code == 128 + sig, run.stderr()[-3000:]
-        stop = [e for e in run.log() if e.get("event") == "safe_stop"]
-        assert stop and stop[-1]["reason"] == f"signal {name}" and stop[-1]["fault"] is None
+        assert_signal_stop(run, code, sig)
         assert f"stop: signal {name}" in run.stdout()
         rec = load_record(rec_path)
         assert rec.complete and len(rec) >= len(partial) and len(rec) == rec.meta["loop"]["cycles"]

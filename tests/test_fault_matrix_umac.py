@@ -30,7 +30,7 @@ from hal.umac.backend import UmacHardware
 from rtctl.config.loader import load_default
 from sim_hal.emulator import start_emulator_process
 from tests.faults import (FaultProxy, SubprocessRun, WriteHook, assert_record_intact,
-                          assert_safe_stop, events, free_port, run_captured,
+                          assert_safe_stop, assert_signal_stop, events, free_port, run_captured,
                           skip_unless_selected_slow, wait_until)
 
 RATE_HZ = 100
@@ -330,7 +330,6 @@ def _cli_args(port: int, rec, *extra):
 def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, sig):
     from rtctl.telemetry import load_record
     rng = np.random.default_rng(200 + int(sig))
-    name = signal.Signals(sig).name
     rec_path = tmp_path / "sig.npz"
     run = SubprocessRun(_cli_args(card.port, rec_path), tmp_path)
     try:
@@ -342,10 +341,8 @@ def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, s
         code = run.wait(60.0)
     finally:
         run.kill()
-    assert code == 128 + sig, run.stderr()[-3000:]
-    stop = [e for e in run.log() if e.get("event") == "safe_stop"]
-    assert stop and stop[-1]["reason"] == f"signal {name}"
-    assert any(e.get("event") == "umac_stopped" for e in run.log())
+    log = assert_signal_stop(run, code, sig)
+    assert any(e.get("event") == "umac_stopped" for e in log)
     rec = load_record(rec_path)
     assert rec.complete and len(rec) == rec.meta["loop"]["cycles"]
     assert_record_intact(rec)
