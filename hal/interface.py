@@ -10,12 +10,16 @@ State machine (``HalState``)::
 
 * ``configure()``: connect and check the hardware. Afterwards state is readable (``read``
   works) but commands are refused (``write`` returns ``HAL_NOT_ACTIVE`` and outputs stay zero).
-* ``activate()``: enable the amplifiers with zero output. Only now does ``write`` drive forces.
+* ``activate(hold_forces=None)``: enable the amplifiers. The enable carries ``hold_forces`` (4,)
+  [N] (the forces that hold the measured start pose; zero when ``None``), so the first servo
+  cycle after it already holds the platform. Only now does ``write`` drive forces.
 * ``read(t_ns, out_zs)``: fill ``out_zs`` (4,) with the slider positions in metres, as the
   encoders see them; returns a ``HAL_*`` status (0 = ok).
 * ``write(t_ns, forces)``: command the four slider forces in newtons; returns a status.
 * ``deactivate()``: zero the outputs, disable (kill) the amplifiers. Never raises, callable in
-  any state, idempotent: it is the last thing every exit path does before ``close()``.
+  any state, idempotent: it is the last thing every exit path does before ``close()``. It sets
+  ``stop_confirmed`` (True: the kill was acknowledged and the amplifiers read back off; False:
+  not confirmed, with the reason in ``stop_unconfirmed_reason``).
 * ``close()``: release the link. Never raises, idempotent.
 
 ``configure`` and ``activate`` run before the loop and may raise :class:`HalError` with a clear
@@ -54,6 +58,7 @@ HAL_DEVICE_ERROR = 1 << 4   # the device answered ERRnnn
 HAL_AMP_FAULT = 1 << 5      # an amplifier reports a fault or was disabled by the card
 HAL_BAD_VALUE = 1 << 6      # a NaN/inf or out-of-range value was given or received
 HAL_STALE = 1 << 7          # no new measurement since the last read (e.g. the card's servo counter did not move)
+HAL_CLIPPED = 1 << 8        # write: a force was clipped to the backend's output range (reported, not a trip)
 
 HAL_STATUS_NAMES = {
     HAL_NOT_ACTIVE: "not_active",
@@ -64,6 +69,7 @@ HAL_STATUS_NAMES = {
     HAL_AMP_FAULT: "amp_fault",
     HAL_BAD_VALUE: "bad_value",
     HAL_STALE: "stale",
+    HAL_CLIPPED: "clipped",
 }
 
 # statuses that mean the hardware can no longer be trusted: the loop trips a safe stop
@@ -84,18 +90,25 @@ class Hardware(abc.ABC):
     #: number of samples between a measurement and the first cycle whose output it influences,
     #: beyond the ideal zero-order hold; used by the gain check
     measurement_delay_cycles: int = 0
+    #: the largest delay [cycles] the link accepts before it reports a timeout (a reply deadline
+    #: of f periods accepts ceil(f)); the gain check must cover every delay up to this one
+    max_delay_cycles: int = 0
 
     def __init__(self) -> None:
         self.state = HalState.UNCONFIGURED
         self.error: str | None = None      # latched reason for ERROR, for people
         self.error_status: int = HAL_OK    # latched HAL_* bits
+        # how the last deactivate() went: None = not stopped yet; True = confirmed (kill
+        # acknowledged, amplifiers read back off); False = unconfirmed, reason below
+        self.stop_confirmed: bool | None = None
+        self.stop_unconfirmed_reason: str | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
     @abc.abstractmethod
     def configure(self) -> None: ...
 
     @abc.abstractmethod
-    def activate(self) -> None: ...
+    def activate(self, hold_forces: np.ndarray | None = None) -> None: ...
 
     @abc.abstractmethod
     def read(self, t_ns: int, out_zs: np.ndarray) -> int: ...

@@ -288,7 +288,7 @@ class SimHardware(Hardware):
         self.error, self.error_status = None, HAL_OK
         self.state = HalState.INACTIVE
 
-    def activate(self) -> None:
+    def activate(self, hold_forces: np.ndarray | None = None) -> None:
         """Enable with zero output; the cycle counter and the time origin restart."""
         if self.state != HalState.INACTIVE:
             raise HalError(f"activate() in state {self.state.name}: configure() first "

@@ -345,7 +345,7 @@ class UmacHardware(Hardware):
         self.problems += self._encoder_problems()
         log.info("umac_configured", **self.card, problems=self.problems)
 
-    def activate(self) -> None:
+    def activate(self, hold_forces: np.ndarray | None = None) -> None:
         """Refuse on faults or missing protection, else enable the amplifiers with O0.
 
         Raises
