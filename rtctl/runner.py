@@ -17,7 +17,10 @@ ask the loop to stop).
 Process model
 -------------
 The loop runs in the calling process, on its main thread, and no other Python thread is
-started in it (a busy thread would delay the loop by up to the interpreter's switch interval).
+started in it (a busy thread would delay the loop by up to the interpreter's switch interval),
+except the live stream's sender (``stream=``, :mod:`rtctl.stream`): it is started before the
+real-time set-up (so it keeps the default scheduling and CPU set), sleeps between sends, and
+only reads telemetry rows the loop has finished; the loop does nothing for it.
 The live status line is therefore printed *between cycles* by the loop itself, at most every
 ``loop.status_interval_s``, only in real-time mode and only when stderr is a TTY or
 ``status=True`` (``rtctl run --status``). Another process can follow a run without touching
@@ -229,6 +232,10 @@ def format_summary(s: dict) -> str:
                          f"{d['max_us']:10.1f}{d['mean_us']:10.1f}")
     if "forces" in s:
         lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"]))
+    st = s.get("stream")
+    if st:
+        lines.append(f"stream {st['url']}: {st['sent']} sent, {st['dropped']} dropped "
+                     f"(every {st['decimation']} cycles, {st['effective_hz']:g} Hz)")
     fault = s.get("fault")
     lines.append(f"fault: {fault['message'] if fault else 'none'}")
     for p in s.get("stop_problems", []):
@@ -243,7 +250,8 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         mode: str | None = None, *, faults=None, clock: Callable[[], int] | None = None,
         sleeper: Callable[[float], None] | None = None, status: bool | None = None,
         status_stream: IO[str] | None = None, signals: bool = True,
-        csv: bool | None = None) -> RunResult:
+        csv: bool | None = None, stream: str | None = None,
+        stream_hz: float = 50.0) -> RunResult:
     """Run the controller once and return its result (the record is always finalised).
 
     Parameters
@@ -268,6 +276,9 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         Install SIGINT / SIGTERM handlers (main thread only).
     csv : bool, optional
         Also write a CSV (default ``telemetry.csv``).
+    stream : str, optional
+        ``udp://HOST:PORT``: send a live stream of the run at ``stream_hz`` [Hz] of run time
+        (:mod:`rtctl.stream`); its counts go into the summary and the record (``stream``).
 
     Raises
     ------
@@ -324,8 +335,16 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         "duration_s": duration, "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "gain_check": gain_check, "measurement_delay_cycles": delay,
     }
+    if stream is not None:            # a bad URL or rate fails before any file is created
+        from rtctl.stream import check_stream_hz, parse_stream_url
+        parse_stream_url(stream, "stream")
+        check_stream_hz(stream_hz, arrays.rate_hz, "stream_hz")
     tel = Telemetry(record_path, n_cycles + ramp_cycles, block_cycles=int(tc["block_cycles"]),
                     meta=meta)
+    streamer = None
+    if stream is not None:
+        from rtctl.stream import TelemetryStream
+        streamer = TelemetryStream(tel, stream, rate_hz=arrays.rate_hz, stream_hz=stream_hz)
     show_status = (sys.stderr.isatty() if status is None else bool(status)) and mode == "realtime"
     stream = status_stream if status_stream is not None else sys.stderr
     loop = Loop(core, backend, sup, tel, rate_hz=arrays.rate_hz, mode=mode, clock=clock,
@@ -349,6 +368,8 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         loop.warm_up()
         log.info("compiled", core_warm_up_s=round(core.warm_up_s or 0.0, 3))
         log.info("loop_start", cycles=n_cycles, rate_hz=arrays.rate_hz, duration_s=duration)
+        if streamer is not None:      # before the real-time set-up: the thread stays SCHED_OTHER
+            streamer.start()
         # real-time set-up before the start pose, so that little time passes between the
         # reading the lead-in starts from and the first cycle
         rt = apply_realtime(RtSettings.from_config(lc["realtime"], os_level=(mode == "realtime")))
@@ -382,6 +403,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         except Exception as exc:  # noqa: BLE001 - close must not mask the stop
             problems.append(f"close raised {type(exc).__name__}: {exc}")
         rt.restore()
+        stream_stats = None if streamer is None else streamer.stop()
         restore_signals()
         if show_status:
             stream.write("\n")
@@ -391,6 +413,8 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         summary = summarize(tel.record(), lead, period_s)
         summary.update(fault=None if sup.fault is None else sup.fault.to_dict(),
                        stop_reason=stats.stop_reason, stop_problems=problems)
+        if stream_stats is not None:
+            summary["stream"] = stream_stats
         if start_info:
             log.info("start_pose", pose=[round(v, 6) for v in start_info["pose"]],
                      fk_residual_m=start_info["fk_residual_m"],
@@ -398,7 +422,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         final_meta = {"loop": stats.to_dict(), "start": start_info, "supervisor": sup.summary(),
                       "realtime": rt.to_list(), "hal_info": _safe_info(backend),
                       "lead_in_s": lead, "summary": summary, "stop_problems": problems,
-                      "fault": summary["fault"]}
+                      "fault": summary["fault"], "stream": stream_stats}
         path = tel.finalize(final_meta, csv=csv)
         summary["record_path"] = None if path is None else str(path)
         log.info("safe_stop", reason=stats.stop_reason, cycles=stats.cycles,

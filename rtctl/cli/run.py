@@ -4,7 +4,7 @@ Usage::
 
     rtctl run --hal sim|umac [--config FILE] [--duration S] [--controller NAME]
               [--trajectory NAME] [--record PATH] [--realtime|--fast] [--set KEY=VALUE ...]
-              [--status] [--csv] [--log-json]
+              [--status] [--csv] [--log-json] [--stream udp://HOST:PORT [--stream-hz HZ]]
 
 The default configuration is config/default.yaml. The record is written to ``--record`` (or
 ``telemetry.path``); the summary table (tracking, timing, faults) goes to stdout, the log to
@@ -54,6 +54,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="live status line on stderr in real-time mode even if not a TTY")
     p.add_argument("--csv", action="store_true", default=None,
                    help="also write the record as CSV (default: telemetry.csv)")
+    p.add_argument("--stream", metavar="udp://HOST:PORT", default=None,
+                   help="send a live stream of the run as JSON over UDP (PlotJuggler's UDP "
+                   "server, JSON parser)")
+    p.add_argument("--stream-hz", metavar="HZ", type=float, default=50.0,
+                   help="messages per second of run time for --stream (default: 50)")
     # same destination as the top-level option, without overwriting it when absent
     p.add_argument("--log-json", dest="log_json", action="store_true", default=argparse.SUPPRESS,
                    help="log one JSON object per line")
@@ -75,6 +80,14 @@ def run(args: argparse.Namespace) -> int:
     except ConfigErrors as exc:
         write_err(str(exc))
         return EXIT_USAGE
+    if args.stream is not None:
+        from rtctl.stream import check_stream_hz, parse_stream_url
+        try:
+            parse_stream_url(args.stream, "--stream")
+            check_stream_hz(args.stream_hz, float(cfg["loop"]["rate_hz"]), "--stream-hz")
+        except ValueError as exc:
+            write_err(f"rtctl run: {exc}")
+            return EXIT_USAGE
     try:
         from rtctl.control.gaincheck import GainCheckError
     except ImportError:
@@ -87,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         result = run_controller(cfg, hal=args.hal, duration=args.duration,
                                 controller=args.controller, trajectory=args.trajectory,
                                 record_path=args.record, mode=args.mode, status=args.status,
-                                csv=args.csv)
+                                csv=args.csv, stream=args.stream, stream_hz=args.stream_hz)
     except ConfigErrors as exc:
         write_err(str(exc))
         return EXIT_USAGE
