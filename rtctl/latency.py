@@ -19,8 +19,10 @@ Two latencies per cycle
 Cycle work
     The rate a machine can hold also depends on the work of one cycle. By default it is measured
     on the product's cycle over the simulated plant (HAL read, control step, HAL write,
-    supervisor, telemetry row) paced at ``loop.rate_hz`` for ``work_seconds``; ``work_us``
-    gives it instead (e.g. the UMAC round trip of a run: :func:`work_from_record`).
+    supervisor, telemetry row) paced at ``loop.rate_hz`` for ``work_seconds``, under the same
+    real-time set-up (:func:`measure_work`); ``rtctl latency --work-us`` gives it instead, or
+    ``--work-from`` takes it from a run record, e.g. of a ``--hal umac`` run
+    (:func:`work_from_record`).
 
 The rate that holds with margin (:func:`holdable_rate`)
     The highest of :data:`STANDARD_RATES_HZ` whose period is at least
@@ -253,14 +255,15 @@ def _stage_sum(rows: np.ndarray) -> np.ndarray:
             + rows[:, T.COL["write_ns"]])
 
 
-def measure_work(cfg, seconds: float = 1.0, skip: int = 20) -> tuple[Percentiles, str]:
+def measure_work(cfg, seconds: float = 1.0, skip: int = 20,
+                 rt_settings=None) -> tuple[Percentiles, str]:
     """Work of the product's cycle over the simulated plant, paced at ``loop.rate_hz`` [ns].
 
     Builds the core, the sim backend, the supervisor and an in-memory telemetry record from
     ``cfg`` as the runner does, and runs :class:`rtctl.loop.Loop` in ``realtime`` mode; work =
-    HAL read + control step + HAL write + checks of each running cycle. The plant advances one
-    period per cycle (``lockstep``), so a missed deadline on a loaded machine neither inflates
-    the next cycle's integration nor drives the plant off its path.
+    HAL read + control step + HAL write + checks of each running cycle. The reference holds the
+    start pose and the plant advances one period per cycle (``lockstep``), so a missed deadline
+    on a loaded machine neither inflates the next cycle's integration nor trips the run.
     """
     from rtctl.core import Core
     from rtctl.loop import Loop
@@ -268,6 +271,12 @@ def measure_work(cfg, seconds: float = 1.0, skip: int = 20) -> tuple[Percentiles
     from rtctl.supervisor import Supervisor
     from sim_hal.backend import SimHardware
 
+    from rtctl.config.loader import config_from_dict
+
+    # holding the start pose: a cycle missed on a loaded machine cannot turn into a
+    # following-error trip that ends the measurement early (the per-cycle calls are the same)
+    cfg = config_from_dict(cfg.to_dict(), getattr(cfg, "source", "<dict>"),
+                           ["trajectory.kind=hold"])
     lc = cfg["loop"]
     rate = float(lc["rate_hz"])
     n = max(skip + 10, int(round(seconds * rate)))
@@ -289,7 +298,15 @@ def measure_work(cfg, seconds: float = 1.0, skip: int = 20) -> tuple[Percentiles
                     overrun_max=2, overrun_window=1)       # no overrun trip (see run_latency)
         loop.warm_up()
         loop.prime(zs)
-        loop.run(n)
+        applied = None
+        if rt_settings is not None:           # the same set-up as the latency test's
+            from rtctl.realtime import apply_realtime
+            applied = apply_realtime(rt_settings)
+        try:
+            loop.run(n)
+        finally:
+            if applied is not None:
+                applied.restore()
         rows = tel.rows()[skip:]
         rows = rows[rows[:, T.COL["stop_state"]] == 0]
     finally:

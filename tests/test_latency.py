@@ -163,3 +163,23 @@ def test_cli_short_run_writes_table_and_json(tmp_path, capsys):
     d = json.loads(path.read_text())
     assert d["cycles"] == 100 and d["rate_hz"] == 2000.0 and d["cycle_work"] is None
     assert d["cycle_start_lateness"]["n"] == 99            # the first cycle is not counted
+
+
+def test_work_is_measured_on_the_product_cycle_and_read_from_a_record(tmp_path):
+    from rtctl.config import load_default
+    from rtctl.latency import measure_work, work_from_record
+    from rtctl.runner import run
+    from rtctl.telemetry import load_record
+
+    cfg = load_default()
+    w, what = measure_work(cfg, seconds=0.06, skip=20)
+    assert w.n == 120 - 20 and 0 < w.p50 <= w.max       # every running cycle after the skip
+    assert "2000 Hz" in what and "120 cycles" not in what
+    res = run(cfg, "sim", duration=0.2, mode="fast", record_path=tmp_path / "r.npz",
+              signals=False, status=False)
+    rec = load_record(res.record_path)
+    w2, what2 = work_from_record(res.record_path)
+    running = rec["stop_state"] == 0
+    expect = (rec["read_ns"] + rec["compute_ns"] + rec["write_ns"])[running]
+    assert w2.n == int(running.sum()) and w2.max == float(expect.max())
+    assert w2.p50 == float(np.percentile(expect, 50)) and "--hal sim" in what2

@@ -95,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         write_err(f"rtctl latency: --rate x --seconds = {rate * args.seconds:.0f} cycles: must "
                   f"be <= {MAX_CYCLES}")
         return EXIT_USAGE
+    rt = RtSettings.from_config(lc["realtime"], os_level=True) if args.rt else None
     if args.no_work:
         work = None
     elif args.work_us is not None:
@@ -109,8 +110,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         import structlog
         with structlog.testing.capture_logs():       # the sim backend's start-up log
-            work = measure_work(cfg, args.work_seconds)
-    rt = RtSettings.from_config(lc["realtime"], os_level=True) if args.rt else None
+            work = measure_work(cfg, args.work_seconds, rt_settings=rt)
     try:
         result = run_latency(rate, float(args.seconds),
                              spin_window_us=float(lc["spin_window_us"]), rt_settings=rt,
