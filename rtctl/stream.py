@@ -14,16 +14,18 @@ of the cycle, so with "use field as timestamp" the plot's time axis is the contr
                 "overruns": ..., "missed": ...},
      "timing_us": {"lateness": ..., "read": ..., "compute": ..., "write": ...}}
 
-Every ``decimation = round(rate_hz / stream_hz)``-th cycle is sent (cycle rows 0, k, 2k, ...;
-``seq`` = row / k, so a receiver sees a dropped message as a gap in ``seq``). Non-finite
+One message per block of ``decimation = round(rate_hz / stream_hz)`` grid cycles is sent:
+the first row of the block (cycles 0, k, 2k, ... when no deadline was skipped), so the stream
+runs at ``rate_hz / k`` messages per second of run time, in fast and real-time mode alike;
+``seq`` = cycle // k, so a receiver sees a dropped message as a gap in ``seq``. Non-finite
 values are sent as ``null``.
 
 How it stays out of the cycle
     The loop knows nothing of the stream. It writes each cycle's row into the preallocated
     telemetry buffer (:class:`rtctl.telemetry.Telemetry`, ``data[n]``, then ``n += 1``), as it
-    does without a stream. A sender thread wakes ``stream_hz`` times a second, reads ``tel.n``,
-    and formats and sends the decimated rows below it: rows the loop has finished and never
-    writes again. The bounded queue is the span between the sender's next row and the loop's
+    does without a stream. A sender thread wakes ``stream_hz`` times a second (of wall time),
+    reads ``tel.n``, and formats and sends the due rows below it: rows the loop has finished
+    and never writes again. The bounded queue is the span between the sender's next row and the loop's
     write head: when more than ``queue_rows`` messages are pending (the sender was starved),
     the oldest are skipped and counted as ``dropped``; a send the socket refuses (non-blocking,
     full buffer, unreachable host) is counted in ``send_errors`` and ``dropped``. The loop never
@@ -179,6 +181,8 @@ class TelemetryStream:
         self._interval = 1.0 / self.stream_hz
         self.sent = self.dropped = self.send_errors = 0
         self._next = 0
+        self._last_block = -1
+        self._c_cycle = T.COL["cycle"]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sock: socket.socket | None = None
@@ -187,7 +191,7 @@ class TelemetryStream:
     def message(self, row_index: int) -> bytes:
         """The datagram of telemetry row ``row_index``."""
         vals = self.tel.data[row_index, self._idx] * self._scale
-        seq = row_index // self.decimation
+        seq = int(self.tel.data[row_index, self._c_cycle]) // self.decimation
         if np.isfinite(vals).all():
             v = vals.tolist()
             return (self._template % (v[0], v[1], seq, *v[2:])).encode()
@@ -221,27 +225,34 @@ class TelemetryStream:
             self.pump()
 
     def pump(self) -> int:
-        """Send the decimated rows finished since the last call; returns how many were sent."""
+        """Send the decimated rows finished since the last call; returns how many were sent.
+
+        A row is due when its grid cycle enters a new block of ``decimation`` cycles (in fast
+        mode rows and cycles coincide; in real-time mode a skipped deadline leaves a cycle out
+        of the record, and the block's message is then the first row inside it).
+        """
         n = self.tel.n                  # rows below n are complete and never written again
-        k = self.decimation
         nxt = self._next
         if nxt >= n:
             return 0
-        pending = (n - 1 - nxt) // k + 1
-        if pending > self.queue_rows:
-            skip = pending - self.queue_rows
-            self.dropped += skip
-            nxt += skip * k
+        block = (self.tel.data[nxt:n, self._c_cycle] // self.decimation).astype(np.int64)
+        prev = np.empty_like(block)
+        prev[0] = self._last_block
+        prev[1:] = block[:-1]
+        due = np.flatnonzero(block != prev) + nxt
+        self._last_block = int(block[-1])
+        self._next = n
+        if due.size > self.queue_rows:
+            self.dropped += int(due.size - self.queue_rows)
+            due = due[due.size - self.queue_rows:]
         sock, addr, sent = self._sock, self._addr, 0
-        while nxt < n:
+        for r in due.tolist():
             try:
-                sock.sendto(self.message(nxt), addr)
+                sock.sendto(self.message(r), addr)
                 sent += 1
             except OSError:             # full buffer (non-blocking), unreachable, refused
                 self.send_errors += 1
                 self.dropped += 1
-            nxt += k
-        self._next = nxt
         self.sent += sent
         return sent
 

@@ -158,6 +158,25 @@ def test_pump_decimates_and_drops_the_oldest_beyond_the_bound(receiver):
     assert [m["seq"] for m in msgs] == [0, 1, 2, 20, 21, 22, 23, 24]
 
 
+def test_a_skipped_deadline_keeps_one_message_per_block_of_cycles(receiver):
+    tel = _filled(0)
+    # cycles 0..38, then 45..79 (39..44 skipped: an overrun), then 80..
+    cycles = np.r_[np.arange(0, 39), np.arange(45, 80), np.arange(80, 200)].astype(float)
+    tel.data[:cycles.size, T.COL["cycle"]] = cycles
+    tel.data[:cycles.size, T.COL["t_s"]] = cycles * 0.0005
+    s = TelemetryStream(tel, receiver.url, rate_hz=2000.0, stream_hz=50.0)
+    s.open()
+    tel.n = 50                      # up to cycle 55: blocks 0 and 1
+    assert s.pump() == 2
+    tel.n = cycles.size             # blocks 2, 3, 4
+    assert s.pump() == 3
+    s.stop()
+    msgs = receiver.drain()
+    assert [m["cycle"] for m in msgs] == [0, 45, 80, 120, 160]
+    assert [m["seq"] for m in msgs] == [0, 1, 2, 3, 4]
+    assert [m["timestamp"] for m in msgs] == pytest.approx([0.0, 0.0225, 0.04, 0.06, 0.08])
+
+
 def test_refused_sends_are_counted_not_raised():
     class Refusing:
         def sendto(self, data, addr):
