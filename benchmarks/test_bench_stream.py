@@ -10,8 +10,9 @@ both see the same machine load.
   and real-time set-up: cycle-start lateness (``lateness_ns``) and cycle work (read + step +
   write + checks); asserted: the median over the (off, on) pairs of the ratio of their median
   works <= ``WORK_RATIO_MAX`` (pairs, not pooled samples: the load of a shared machine moves a
-  run's median by tens of percent), and the lateness
-  excess of "on" over "off" within the loop bench's budget (``loop_lateness_excess``);
+  run's median by tens of percent), and the cycle-start lateness excess of "on" over "off"
+  (median over the pairs of each pair's excess, median and p90) within the loop bench's
+  budget (``loop_lateness_excess``);
 * fast mode, ``CYCLES_FAST`` cycles per run (the sender then has ~30x more rows per second of
   wall time to send): the same work ratio <= ``WORK_RATIO_MAX``; the wall time per cycle on /
   off is recorded (the sender's share of the interpreter).
@@ -122,8 +123,14 @@ def _alternate(cfg, mode: str, cycles: int, repeats: int):
                 _drain(sock)
     finally:
         sock.close()
+    pairs = list(zip(runs["off"], runs["on"]))
     out = {"pair_work_ratios": [float(np.median(on["work"]) / np.median(off["work"]))
-                                for off, on in zip(runs["off"], runs["on"])]}
+                                for off, on in pairs],
+           "pair_late_excess_median_ns": [float(np.median(on["late"]) - np.median(off["late"]))
+                                          for off, on in pairs],
+           "pair_late_excess_p90_ns": [float(np.percentile(on["late"], 90)
+                                             - np.percentile(off["late"], 90))
+                                       for off, on in pairs]}
     for kind, rs in runs.items():
         out[kind] = {"late": np.concatenate([r["late"] for r in rs]),
                      "work": np.concatenate([r["work"] for r in rs]),
@@ -169,9 +176,15 @@ def test_stream_leaves_realtime_loop_timing_unchanged(period_s):
     figs = _record("loop_realtime", res, period_s)
     (l_off, w_off), (l_on, w_on) = figs["off"], figs["on"]
     med_frac, p90_frac = BUDGETS["loop_lateness_excess"]
-    ex_med, ex_p90 = l_on.median - l_off.median, l_on.p90 - l_off.p90
+    # the median over the pairs of each pair's excess (as for the work ratio)
+    ex_med = float(np.median(res["pair_late_excess_median_ns"]))
+    ex_p90 = float(np.median(res["pair_late_excess_p90_ns"]))
     RESULTS.add_figure("loop_realtime_stream_lateness_excess", median_ns=ex_med, p90_ns=ex_p90,
-                       p99_ns=l_on.p99 - l_off.p99, budget_median_ns=med_frac * period_s * 1e9,
+                       pooled_median_ns=l_on.median - l_off.median,
+                       pooled_p90_ns=l_on.p90 - l_off.p90, pooled_p99_ns=l_on.p99 - l_off.p99,
+                       pairs_median_ns=res["pair_late_excess_median_ns"],
+                       pairs_p90_ns=res["pair_late_excess_p90_ns"],
+                       budget_median_ns=med_frac * period_s * 1e9,
                        budget_p90_ns=p90_frac * period_s * 1e9)
     sent = sum(s["sent"] for s in res["on"]["stream"])
     assert sent > 0, res["on"]["stream"]
