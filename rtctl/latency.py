@@ -35,7 +35,6 @@ The rate that holds with margin (:func:`holdable_rate`)
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import IO, Callable
@@ -335,7 +334,7 @@ def run_latency(rate_hz: float, seconds: float, *, spin_window_us: float = 300.0
                 clock: Callable[[], int] | None = None,
                 sleeper: Callable[[float], None] | None = None,
                 live: IO[str] | None = None, live_interval_s: float = 0.25,
-                skip: int = 1) -> LatencyResult:
+                skip: int = 1, signals: bool = False) -> LatencyResult:
     """Run the loop's wait at ``rate_hz`` for ``seconds`` and measure its latencies.
 
     Parameters
@@ -356,6 +355,9 @@ def run_latency(rate_hz: float, seconds: float, *, spin_window_us: float = 300.0
         Where the live histogram line goes (None: no live line).
     skip : int
         First cycles not counted (the first sleep after start-up).
+    signals : bool
+        Ctrl-C / SIGTERM end the test at the next cycle and the figures cover the cycles run
+        (main thread only).
     """
     from rtctl.loop import Loop
     from rtctl.supervisor import Supervisor
@@ -379,15 +381,17 @@ def run_latency(rate_hz: float, seconds: float, *, spin_window_us: float = 300.0
                 overrun_max=2, overrun_window=1, status_fn=line,
                 status_interval_s=live_interval_s)
     loop.warm_up()
+    restore_signals = loop.install_signal_handlers() if signals else (lambda: None)
     applied = None
-    if rt_settings is not None:
-        from rtctl.realtime import apply_realtime
-        applied = apply_realtime(rt_settings)
     try:
+        if rt_settings is not None:
+            from rtctl.realtime import apply_realtime
+            applied = apply_realtime(rt_settings)
         stats = loop.run(n)
     finally:
         if applied is not None:
             applied.restore()
+        restore_signals()
         if line is not None:
             line.update()
             live.write("\r" + line.text(loop.stats.last_grid, loop.stats.missed) + "\n")
@@ -398,11 +402,11 @@ def run_latency(rate_hz: float, seconds: float, *, spin_window_us: float = 300.0
     start_p = Percentiles.of(start)
     work_p, work_src = (None, "not measured") if work is None else work
     return LatencyResult(
-        rate_hz=float(rate_hz), seconds=float(seconds), cycles=int(stats.cycles),
+        rate_hz=float(rate_hz), seconds=stats.cycles / float(rate_hz), cycles=int(stats.cycles),
         spin_window_us=float(spin_window_us), rt=rt_settings is not None,
         wake=Percentiles.of(over), start=start_p, missed=int(stats.missed),
         overruns=int(stats.overruns), wake_past_deadline=int(np.count_nonzero(over > spin_ns)),
-        spun_only=int(stats.cycles - probe.n), work=work_p, work_source=work_src,
+        spun_only=max(0, int(stats.cycles - probe.n)), work=work_p, work_source=work_src,
         holdable_hz=holdable_rate(start_p, work_p),
         realtime_steps=[] if applied is None else applied.to_list())
 
@@ -440,7 +444,3 @@ def format_table(r: LatencyResult) -> str:
         lines.append(f"holds with margin: {r.holdable_hz:g} Hz ({rule})")
     lines.append("-" * 80)
     return "\n".join(lines)
-
-
-def write_live_default() -> IO[str]:
-    return sys.stderr

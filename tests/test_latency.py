@@ -183,3 +183,24 @@ def test_work_is_measured_on_the_product_cycle_and_read_from_a_record(tmp_path):
     expect = (rec["read_ns"] + rec["compute_ns"] + rec["write_ns"])[running]
     assert w2.n == int(running.sum()) and w2.max == float(expect.max())
     assert w2.p50 == float(np.percentile(expect, 50)) and "--hal sim" in what2
+
+
+def test_ctrl_c_ends_the_test_with_the_figures_of_the_cycles_run():
+    import os
+    import signal
+
+    c = ScriptedClock([10 * US])
+    base = c.sleep
+
+    def sleep(s):
+        base(s)
+        if c.k == 300:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    before = signal.getsignal(signal.SIGINT)
+    r = run_latency(1000.0, 10.0, spin_window_us=SPIN_US, clock=c.clock, sleeper=sleep,
+                    skip=0, signals=True)
+    # the 300th sleep is the wait of cycle 300: the stop comes before that cycle runs
+    assert r.cycles == 299 and r.start.n == 299 and r.seconds == pytest.approx(0.299)
+    assert r.spun_only == 0
+    assert signal.getsignal(signal.SIGINT) is before

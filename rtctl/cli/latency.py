@@ -12,7 +12,8 @@ Runs :class:`rtctl.loop.Loop`'s own wait (absolute deadlines, sleep, then spin f
 --realtime`` applies it. A live histogram line goes to stderr four times a second; the table
 (p50 / p99 / p99.9 / max of the wake-up latency and the cycle-start lateness, missed
 deadlines, the cycle work and the rate that holds with margin) goes to stdout. The rule is in
-:mod:`rtctl.latency`. Exit code 0, or 2 on bad arguments or configuration.
+:mod:`rtctl.latency`. Ctrl-C ends the test early; the table then covers the cycles run.
+Exit code 0, or 2 on bad arguments or configuration.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_latency(rate, float(args.seconds),
                              spin_window_us=float(lc["spin_window_us"]), rt_settings=rt,
-                             work=work, live=sys.stderr)
+                             work=work, live=sys.stderr, signals=True)
     except ValueError as exc:
         write_err(f"rtctl latency: {exc}")
         return EXIT_USAGE
