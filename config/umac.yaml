@@ -90,6 +90,16 @@ hal:
       scan_variable: P102      # PLC scan counter (must advance: the PLC is running)
       timeout_variable: P103   # the PLC's timeout, written at start-up
       timeout_servo_cycles: 226   # kill after this many servo cycles without a change (100 ms at 2.2588 kHz)
+      # the host sends no output once its last confirmed exchange is older than the timeout
+      # less this margin (45 = 20 ms at 2.2588 kHz): it trips instead (docs/umac.md)
+      send_margin_servo_cycles: 45
+
+    output:                    # per-cycle outputs: M-variables on the filter-result registers
+      variables: [M1101, M1201, M1301, M1401]   # written every cycle, DAC units (32767 = 10 V)
+      # VERIFY: each motor's filter-result register (the "variable O-command"); written by the
+      # host at start-up as M1101->... ; inferred from the non-Turbo X:$003A and Turbo motor
+      # blocks of $80, UNCONFIRMED. VERIFY in the Turbo memory map before the first powered run
+      registers: ['X:$0000BA,8,16,S', 'X:$00013A,8,16,S', 'X:$0001BA,8,16,S', 'X:$00023A,8,16,S']
 
     emulator:                  # used only by 'rtctl emulate' / sim_hal.emulator
       bind: 127.0.0.1          # listen address (loopback only unless allow_non_loopback)

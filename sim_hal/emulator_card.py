@@ -149,6 +149,7 @@ class Card:
         self.kp, self.kd = float(emu["hold_kp"]), float(emu["hold_kd"])
         self.firmware, self.cid, self.card_type = emu["firmware_version"], emu["cid"], emu["card_type"]
         self.heartbeat_var = u["heartbeat"]["variable"].upper()
+        self.tripped_var = u["heartbeat"]["tripped_variable"].upper()
         self.heartbeat_cycle = -1
         self.servo_cycle = 0
         self.vars: dict[tuple[str, int], float] = {("I", 3): 1.0, ("I", 6): 3.0, ("I", 4): 1.0,
@@ -160,6 +161,12 @@ class Card:
                 self.set_var("I", 100 * n + sub, float(value))
         self.mdefs: dict[int, str] = {0: "X:$000000,0,24,U"}
         self._counters = {0}                 # M-variables defined as the servo counter
+        # the filter-result register of each slider motor (hal.umac.output.registers): an
+        # M-variable defined on one of them is that motor's output in DAC units
+        self._registers = {str(d).upper().replace(" ", ""): n
+                           for d, n in zip(u["output"]["registers"], self.numbers)}
+        self._outputs: dict[int, int] = {}   # M-variable number -> motor number
+        self.enables = 0                     # times a killed slider motor was enabled again
         # the servo clock is set at power-on; writing I10 later changes nothing until a reset
         self.servo_period_s = float(emu["i10"]) / 8388608.0 * 1e-3
         self.sp = S.servo_params(self.servo_period_s, self.kp, self.kd, self.v_amp, self.sign,
@@ -196,13 +203,19 @@ class Card:
 
     # ------------------------------------------------------------------ variables
     def get_var(self, letter: str, number: int) -> float:
-        if letter == "M" and number in self._counters:
-            return float(self.servo_cycle % (1 << 24))
+        if letter == "M":
+            if number in self._counters:
+                return float(self.servo_cycle % (1 << 24))
+            if number in self._outputs:
+                return float(self.motors[self._outputs[number]].dac)
         return self.vars.get((letter, number), 0.0)
 
     def set_var(self, letter: str, number: int, value: float) -> None:
         key = (letter, number)
         value = float(value)
+        if letter == "M" and number in self._outputs:
+            self.write_register(self.motors[self._outputs[number]], value)
+            return
         if letter == "I" and 100 <= number < 100 * (S.N_MOTORS + 1):
             row = _IV_ROW.get(number % 100)
             if row is not None:
@@ -221,6 +234,11 @@ class Card:
             self._counters.add(number)
         else:
             self._counters.discard(number)
+        motor = self._registers.get(definition.upper().replace(" ", ""))
+        if motor is None:
+            self._outputs.pop(number, None)
+        else:
+            self._outputs[number] = motor
 
     # ------------------------------------------------------------------ time and physics
     def advance(self) -> None:
@@ -349,11 +367,14 @@ class Card:
 
     # ------------------------------------------------------------------ motor actions
     def output(self, m: Motor, pct: float) -> None:
-        """``#nO{pct}``: open loop, DAC = pct/100 * Ixx69 (pct clipped to +-100)."""
+        """``#nO{pct}``: open loop, DAC = pct/100 * Ixx69 (pct clipped to +-100). It enables
+        the amplifier, also of a killed motor."""
         s, j = self.mst, m.number
         if s[S.MS_AMP_FAULT, j] or s[S.MS_I2T_FAULT, j]:
             m.kill()
             return
+        if s[S.MS_MODE, j] == KILLED and m.slider >= 0:
+            self.enables += 1
         pct = max(-100.0, min(100.0, pct))
         s[S.MS_MODE, j], s[S.MS_OUT_PCT, j], s[S.MS_FE_FAULT, j] = OPEN, pct, 0.0
         s[S.MS_DAC, j] = round(pct / 100.0 * self.vars.get(("I", 100 * j + 69), 0.0))
@@ -362,7 +383,22 @@ class Card:
         """``#nJ/``: close the loop at the present position."""
         if m.amp_fault or m.i2t_fault:
             return
+        if m.mode == KILLED and m.slider >= 0:
+            self.enables += 1
         m.mode, m.target, m.fe_fault = CLOSED, m.counts, False
+
+    def write_register(self, m: Motor, dac: float) -> None:
+        """A write to motor ``m``'s filter-result register [DAC units] (the 'variable
+        O-command'): in open loop it is the output from the next servo cycle on; a killed motor
+        keeps zero output and its amplifier off, and a closed loop overwrites it every servo
+        cycle. The card does not apply Ixx69 to it: only the 16-bit range."""
+        if m.mode != OPEN:
+            return
+        s, j = self.mst, m.number
+        dac = int(round(max(-32767.0, min(32767.0, dac))))
+        limit = self.vars.get(("I", 100 * j + 69), 0.0)
+        s[S.MS_DAC, j] = dac
+        s[S.MS_OUT_PCT, j] = 100.0 * dac / limit if limit else 0.0
 
     def abort_all(self) -> None:
         """``A`` / Ctrl-A: every motor with its amplifier on holds its present position."""
@@ -426,6 +462,7 @@ class Card:
                 "zs_m": [float(z) for z in self.zs],
                 "pose": [float(x) for x in self.pstate[:3]],
                 "killed_by_heartbeat": self.killed_by_plc,
+                "enables": self.enables,
                 "plc_kill_cycle": self.plc_kill_cycle,
                 "heartbeat_cycle": self.heartbeat_cycle,
                 "heartbeat": self.vars.get(("P", int(self.heartbeat_var[1:])), 0.0),

@@ -338,7 +338,8 @@ def test_plc_parse_errors_name_the_line():
 
 
 def _enable_all(card):
-    run(card, "#1O0#2O0#3O0#4O0")
+    """The host's enable: the kill latch re-armed and the amplifiers on, in one line."""
+    run(card, f"{card.tripped_var}=0 #1O0#2O0#3O0#4O0")
 
 
 def test_heartbeat_plc_kills_after_the_timeout_and_rearms(cfg, card, clock):
@@ -361,7 +362,10 @@ def test_heartbeat_plc_kills_after_the_timeout_and_rearms(cfg, card, clock):
     assert run(card, hb.tripped_variable)[0] == ["1"]
     run(card, f"{hb.variable}=99")
     tick(card, clock, 1)
-    assert run(card, hb.tripped_variable)[0] == ["0"]                # re-armed by a change
+    assert run(card, hb.tripped_variable)[0] == ["1"]                # a heartbeat does not re-arm
+    run(card, f"{hb.tripped_variable}=0")
+    tick(card, clock, 1)
+    assert run(card, hb.tripped_variable)[0] == ["0"]                # only the host's enable does
 
 
 def test_heartbeat_plc_survives_the_servo_counter_wrap(cfg, card, clock):

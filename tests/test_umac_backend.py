@@ -183,11 +183,11 @@ def test_whole_lifecycle(emu, make_hw):
     np.testing.assert_allclose(zs, state["zs_m"], atol=2e-7)
     assert hw.write(0, np.full(4, 50.0)) == HAL_NOT_ACTIVE
     assert not any(emu.state()["amp_enabled"])
+    forces = _null_force(emu)           # before the enable: a slow host trips the stall check
     hw.activate()
     state = emu.state()
     assert hw.state == HalState.ACTIVE and all(state["amp_enabled"]) and all(state["open_loop"])
     assert state["outputs_pct"] == [0.0] * 4
-    forces = _null_force(emu)
     beats = set()
     for _ in range(20):
         r, w = _cycle(hw, forces, zs)
@@ -214,9 +214,9 @@ def test_whole_lifecycle(emu, make_hw):
 def test_write_holds_and_the_next_read_sends(emu, make_hw):
     hw = make_hw()
     hw.configure()
-    hw.activate()
     zs = np.zeros(4)
-    forces = _null_force(emu, 200.0)
+    forces = _null_force(emu, 200.0)    # before the enable: a slow host trips the stall check
+    hw.activate()
     assert hw.read(0, zs) & HAL_FAULT_MASK == 0
     assert hw.write(0, forces) == 0
     assert emu.state()["outputs_pct"] == [0.0] * 4           # nothing sent by write

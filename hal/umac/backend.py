@@ -30,6 +30,7 @@ outputs at zero. If the host dies, the card's heartbeat PLC kills the motors aft
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from collections.abc import Mapping
@@ -37,14 +38,17 @@ from collections.abc import Mapping
 import numpy as np
 import structlog
 
-from hal.interface import (HAL_AMP_FAULT, HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_NOT_ACTIVE,
-                           HAL_OK, HAL_PROTOCOL, HAL_STALE, Hardware, HalError, HalState)
+from hal.interface import (HAL_AMP_FAULT, HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR,
+                           HAL_NOT_ACTIVE, HAL_OK, HAL_PROTOCOL, HAL_STALE, HAL_TIMEOUT, Hardware,
+                           HalError, HalState)
 from hal.umac import protocol as proto
-from hal.umac.scaling import build_scale, metres_from_counts, percent_from_force
+from hal.umac.scaling import (SC_PCT_LIMIT, SC_PCT_PER_N, build_scale, metres_from_counts,
+                              percent_from_force)
 from hal.umac.transport import Transport
-from rtctl.layout import ST_NONFINITE
+from rtctl.layout import ST_FORCE_SATURATED, ST_NONFINITE
 
-__all__ = ["UmacHardware", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS"]
+__all__ = ["UmacHardware", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
+           "check_force_range", "force_clip_newtons"]
 
 log = structlog.get_logger("hal.umac.backend")
 
@@ -56,6 +60,37 @@ STATUS_FAULT_BITS = {1 << 6: "integrated fatal following error", 1 << 5: "I2T am
 _FAULT_MASK = sum(STATUS_FAULT_BITS)
 _PVAR = re.compile(r"^[PMQ]\d+$")
 HEARTBEAT_WRAP = 1_000_000
+SERVO_COUNTER_WRAP = 1 << 24
+
+
+def force_clip_newtons(scale) -> np.ndarray:
+    """The largest slider force [N] (4,) each motor's output reaches before the clip."""
+    return np.array([scale[SC_PCT_LIMIT + i] / abs(scale[SC_PCT_PER_N + i]) for i in range(4)])
+
+
+def check_force_range(force_max, umac: Mapping) -> None:
+    """Raise ValueError when ``allocation.force_max`` exceeds the card's output clip.
+
+    Parameters
+    ----------
+    force_max : sequence (4,)
+        ``allocation.force_max`` [N].
+    umac : Mapping
+        The ``hal.umac`` section: ``drive`` gives the clip in newtons (the force at
+        ``O = +-O_lim``, :mod:`hal.umac.scaling`).
+    """
+    clip = force_clip_newtons(build_scale(umac))
+    d = umac["drive"]
+    for i, (fmax, c) in enumerate(zip(force_max, clip)):
+        if fmax > c:
+            raise ValueError(
+                f"allocation.force_max[{i}] = {fmax:g} N is above the card's output clip of "
+                f"{c:.1f} N on slider {i + 1} (from hal.umac.drive: motor_max_torque_nm[{i}] = "
+                f"{d['motor_max_torque_nm'][i]:g}, amplifier_torque_percent_at_max_volts = "
+                f"{d['amplifier_torque_percent_at_max_volts']:g}, screw_lead_m[{i}] = "
+                f"{d['screw_lead_m'][i]:g}, screw_efficiency[{i}] = "
+                f"{d['screw_efficiency'][i]:g}, ixx69[{i}] = {d['ixx69'][i]}): lower "
+                "allocation.force_max or correct hal.umac.drive")
 
 
 class UmacHardware(Hardware):
@@ -95,6 +130,18 @@ class UmacHardware(Hardware):
             if not _PVAR.match(str(hb[key]).upper()):
                 raise ValueError(f"hal.umac.heartbeat.{key} = {hb[key]!r}: must be a P, M or Q "
                                  "variable such as P100")
+        for i, var in enumerate(umac["output"]["variables"]):
+            if not re.match(r"^M\d+$", str(var).upper()):
+                raise ValueError(f"hal.umac.output.variables[{i}] = {var!r}: must be an "
+                                 "M-variable such as M1101")
+        if len({str(v).upper() for v in umac["output"]["variables"]}) != 4:
+            raise ValueError(f"hal.umac.output.variables = {list(umac['output']['variables'])}: "
+                             "must be 4 distinct M-variables")
+        margin = hb["send_margin_servo_cycles"]
+        if not margin < hb["timeout_servo_cycles"]:
+            raise ValueError(f"hal.umac.heartbeat.send_margin_servo_cycles = {margin}: must be < "
+                             f"hal.umac.heartbeat.timeout_servo_cycles = "
+                             f"{hb['timeout_servo_cycles']}")
         if not re.match(r"^M\d+$", str(umac["card"]["servo_counter"]).upper()):
             raise ValueError(f"hal.umac.card.servo_counter = {umac['card']['servo_counter']!r}: "
                              "must be an M-variable such as M0")
@@ -108,6 +155,9 @@ class UmacHardware(Hardware):
         self.parser = proto.ReplyParser(error_ack=umac["error_reply_ends_with_ack"])
         self.scale = build_scale(umac)
         self._deadline_ns = max(1, int(umac["exchange_timeout_fraction"] * period_s * 1e9))
+        # a reply accepted up to f periods late is up to ceil(f) cycles of extra delay
+        self.max_delay_cycles = max(self.measurement_delay_cycles,
+                                    math.ceil(umac["exchange_timeout_fraction"] - 1e-9))
         self._setup_s = float(umac["setup_timeout_s"])
         # resynchronisation waits for the stream to be quiet for longer than a slow reply takes
         # (twice the per-cycle deadline, at least 5 ms, at most half the set-up timeout)
@@ -121,6 +171,14 @@ class UmacHardware(Hardware):
         self._killed = True         # a kill went out since the last activation (no O0 after it)
         self._hb = 0
         self._servo = -1
+        self._servo_active = False  # self._servo is from an exchange of this activation
+        # DAC units per percent of Ixx69 of each motor (set from the card's Ixx69)
+        self._dac_per_pct = tuple(float(x) / 100.0 for x in umac["drive"]["ixx69"])
+        # the time before the send of the last exchange whose reply was confirmed [ns], and
+        # how old it may get before the host refuses to send outputs (set from the card's I10)
+        self._last_ok_ns = 0
+        self._stall_ns = 0
+        self.hold_percent = np.zeros(4)
         self.card: dict = {}
         self.problems: list[str] = []
         self.n_cycles = self.n_stale = self.n_saturated = 0
@@ -149,20 +207,32 @@ class UmacHardware(Hardware):
         ValueError
             If the section is inconsistent (e.g. the cycle line exceeds ``max_line_chars``).
         """
-        return cls(cfg["hal"]["umac"], model, period_s,
-                   encoder_residual_max=cfg["supervisor"]["encoder_residual_max"])
+        hw = cls(cfg["hal"]["umac"], model, period_s,
+                 encoder_residual_max=cfg["supervisor"]["encoder_residual_max"])
+        check_force_range(cfg["allocation"]["force_max"], cfg["hal"]["umac"])
+        return hw
 
     # ------------------------------------------------------------------ command lines
     def _build_lines(self) -> None:
         m = self.numbers
         hb = self.u["heartbeat"]["variable"].upper()
-        reads = self.u["card"]["servo_counter"].upper() + " " + "".join(f"#{n}P" for n in m)
+        tripped = self.u["heartbeat"]["tripped_variable"].upper()
+        reads = (self.u["card"]["servo_counter"].upper() + f" {tripped} "
+                 + "".join(f"#{n}P" for n in m))
         if self.u["read_status"]:
             reads += " " + "".join(f"#{n}?" for n in m)
-        self.n_reply = 5 + (4 if self.u["read_status"] else 0)
-        self._fmt_write = f"{hb}=%d " + "".join(f"#{n}O%.4f" for n in m) + " " + reads
+        self.n_reply = 6 + (4 if self.u["read_status"] else 0)
+        # the outputs go to M-variables on the filter-result registers (DAC units), never as
+        # '#nO': writing a register cannot re-enable an amplifier that the card killed
+        outs = [str(v).upper() for v in self.u["output"]["variables"]]
+        self._fmt_write = f"{hb}=%d " + " ".join(f"{v}=%.0f" for v in outs) + " " + reads
         self._fmt_read = f"{hb}=%d " + reads
-        self._zero_line = "".join(f"#{n}O0" for n in m)
+        self._zero_line = " ".join(f"{v}=0" for v in outs)
+        self._define_line = " ".join(f"{v}->{d}" for v, d in zip(outs,
+                                                                  self.u["output"]["registers"]))
+        # the enable: '#nO' with the hold output, the kill latch re-armed in the same line
+        self._fmt_enable = (f"{hb}=%d {tripped}=0 " + "".join(f"#{n}O%.4f" for n in m)
+                            + " " + self.u["card"]["servo_counter"].upper())
         kill = self.u["card"]["kill_command"]
         if kill == "motor_k":
             self._kill_request = proto.getresponse_request("".join(f"#{n}K" for n in m),
@@ -175,7 +245,7 @@ class UmacHardware(Hardware):
         # the amplifier, whereas a separate '#nO0' re-enables a killed amplifier; if a link
         # failure split a zero line from its kill, the amplifiers would stay enabled
         self._emergency = self._kill_request
-        longest = len(self._fmt_write % ((HEARTBEAT_WRAP - 1,) + (-100.0,) * 4))
+        longest = len(self._fmt_write % ((HEARTBEAT_WRAP - 1,) + (-32767.0,) * 4))
         if longest > self.u["max_line_chars"]:
             raise ValueError(f"the cycle line has {longest} characters: more than "
                              f"hal.umac.max_line_chars = {self.u['max_line_chars']}")
@@ -235,7 +305,10 @@ class UmacHardware(Hardware):
                            f"{card['expected_i10']}")
         servo_s = i10 / 8388608.0 * 1e-3
         self.card = {"firmware": version, "cid": cid, "i10": i10, "servo_period_s": servo_s}
-        hb_s = self.u["heartbeat"]["timeout_servo_cycles"] * servo_s
+        hb = self.u["heartbeat"]
+        hb_s = hb["timeout_servo_cycles"] * servo_s
+        self._stall_ns = int((hb["timeout_servo_cycles"] - hb["send_margin_servo_cycles"])
+                             * servo_s * 1e9)
         if hb_s < max(3.0 * self.period_s, 2e-9 * self._deadline_ns):
             raise HalError(f"hal.umac.heartbeat.timeout_servo_cycles gives {hb_s * 1e3:.1f} ms on "
                            f"this card: must exceed 3 loop periods and 2 exchange deadlines "
@@ -264,6 +337,7 @@ class UmacHardware(Hardware):
                 problems.append(f"motor {n}: I2T protection off (I{n}57 = {ixx57:g}, "
                                 f"I{n}58 = {ixx58:g})")
         self.scale = build_scale(self.u, ixx69=i69)
+        self._dac_per_pct = tuple(x / 100.0 for x in i69)
         self.card["ixx69"] = i69
         self._warm_up()
         return problems + self._check_heartbeat_plc()
@@ -336,6 +410,7 @@ class UmacHardware(Hardware):
         if self.transport.reset(self.parser, timeout_s=self._setup_s, quiet_s=self._quiet_s):
             raise HalError(f"no sync with the card: {self.transport.latch_reason}")
         self._check_identity()
+        self._query(self._define_line, 0, "output M-variable definitions")
         self.problems = self._check_motors()
         self.error, self.error_status = None, HAL_OK
         self.state = HalState.INACTIVE
@@ -346,13 +421,28 @@ class UmacHardware(Hardware):
         log.info("umac_configured", **self.card, problems=self.problems)
 
     def activate(self, hold_forces: np.ndarray | None = None) -> None:
-        """Refuse on faults or missing protection, else enable the amplifiers with O0.
+        """Refuse on faults or missing protection, else enable the amplifiers with the output
+        that holds the platform.
+
+        Parameters
+        ----------
+        hold_forces : ndarray (4,), optional
+            Slider forces [N] that hold the measured start pose (zero when None). They are
+            converted like the cycle's forces (clipped to the output range) and go out with the
+            enable itself (``#nO<hold>``), so the first servo cycle after it holds the platform,
+            and with every exchange until the first ``write``.
 
         Raises
         ------
         HalError
-            Listing every reason.
+            Listing every reason (also for non-finite hold forces).
         """
+        hold = np.zeros(4)
+        if hold_forces is not None:
+            forces = np.asarray(hold_forces, dtype=np.float64)
+            if forces.shape != (4,) or not np.all(np.isfinite(forces)):
+                raise HalError(f"activate: hold_forces = {hold_forces!r}: must be 4 finite "
+                               "forces [N]")
         if self.state != HalState.INACTIVE:
             raise HalError(f"activate() in state {self.state.name}: configure() first "
                            "(or deactivate() after a fault)")
@@ -367,30 +457,50 @@ class UmacHardware(Hardware):
             refuse += protection
         if refuse:
             raise HalError("activation refused: " + "; ".join(refuse))
+        if hold_forces is not None:
+            if percent_from_force(self.scale, forces, hold) & ST_FORCE_SATURATED:
+                log.warning("umac_hold_clipped", hold_forces_n=forces.tolist(),
+                            hold_percent=hold.tolist())
         self._stopped = False
         self._killed = False
-        self._query(f"{self.u['heartbeat']['variable']}={self._next_heartbeat()} "
-                    + self._zero_line, 0, "enable")
+        self.stop_confirmed, self.stop_unconfirmed_reason = None, None
+        t_send = self.clock()
+        lines = self._query(self._fmt_enable % ((self._next_heartbeat(),) + tuple(hold)), 1,
+                            "enable")
         words = self._check_amplifiers("enable")
         off = [n for n, w in zip(self.numbers, words)
                if not (w & STATUS_AMP_ENABLED and w & STATUS_OPEN_LOOP)]
         if off:
             self._safe_stop()
-            raise HalError(f"motors {off}: amplifier not enabled in open loop after O0")
+            raise HalError(f"motors {off}: amplifier not enabled in open loop after the enable")
+        try:
+            self._servo = int(float(lines[0]))
+        except ValueError:
+            self._safe_stop()
+            raise HalError(f"enable: unreadable servo counter {lines!r}") from None
+        self._servo_active = True
+        self._last_ok_ns = t_send
         self.transport.allow_reconnect = False
         self.n_cycles = 0
-        self._pct[:] = 0.0
+        self._pct[:] = hold
+        self.hold_percent = hold.copy()
         self.state = HalState.ACTIVE
-        log.info("umac_active", unprotected=protection)
+        log.info("umac_active", unprotected=protection, hold_percent=hold.tolist())
 
     def deactivate(self) -> None:
-        """Zero outputs and kill (resynchronising first if needed). Never raises."""
+        """Zero outputs and kill (resynchronising first if needed). Never raises.
+
+        Sets ``stop_confirmed``: True when the kill was acknowledged and every amplifier read
+        back off; False with ``stop_unconfirmed_reason`` otherwise (each such path also logs
+        ``umac_stop_unconfirmed``). A second call after a confirmed stop sends nothing.
+        """
         try:
             if not self._stopped:
                 self._safe_stop()
         except Exception as exc:  # the last line of defence must not raise
             log.error("umac_deactivate_failed", error=repr(exc))
             self.transport.send_now(self._emergency)
+            self._unconfirmed(f"deactivate raised {exc!r}")
         finally:
             self.transport.allow_reconnect = True
             if self.state in (HalState.ACTIVE, HalState.ERROR):
@@ -404,26 +514,32 @@ class UmacHardware(Hardware):
         self.transport.close()
         self.state = HalState.FINALIZED
 
+    def _unconfirmed(self, reason: str) -> None:
+        self.stop_confirmed, self.stop_unconfirmed_reason = False, reason
+        log.error("umac_stop_unconfirmed", reason=reason)
+
     def _safe_stop(self) -> None:
         if not self.transport.connected and self.state == HalState.UNCONFIGURED:
-            self._stopped = True
+            self._stopped = True        # never connected: nothing was enabled, nothing to confirm
             return
         self.transport.allow_reconnect = True
+        acked = False
         for _ in range(2):              # a second round if the link failed during the first
             if self.transport.latched or self.parser.busy or self.parser.pending:
                 if self.transport.reset(self.parser, timeout_s=self._setup_s, quiet_s=self._quiet_s):
                     self.transport.send_now(self._emergency)
-                    log.error("umac_stop_unconfirmed", reason=self.transport.latch_reason)
+                    self._unconfirmed(f"no link to send the kill: {self.transport.latch_reason}")
                     return
             deadline = self.clock() + int(self._setup_s * 1e9)
-            if not self._killed:
-                # zero first (the heartbeat with it, so the PLC does not cut in mid-stop); once
-                # a kill has gone out, no O0 may follow: it would re-enable the amplifiers
-                hb = self.u["heartbeat"]["variable"]
-                line = f"{hb}={self._next_heartbeat()} {self._zero_line}"
-                self.transport.exchange(proto.getresponse_request(line), self.parser, deadline)
-            self.transport.exchange(self._kill_request, self.parser, deadline)
+            # zero first (the heartbeat with it, so the PLC does not cut in mid-stop): register
+            # writes, which cannot re-enable an amplifier the card or a kill has disabled
+            hb = self.u["heartbeat"]["variable"]
+            line = f"{hb}={self._next_heartbeat()} {self._zero_line}"
+            self.transport.exchange(proto.getresponse_request(line), self.parser, deadline)
+            replies = self.transport.exchange(self._kill_request, self.parser, deadline)
             self._killed = True
+            acked = acked or (not isinstance(replies, int)
+                              and replies[-1].kind == proto.ReplyKind.OK)
             if not self.transport.latched:
                 break
         if self.transport.latched:          # e.g. a kill form that answers nothing
@@ -431,14 +547,18 @@ class UmacHardware(Hardware):
         try:
             words = self._read_statuses("deactivate")
         except HalError as exc:
-            log.error("umac_stop_unconfirmed", reason=str(exc))
+            self._unconfirmed(f"amplifiers not read back after the kill: {exc}")
             return
         on = [n for n, w in zip(self.numbers, words) if w & STATUS_AMP_ENABLED]
         if on:
             self.transport.send_now(self._emergency)
-            log.error("umac_stop_unconfirmed", reason=f"amplifiers still enabled: motors {on}")
+            self._unconfirmed(f"amplifiers still enabled after the kill: motors {on}")
             return
         self._stopped = True
+        if not acked:
+            self._unconfirmed("the kill was not acknowledged (the amplifiers read back off)")
+            return
+        self.stop_confirmed, self.stop_unconfirmed_reason = True, None
         try:
             tripped = self._query_numbers([self.u["heartbeat"]["tripped_variable"]], "PLC")[0]
         except HalError:
@@ -456,13 +576,22 @@ class UmacHardware(Hardware):
 
     def _exchange_read(self) -> int:
         """One cycle exchange: the outputs (when ACTIVE), the heartbeat and the reads."""
+        t_send = self.clock()
         if self.state == HalState.ACTIVE:
-            p = self._pct
-            line = self._fmt_write % (self._next_heartbeat(), p[0], p[1], p[2], p[3])
+            # never send into a stall: past the heartbeat timeout (less a margin) since the last
+            # confirmed exchange, the card's PLC may have killed the motors, or is about to
+            age = t_send - self._last_ok_ns
+            if age > self._stall_ns:
+                return self._fail(HAL_TIMEOUT, f"host stalled: {age * 1e-6:.1f} ms since the last "
+                                  f"confirmed exchange, more than the heartbeat timeout less its "
+                                  f"margin ({self._stall_ns * 1e-6:.1f} ms); no output sent")
+            p, k = self._pct, self._dac_per_pct
+            line = self._fmt_write % (self._next_heartbeat(), p[0] * k[0], p[1] * k[1],
+                                      p[2] * k[2], p[3] * k[3])
         else:
             line = self._fmt_read % self._next_heartbeat()
         replies = self.transport.exchange(proto.getresponse_cycle_request(line), self.parser,
-                                          self.clock() + self._deadline_ns)
+                                          t_send + self._deadline_ns)
         if isinstance(replies, int):
             return self._fail(replies, self.transport.latch_reason)
         reply = replies[-1]
@@ -471,41 +600,70 @@ class UmacHardware(Hardware):
                 return self._fail(HAL_DEVICE_ERROR, f"the card answered ERR{reply.error_code:03d}"
                                   " to the cycle line")
             return self._fail(HAL_PROTOCOL, f"cycle reply {reply.kind.name}")
-        return self._parse(reply.lines)
+        status = self._parse(reply.lines)
+        if self.state != HalState.ERROR:
+            self._last_ok_ns = t_send
+        return status
 
     def _parse(self, lines) -> int:
         if len(lines) != self.n_reply:
             return self._fail(HAL_PROTOCOL, f"{len(lines)} reply lines, expected {self.n_reply}")
         try:
             servo = int(float(lines[0]))
-            self._counts[:] = (float(lines[1]), float(lines[2]), float(lines[3]), float(lines[4]))
-            if self.n_reply == 9:
+            tripped = float(lines[1])
+            self._counts[:] = (float(lines[2]), float(lines[3]), float(lines[4]), float(lines[5]))
+            if self.n_reply == 10:
                 st = self._status
-                st[0], st[1], st[2], st[3] = (int(lines[5], 16), int(lines[6], 16),
-                                              int(lines[7], 16), int(lines[8], 16))
+                st[0], st[1], st[2], st[3] = (int(lines[6], 16), int(lines[7], 16),
+                                              int(lines[8], 16), int(lines[9], 16))
         except ValueError:
             return self._fail(HAL_PROTOCOL, f"unreadable cycle reply {list(lines)!r}")
         if metres_from_counts(self.scale, self._counts, self._zs) & ST_NONFINITE:
             return self._fail(HAL_BAD_VALUE, f"non-finite position {self._counts.tolist()}")
+        active = self.state == HalState.ACTIVE
         status = HAL_OK
         if servo == self._servo:
             status |= HAL_STALE
             self.n_stale += 1
+        elif active and self._servo_active:
+            # a jump of the card's clock larger than the heartbeat timeout: the host was away
+            # long enough for the heartbeat PLC to kill the motors
+            gap = (servo - self._servo) % SERVO_COUNTER_WRAP
+            if gap > self.u["heartbeat"]["timeout_servo_cycles"]:
+                self._servo = servo
+                return self._fail(HAL_TIMEOUT, f"card kill: the servo counter advanced {gap} "
+                                  "servo cycles since the last reply, more than the heartbeat "
+                                  f"timeout ({self.u['heartbeat']['timeout_servo_cycles']}): the "
+                                  "host stalled")
         self._servo = servo
         self.n_cycles += 1
-        if self.n_reply == 9:
+        if active and tripped != 0.0:
+            return self._fail(HAL_AMP_FAULT, f"card kill: the heartbeat PLC killed the motors "
+                              f"({self.u['heartbeat']['tripped_variable']} = {tripped:g})")
+        if self.n_reply == 10:
             faults = 0
-            active = self.state == HalState.ACTIVE
             for w in self._status:
                 faults |= w & _FAULT_MASK
                 if active and not w & STATUS_AMP_ENABLED:
                     faults |= 1 << 24
             if faults:
                 if active:
-                    return self._fail(HAL_AMP_FAULT, "amplifier disabled or faulted: status "
-                                      + " ".join(f"{w:012X}" for w in self._status))
+                    return self._fail(HAL_AMP_FAULT, "card kill: " + self._kill_cause())
                 status |= HAL_AMP_FAULT
         return status
+
+    def _kill_cause(self) -> str:
+        """Names what disabled the amplifiers, from the status words of the last reply."""
+        parts = []
+        for n, w in zip(self.numbers, self._status):
+            names = [name for bit, name in STATUS_FAULT_BITS.items() if w & bit]
+            if names:
+                parts.append(f"motor {n}: " + ", ".join(names))
+            elif not w & STATUS_AMP_ENABLED:
+                parts.append(f"motor {n}: amplifier disabled without a fault bit (a kill from "
+                             "another connection or the card)")
+        return ("; ".join(parts) + " (status " + " ".join(f"{w:012X}" for w in self._status)
+                + ")")
 
     def read(self, t_ns: int, out_zs: np.ndarray) -> int:
         """Exchange the cycle line; slider positions [m] into ``out_zs`` (4,); a ``HAL_*``
@@ -531,6 +689,7 @@ class UmacHardware(Hardware):
                 return self._fail(HAL_BAD_VALUE, f"non-finite force command {list(forces)!r}")
             if st:
                 self.n_saturated += 1
+                return HAL_CLIPPED
             return HAL_OK
         except Exception as exc:  # never raise inside the cycle
             return self._fail(HAL_BAD_VALUE, f"write failed: {exc!r}")

@@ -81,6 +81,21 @@ _HEARTBEAT = Section("Host heartbeat checked by the PLC in hal/umac/heartbeat.pl
     "timeout_servo_cycles": Key(int, 226, lo=2, hi=10_000_000,
                                 doc="kill when the heartbeat has not changed for this many servo "
                                     "cycles (226 = 100 ms at 2.2588 kHz)"),
+    "send_margin_servo_cycles": Key(int, 45, lo=0, hi=10_000_000,
+                                    doc="the host sends no output once its last confirmed "
+                                        "exchange is older than timeout_servo_cycles less this "
+                                        "margin (45 = 20 ms at 2.2588 kHz); it trips instead"),
+})
+
+_OUTPUT = Section("Per-cycle outputs: M-variables on each motor's filter-result register (the "
+                  "'variable O-command'). Writing them cannot re-enable a killed amplifier.", {
+    "variables": _v4(str, ["M1101", "M1201", "M1301", "M1401"],
+                     doc="M-variable written every cycle for sliders 1..4 (DAC units)"),
+    "registers": _v4(str, ["X:$0000BA,8,16,S", "X:$00013A,8,16,S", "X:$0001BA,8,16,S",
+                           "X:$00023A,8,16,S"], assumption=True,
+                     doc="definition of each variable, written at start-up: motor n's "
+                         "filter-result register, 16-bit DAC units (UNCONFIRMED: inferred from "
+                         "the non-Turbo X:$003A and Turbo motor blocks of $80; verify)"),
 })
 
 EMULATOR_SECTION = Section("The card emulator (sim_hal.emulator, 'rtctl emulate').", {
@@ -136,5 +151,6 @@ UMAC_SECTION = Section("The Delta Tau UMAC (Turbo PMAC2) backend over the PMAC E
     "drive": _DRIVE,
     "card": _CARD,
     "heartbeat": _HEARTBEAT,
+    "output": _OUTPUT,
     "emulator": EMULATOR_SECTION,
 })
