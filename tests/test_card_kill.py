@@ -1,0 +1,233 @@
+"""A card kill is final within a run (UMAC backend against the card emulator).
+
+Whatever kills the motors on the card (the heartbeat PLC, a kill typed on another connection,
+a card protection), nothing the host sends afterwards re-enables them: the per-cycle outputs
+are M-variable writes to the motors' filter-result registers, never ``#nO``, and the PLC's
+kill latch ``P101`` is cleared only by the enable line of a run. The host sends no output once
+its last confirmed exchange is older than the heartbeat timeout less a margin, and it trips
+with a named fault on the first reply that shows a kill (``P101``, the amplifier-enabled bits,
+a servo-counter jump larger than the heartbeat timeout).
+
+Every end-to-end test here ends with: the amplifiers off on the card and never enabled again
+after the kill (the emulator counts every enable of a killed slider motor: ``enables``), the
+fault named, exit code 1 and the record complete.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from hal.interface import HAL_AMP_FAULT, HAL_FAULT_MASK, HAL_TIMEOUT, HalState
+from hal.umac.backend import UmacHardware
+from rtctl.config.build import build_core_arrays
+from rtctl.config.loader import load_default
+from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_card import KILLED, OPEN, Card
+from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, events, run_captured,
+                          wait_until)
+
+RATE_HZ = 100
+BASE = [f"loop.rate_hz={RATE_HZ}", "loop.mode=realtime", "controller.type=pd_gravity",
+        "trajectory.kind=circle", "trajectory.radius=0.0", "trajectory.frequency=0.0",
+        "controller.gains.kp=[20000.0, 20000.0, 200.0]",
+        "controller.gains.kd=[800.0, 800.0, 8.0]",
+        "supervisor.following_error_max=[0.03, 0.03, 0.2]", "telemetry.csv=false",
+        "hal.umac.exchange_timeout_fraction=0.9", "gain_check.enabled=false"]
+AT = 30                     # the write (row) before which the kill or the stall happens
+
+
+@pytest.fixture(scope="module")
+def emu():
+    handle = start_emulator_process(load_default(BASE), port=0)
+    yield handle
+    handle.stop()
+
+
+@pytest.fixture
+def card(emu):
+    emu.clear()
+    yield emu
+    emu.clear()
+
+
+def _cfg(port: int, *extra):
+    return load_default([*BASE, f"hal.umac.port={port}", *extra])
+
+
+def assert_killed_for_good(state: dict, enables_at_kill: int) -> None:
+    """Amplifiers off, outputs zero, and no enable of a slider motor since the kill."""
+    assert not any(state["amp_enabled"]), state["amp_enabled"]
+    assert state["outputs_pct"] == [0.0] * 4, state["outputs_pct"]
+    assert state["enables"] == enables_at_kill, "a killed motor was enabled again"
+
+
+# ----------------------------------------------------------------------------- the card itself
+def test_register_writes_cannot_re_enable_a_killed_motor():
+    """The mechanism on the emulated card: after a kill, the cycle's output writes change
+    nothing; only ``#nO`` (sent once per run, at the enable) turns an amplifier on."""
+    cfg = load_default()
+    card = Card(cfg)
+    port = type("P", (), {"name": "t", "motor": 1, "cs": 1})()
+    outs = list(cfg.hal.umac.output.variables)
+    defs = list(cfg.hal.umac.output.registers)
+    assert card.execute(" ".join(f"{v}->{d}" for v, d in zip(outs, defs)), port)[1] == 0
+    assert card.execute("P101=0 #1O0#2O0#3O0#4O0", port)[1] == 0
+    enables = card.enables
+    card.execute(" ".join(f"{v}=1000" for v in outs), port)
+    assert [card.motors[n].dac for n in card.numbers] == [1000] * 4
+    card.execute("#1K#2K#3K#4K", port)
+    card.execute(f"P100=5 {' '.join(f'{v}=2000' for v in outs)}", port)
+    assert all(card.motors[n].mode == KILLED and card.motors[n].dac == 0 for n in card.numbers)
+    assert card.enables == enables
+    card.execute("#1O0", port)                     # an O-command does enable a killed motor
+    assert card.motors[1].mode == OPEN and card.enables == enables + 1
+
+
+def test_a_reply_with_the_plc_latch_set_trips_naming_the_heartbeat_plc():
+    """The cycle reply carries P101: a set latch is a card kill, named."""
+    cfg = load_default()
+    hw = UmacHardware.from_config(cfg, build_core_arrays(cfg).model, 0.01)
+    hw.state, hw._servo, hw._servo_active = HalState.ACTIVE, 100, True
+    ok = ["101", "0", "0", "0", "0", "0"] + ["880000000000"] * 4
+    assert hw._parse(ok) & HAL_FAULT_MASK == 0
+    tripped = ["102", "1"] + ok[2:]
+    assert hw._parse(tripped) == HAL_AMP_FAULT and hw.state == HalState.ERROR
+    assert "heartbeat PLC killed the motors" in hw.error and "P101 = 1" in hw.error
+
+
+# ----------------------------------------------------------------------------- end to end
+def _hal_reason(out) -> str:
+    """The backend's latched reason: in the log's safe_stop event and the record."""
+    stop = events(out.logs, "safe_stop")[-1]
+    assert stop["hal_error"] == out.record.meta["hal_info"]["error"]
+    return stop["hal_error"]
+
+
+def _fault_exit(out) -> None:
+    assert out.error is None, repr(out.error)
+    assert out.result.exit_code == 1 and out.record.complete
+    assert_record_intact(out.record)
+    assert out.fault is not None and out.fault.source == "hal"
+    assert out.record.meta["fault"]["message"] == out.fault.message
+
+
+def test_in_process_stall_longer_than_the_heartbeat_timeout_trips_without_sending(tmp_path,
+                                                                                 card):
+    """The loop blocks inside a cycle until the card's PLC has killed the motors: the next
+    cycle sends no output and trips, naming the stall."""
+    seen = {}
+
+    def stall(n):
+        assert wait_until(lambda: card.state()["killed_by_heartbeat"], 20.0)
+        seen["enables"] = card.state()["enables"]
+
+    with WriteHook(UmacHardware, AT, stall) as hook:
+        out = run_captured(_cfg(card.port), tmp_path / "r.npz", hal="umac", duration=0.8)
+    assert hook.fired_n == AT
+    _fault_exit(out)
+    assert list(out.fault.names) == ["timeout"]
+    reason = _hal_reason(out)
+    assert "host stalled" in reason and "no output sent" in reason
+    state = card.state()
+    assert state["killed_by_heartbeat"]
+    assert_killed_for_good(state, seen["enables"])
+    assert len(out.record) == AT + 2          # the stalled cycle, then the one that tripped
+
+
+def test_a_stall_the_host_clock_missed_is_caught_by_the_reply(tmp_path, card):
+    """A host whose clock did not see the stall (so the stall check passes) still sends only
+    register writes: the card stays killed and the reply's servo-counter jump trips, named."""
+    cfg = _cfg(card.port)
+    lag = [0]
+    hw = UmacHardware.from_config(cfg, build_core_arrays(cfg).model, 1.0 / RATE_HZ)
+    hw.clock = lambda: time.monotonic_ns() - lag[0]
+    hw.transport.clock = hw.clock
+    zs = np.zeros(4)
+    try:
+        hw.configure()
+        hw.activate()
+        for _ in range(5):
+            assert hw.read(0, zs) & HAL_FAULT_MASK == 0
+            assert hw.write(0, np.full(4, 30.0)) == 0
+        t0 = time.monotonic_ns()
+        assert wait_until(lambda: card.state()["killed_by_heartbeat"], 20.0)
+        before = card.state()
+        enables = before["enables"]
+        lag[0] = time.monotonic_ns() - t0          # the host's clock skips the stall
+        st = hw.read(0, zs)
+        assert st == HAL_TIMEOUT and hw.state == HalState.ERROR
+        assert "card kill: the servo counter advanced" in hw.error
+        after = card.state()
+        assert after["heartbeat"] != before["heartbeat"]     # the line with outputs was sent
+        assert_killed_for_good(after, enables)
+    finally:
+        hw.close()
+    assert hw.stop_confirmed is True
+    assert_killed_for_good(card.state(), enables)
+
+
+@pytest.mark.parametrize("kill", ["#1K#2K#3K#4K", "#3K"])
+def test_a_kill_typed_on_another_connection_is_final_and_named(tmp_path, card, kill):
+    seen = {}
+
+    def kill_now(n):
+        card.command(kill)
+        seen["enables"] = card.state()["enables"]
+
+    with WriteHook(UmacHardware, AT, kill_now):
+        out = run_captured(_cfg(card.port), tmp_path / "r.npz", hal="umac", duration=0.8)
+    _fault_exit(out)
+    assert list(out.fault.names) == ["amp_fault"]
+    reason = _hal_reason(out)
+    assert reason.startswith("card kill")
+    killed = [1, 2, 3, 4] if kill.count("K") == 4 else [3]
+    for n in killed:
+        assert f"motor {n}: amplifier disabled without a fault bit" in reason
+    assert ("motor 1: amplifier disabled" in reason) == (1 in killed)
+    assert out.fault.cycle <= int(out.record["cycle"][AT]) + 1
+    state = card.state()
+    assert not state["killed_by_heartbeat"]
+    assert_killed_for_good(state, seen["enables"])
+    assert [e for e in events(out.logs, "umac_stopped")]
+
+
+def _cli_args(port: int, rec):
+    return ["run", "--hal", "umac", "--duration", "60", "--record", str(rec),
+            *sum((["--set", s] for s in BASE), []), "--set", f"hal.umac.port={port}"]
+
+
+def test_sigstop_of_a_cli_run_past_the_heartbeat_timeout_is_final(tmp_path, card):
+    """SIGSTOP a real ``rtctl run --hal umac`` until the card's PLC has killed the motors,
+    then SIGCONT: the run trips naming the stall or the kill, exits 1, the record is complete
+    and the amplifiers stay off to the end."""
+    from rtctl.telemetry import load_record
+    rec_path = tmp_path / "stop.npz"
+    run = SubprocessRun(_cli_args(card.port, rec_path), tmp_path)
+    try:
+        assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
+        assert wait_until(lambda: any(card.state()["outputs_pct"]), 10.0)
+        assert all(card.state()["amp_enabled"]) and run.proc.poll() is None
+        run.signal(signal.SIGSTOP)
+        try:
+            assert wait_until(lambda: card.state()["killed_by_heartbeat"], 20.0)
+            enables = card.state()["enables"]
+        finally:
+            run.signal(signal.SIGCONT)
+        code = run.wait(60.0)
+    finally:
+        run.kill()
+    assert code == 1, run.stderr()[-3000:]
+    stop = [e for e in run.log() if e.get("event") == "safe_stop"]
+    assert stop and stop[-1]["fault"], run.stderr()[-3000:]
+    message, reason = stop[-1]["fault"], stop[-1]["hal_error"]
+    assert "hal trip" in message
+    assert any(w in reason for w in ("host stalled", "card kill")), reason
+    assert_killed_for_good(card.state(), enables)
+    rec = load_record(rec_path)
+    assert rec.complete and len(rec) == rec.meta["loop"]["cycles"]
+    assert_record_intact(rec)
+    assert rec.meta["fault"]["message"] == message
