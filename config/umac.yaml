@@ -26,13 +26,18 @@ loop:
 # (rtctl gain-check --config config/umac.yaml --delay 1 --set controller.law=printed
 #  --set controller.gains.Lambda=[600,600,600] --set controller.gains.k=[400,400,400]), which a
 # TCP link cannot carry. This set uses the form that enforces the reaching law (33), whose gains
-# are rates (1/s), at a bandwidth that passes the gain check at 250 Hz with one cycle of delay
-# (fast-mode radius 0.895; 100 1/s passed at 500 Hz with 0.885 and fails at 250 Hz).
+# are rates (1/s), at a bandwidth that passes the gain check at 250 Hz for every delay the link
+# accepts: the reply deadline below is 2 periods, so delays 1 and 2 cycles (hal.umac
+# max_delay_cycles = ceil(exchange_timeout_fraction); rtctl gain-check --config
+# config/umac.yaml --delay 1, then --delay 2: both stable). 60 1/s passed --delay 1 only
+# (unstable at 2 and 3: minimum stable rates 284 and 379 Hz); 40 1/s fails --delay 3 (254 Hz),
+# 30 1/s passes 1..3 but doubles the sim's tracking error (0.29 / 0.56 mm max against 0.21 /
+# 0.36 mm at 40 1/s and 0.14 / 0.20 mm at 60 1/s, rtctl run --hal sim --fast --duration 3).
 controller:
   law: reaching
   gains:
-    Lambda: [60, 60, 60]      # [1/s] sliding-surface slope
-    k: [60, 60, 60]           # [1/s] reaching rate of s (reaching form)
+    Lambda: [40, 40, 40]      # [1/s] sliding-surface slope
+    k: [40, 40, 40]           # [1/s] reaching rate of s (reaching form)
   forward_kinematics:
     # the default cap of 10 was reached now and then on the card's readings (1/32-count
     # resolution, sampled on its servo grid) and one run in about ten tripped not_converged;
@@ -47,10 +52,12 @@ hal:
     port: 1025                 # card TCP port (every known client uses 1025)
     connect_timeout_s: 2.0     # [s] bound on one connection attempt
     setup_timeout_s: 1.0       # [s] deadline of each start-up and shut-down exchange
-    # per-cycle reply deadline as a fraction of the loop period: 2.5 x 4 ms = 10 ms. A reply later
+    # per-cycle reply deadline as a fraction of the loop period: 2.0 x 4 ms = 8 ms. A reply later
     # than one period costs an overrun (counted; loop.overrun trips when they are frequent), one
-    # later than the deadline trips at once; the heartbeat PLC stays the backstop (100 ms)
-    exchange_timeout_fraction: 2.5
+    # later than the deadline trips at once; the heartbeat PLC stays the backstop (100 ms).
+    # The link accepts up to ceil(2.0) = 2 cycles of delay: the gains above pass the gain check
+    # for delays 1 and 2 (raise it only with gains that pass every delay up to its ceiling)
+    exchange_timeout_fraction: 2.0
     read_status: true          # read '#n?' of the four motors every cycle (amp enabled / faults)
     max_line_chars: 255        # VERIFY: longest command line the card accepts (>= 255 assumed)
     wvalue_byteorder: big      # VERIFY: byte order of wValue/wIndex (only CTRL_RESPONSE uses it)
