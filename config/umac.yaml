@@ -29,14 +29,16 @@ loop:
 # are rates (1/s), at a bandwidth that passes the gain check at 250 Hz for every delay the link
 # accepts: the reply deadline below is 2 periods, so delays 1 and 2 cycles (hal.umac
 # max_delay_cycles = ceil(exchange_timeout_fraction); rtctl gain-check --config
-# config/umac.yaml --delay 1, then --delay 2: both stable). 60 1/s passed --delay 1 only
-# (unstable at 2 and 3: minimum stable rates 284 and 379 Hz); 40 1/s fails --delay 3 (254 Hz),
-# 30 1/s passes 1..3 but doubles the sim's tracking error (0.29 / 0.56 mm max against 0.21 /
-# 0.36 mm at 40 1/s and 0.14 / 0.20 mm at 60 1/s, rtctl run --hal sim --fast --duration 3).
+# config/umac.yaml --delay 1, then --delay 2: both stable; --delay 3 is not, minimum 313 Hz).
+# Lambda = k = 60 1/s passed --delay 1 only (minimum stable rate 284 Hz at delay 2); Lambda =
+# k = 40 1/s and Lambda = 80, k = 30 1/s pass delays 1 and 2 too but tracked worse against the
+# emulator (p95 0.7 to 1.4 mm against 0.37 / 0.46 mm in y / z, a few runs on the loaded
+# development VM). rtctl run --hal sim --fast --duration 3: 0.18 / 0.27 mm max (0.14 / 0.20
+# mm with 60 / 60).
 controller:
   law: reaching
   gains:
-    Lambda: [40, 40, 40]      # [1/s] sliding-surface slope
+    Lambda: [60, 60, 60]      # [1/s] sliding-surface slope
     k: [40, 40, 40]           # [1/s] reaching rate of s (reaching form)
   forward_kinematics:
     # the default cap of 10 was reached now and then on the card's readings (1/32-count

@@ -94,7 +94,7 @@ def test_a_reply_with_the_plc_latch_set_trips_naming_the_heartbeat_plc():
     hw.state, hw._servo, hw._servo_active = HalState.ACTIVE, 100, True
     ok = ["101", "0", "0", "0", "0", "0"] + ["880000000000"] * 4
     assert hw._parse(ok) & HAL_FAULT_MASK == 0
-    tripped = ["102", "1"] + ok[2:]
+    tripped = ["102", "0", "0", "0", "0", "1"] + ok[6:]
     assert hw._parse(tripped) == HAL_AMP_FAULT and hw.state == HalState.ERROR
     assert "heartbeat PLC killed the motors" in hw.error and "P101 = 1" in hw.error
 

@@ -4,28 +4,45 @@ Card settings it needs: I3=2 and I6=1 (written at start-up, with I4=0), motors a
 (Ixx00=1), the servo counter M0->X:$0,0,24,U, the heartbeat PLC ``hal/umac/heartbeat.plc``
 loaded and enabled (I5=2), and the card's protections on: Ixx11 (fatal following error),
 Ixx13/Ixx14 (soft limits) and Ixx57/Ixx58 (I2T). Ixx69 must equal ``hal.umac.drive.ixx69``.
+At start-up it defines the output M-variables (``hal.umac.output``: ``M1101->...``) on the
+motors' filter-result registers.
+
+The enable (``activate(hold_forces)``) is ONE line: heartbeat, the PLC's kill latch re-armed,
+the amplifiers on with the output that holds the start pose::
+
+    P100=<n> P101=0 #1O<h1>#2O<h2>#3O<h3>#4O<h4> M0
 
 One cycle is ONE GETRESPONSE line, writes first so that a failing read cannot cancel them::
 
-    P100=<n> #1O<o1>#2O<o2>#3O<o3>#4O<o4> M0 #1P#2P#3P#4P #1?#2?#3?#4?
+    P100=<n> M1101=<d1> M1201=<d2> M1301=<d3> M1401=<d4> M0 #1P#2P#3P#4P P101 #1?#2?#3?#4?
 
-answered by ``servo counter, 4 positions [counts], 4 status words`` (9 lines, 5 without
-``read_status``) and ACK. ``read(t_ns, out_zs)`` sends that line with the outputs of the last
-``write`` and waits for its reply (bounded by ``exchange_timeout_fraction`` of the period);
-``write(t_ns, forces)`` only converts and holds the forces. So the forces computed from a
-reading go out with the next exchange, ``measurement_delay_cycles = 1``, and every reading is
-taken when ``read`` runs (a late cycle does not misdate its sample). In INACTIVE the line has
-no outputs (``P100=<n> M0 #1P...``).
+(the outputs in DAC units on the filter-result registers: a register write cannot re-enable
+an amplifier the card killed, where ``#nO`` would), answered by ``servo counter, 4 positions
+[counts], P101, 4 status words`` (10 lines, 6 without ``read_status``) and ACK.
+``read(t_ns, out_zs)`` sends that line with the outputs of the last ``write`` (of the enable
+before the first) and waits for its reply (bounded by ``exchange_timeout_fraction`` of the
+period); ``write(t_ns, forces)`` only converts and holds the forces (``HAL_CLIPPED`` when a
+force was clipped to the output range). So the forces computed from a reading go out with the
+next exchange, ``measurement_delay_cycles = 1``; a reply accepted up to f periods late is
+``max_delay_cycles = ceil(f)``. Every reading is taken when ``read`` runs. In INACTIVE the
+line has no outputs (``P100=<n> M0 #1P... P101 ...``).
+
+A card kill is final within a run (docs/umac.md): the host sends no output once its last
+confirmed exchange is older than the heartbeat timeout less ``send_margin_servo_cycles`` (it
+trips instead, ``HAL_TIMEOUT`` "host stalled"), and the first reply after a kill trips with a
+named fault: ``P101`` set (the heartbeat PLC), a servo-counter jump larger than the heartbeat
+timeout, or an amplifier off or faulted (each named per motor).
 
 Every cycle the reply count, the servo counter and the status words are checked. A wrong count,
 garbage, an ``ERRnnn``, a missed deadline or a lost link is returned as a ``HAL_*`` status
-and latched: the backend moves to ERROR, fires zero outputs and a kill at once (best effort,
-without waiting), and sends no other traffic; writes are never resent. ``deactivate()``
-resynchronises (drain, FLUSH, sync probe; reconnecting if needed), sends zero outputs and
-the kill, and checks that the amplifiers are off. ``close()`` does the same before it closes
-the link, so every exit path (deactivate, close, ``__exit__``, a latched error) leaves the
-outputs at zero. If the host dies, the card's heartbeat PLC kills the motors after
-``hal.umac.heartbeat.timeout_servo_cycles``.
+and latched: the backend moves to ERROR, fires a kill at once (best effort, without waiting),
+and sends no other traffic; writes are never resent. ``deactivate()`` resynchronises (drain,
+FLUSH, sync probe; reconnecting if needed), sends zero outputs and the kill, and checks that
+the amplifiers are off: ``stop_confirmed`` is True only when the kill was acknowledged and
+the amplifiers read back off (else False with ``stop_unconfirmed_reason``). ``close()`` does
+the same before it closes the link, so every exit path (deactivate, close, ``__exit__``, a
+latched error) leaves the outputs at zero. If the host dies, the card's heartbeat PLC kills
+the motors after ``hal.umac.heartbeat.timeout_servo_cycles``.
 """
 
 from __future__ import annotations
@@ -217,8 +234,8 @@ class UmacHardware(Hardware):
         m = self.numbers
         hb = self.u["heartbeat"]["variable"].upper()
         tripped = self.u["heartbeat"]["tripped_variable"].upper()
-        reads = (self.u["card"]["servo_counter"].upper() + f" {tripped} "
-                 + "".join(f"#{n}P" for n in m))
+        reads = (self.u["card"]["servo_counter"].upper() + " " + "".join(f"#{n}P" for n in m)
+                 + f" {tripped}")
         if self.u["read_status"]:
             reads += " " + "".join(f"#{n}?" for n in m)
         self.n_reply = 6 + (4 if self.u["read_status"] else 0)
@@ -610,8 +627,8 @@ class UmacHardware(Hardware):
             return self._fail(HAL_PROTOCOL, f"{len(lines)} reply lines, expected {self.n_reply}")
         try:
             servo = int(float(lines[0]))
-            tripped = float(lines[1])
-            self._counts[:] = (float(lines[2]), float(lines[3]), float(lines[4]), float(lines[5]))
+            self._counts[:] = (float(lines[1]), float(lines[2]), float(lines[3]), float(lines[4]))
+            tripped = float(lines[5])
             if self.n_reply == 10:
                 st = self._status
                 st[0], st[1], st[2], st[3] = (int(lines[6], 16), int(lines[7], 16),
@@ -620,6 +637,9 @@ class UmacHardware(Hardware):
             return self._fail(HAL_PROTOCOL, f"unreadable cycle reply {list(lines)!r}")
         if metres_from_counts(self.scale, self._counts, self._zs) & ST_NONFINITE:
             return self._fail(HAL_BAD_VALUE, f"non-finite position {self._counts.tolist()}")
+        if not math.isfinite(tripped):
+            return self._fail(HAL_BAD_VALUE, f"non-finite {self.u['heartbeat']['tripped_variable']}"
+                              f" = {tripped!r}")
         active = self.state == HalState.ACTIVE
         status = HAL_OK
         if servo == self._servo:
