@@ -1,9 +1,9 @@
 """The UMAC codec's work per cycle, and one loopback round trip against the card emulator.
 
 * ``test_codec_cycle``: encode + decode of one cycle's exchange with the backend's own pieces
-  (``hal.umac.backend.UmacHardware``, not connected): forces -> ``#nO`` percent
-  (``percent_from_force``) -> the cycle line -> GETRESPONSE request -> ``ReplyParser`` fed the
-  card's 9-line reply -> counts -> metres. Median <= 10 us at 2 kHz. The request is checked
+  (``hal.umac.backend.UmacHardware``, not connected): forces -> percent of Ixx69
+  (``percent_from_force``) -> DAC units on the output M-variables -> the cycle line ->
+  GETRESPONSE request -> ``ReplyParser`` fed the card's 10-line reply -> counts -> metres. Median <= 10 us at 2 kHz. The request is checked
   card-side (``RequestParser``) to carry the forces, and the decoded positions to equal the
   encoded ones.
 * ``test_emulator_round_trip``: the backend configured against ``sim_hal.emulator`` running in
@@ -64,7 +64,8 @@ class CycleCodec:
         for k in range(n):                          # what the card answers, cycle by cycle
             counts_from_metres(hw.scale, self.zs[k], counts)
             lines = [str(1000 + k)] + [f"{c:.5f}".rstrip("0").rstrip(".") for c in counts]
-            if hw.n_reply == 9:
+            lines += ["0"]                          # P101, the PLC's kill latch
+            if hw.n_reply == 10:
                 lines += [_STATUS_OK] * 4
             self.replies.append(proto.format_text_reply(lines))
         self.n = n
@@ -72,9 +73,9 @@ class CycleCodec:
     def encode(self, forces) -> bytes:
         hw = self.hw
         percent_from_force(hw.scale, forces, hw._pct)
-        p = hw._pct
-        request = proto.getresponse_cycle_request(hw._fmt_write % (hw._next_heartbeat(), p[0],
-                                                                   p[1], p[2], p[3]))
+        p, d = hw._pct, hw._dac_per_pct              # outputs in DAC units (M-variables)
+        request = proto.getresponse_cycle_request(hw._fmt_write % (
+            hw._next_heartbeat(), p[0] * d[0], p[1] * d[1], p[2] * d[2], p[3] * d[3]))
         self.parser.expect(request[1])
         return request
 
@@ -102,7 +103,7 @@ def test_codec_cycle(bench, cfg, period_s, closed_loop):
         state["k"] = (state["k"] + 1) % codec.n
         return (codec.forces[state["k"]], codec.replies[state["k"]]), {}
     fig, entry = bench.run("codec_cycle", codec.exchange, setup, CODEC_ROUNDS,
-                           budget="codec_cycle", read_status=bool(codec.hw.n_reply == 9))
+                           budget="codec_cycle", read_status=bool(codec.hw.n_reply == 10))
 
     # identities: the card reads back the forces, the host reads back the positions
     card = proto.RequestParser()
@@ -115,10 +116,11 @@ def test_codec_cycle(bench, cfg, period_s, closed_loop):
         request = codec.encode(codec.forces[k])
         (req,) = card.feed(request)
         line = req.payload.decode("ascii")
-        for i, num in enumerate(codec.hw.numbers):
-            pct[i] = float(line.split(f"#{num}O")[1].split("#")[0].split()[0])
+        dac = np.array(codec.hw._dac_per_pct)
+        for i, var in enumerate(codec.hw.u["output"]["variables"]):
+            pct[i] = float(line.split(f"{var.upper()}=")[1].split()[0]) / dac[i]
         force_from_percent(codec.hw.scale, pct, back)
-        lsb = 0.5e-4 / np.abs(codec.hw.scale[0:4])       # half a unit of the 4th decimal [N]
+        lsb = 0.5 / dac / np.abs(codec.hw.scale[0:4])    # half a DAC unit [N]
         assert np.all(np.abs(back - codec.forces[k]) <= lsb + 1e-9 * np.abs(codec.forces[k])), k
         codec.decode(codec.replies[k])
         np.testing.assert_allclose(codec.hw._zs, codec.zs[k], rtol=0, atol=1e-6)
