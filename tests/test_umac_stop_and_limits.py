@@ -133,3 +133,12 @@ def test_a_lost_card_makes_the_stop_unconfirmed_with_the_reason():
     assert hw.stop_confirmed is False and hw.stop_unconfirmed_reason
     assert any(w in hw.stop_unconfirmed_reason for w in ("link", "connect", "read back"))
     hw.close()
+
+
+def test_a_send_margin_that_leaves_no_room_for_a_cycle_is_refused_at_configure(emu):
+    cfg = load_default([f"hal.umac.port={emu.port}", SLOW_OK,
+                        "hal.umac.heartbeat.send_margin_servo_cycles=200"])   # 26 of 226 left
+    hw = _hw(cfg)
+    with pytest.raises(Exception, match="send_margin_servo_cycles = 200"):
+        hw.configure()
+    hw.close()

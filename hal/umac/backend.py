@@ -326,6 +326,13 @@ class UmacHardware(Hardware):
         hb_s = hb["timeout_servo_cycles"] * servo_s
         self._stall_ns = int((hb["timeout_servo_cycles"] - hb["send_margin_servo_cycles"])
                              * servo_s * 1e9)
+        need_s = max(2.0 * self.period_s, self.period_s + 1e-9 * self._deadline_ns)
+        if self._stall_ns * 1e-9 <= need_s:
+            raise HalError(f"hal.umac.heartbeat.timeout_servo_cycles = {hb['timeout_servo_cycles']}"
+                           f" less send_margin_servo_cycles = {hb['send_margin_servo_cycles']} "
+                           f"gives {self._stall_ns * 1e-6:.1f} ms on this card: must exceed 2 loop "
+                           f"periods and one period plus the exchange deadline "
+                           f"({need_s * 1e3:.1f} ms), or every cycle would count as a stall")
         if hb_s < max(3.0 * self.period_s, 2e-9 * self._deadline_ns):
             raise HalError(f"hal.umac.heartbeat.timeout_servo_cycles gives {hb_s * 1e3:.1f} ms on "
                            f"this card: must exceed 3 loop periods and 2 exchange deadlines "
