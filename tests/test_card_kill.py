@@ -29,6 +29,7 @@ from sim_hal.emulator import start_emulator_process
 from sim_hal.emulator_card import KILLED, OPEN, Card
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, events, run_captured,
                           wait_until)
+from tests.test_enable_hold import hold_forces
 
 RATE_HZ = 100
 BASE = [f"loop.rate_hz={RATE_HZ}", "loop.mode=realtime", "controller.type=pd_gravity",
@@ -56,6 +57,19 @@ def card(emu):
 
 def _cfg(port: int, *extra):
     return load_default([*BASE, f"hal.umac.port={port}", *extra])
+
+
+def run_with_hook(cfg, path, action, duration=0.8):
+    """``rtctl.runner.run`` with ``action(n)`` before write ``AT``. A run that tripped before
+    the hook fired (a stall of the shared test machine longer than the reply deadline: the
+    kill under test never happened) is run once more; any other outcome is kept."""
+    for _ in range(2):
+        with WriteHook(UmacHardware, AT, action) as hook:
+            out = run_captured(cfg, path, hal="umac", duration=duration)
+        if hook.fired_n == AT:
+            break
+    assert hook.fired_n == AT, (out.error, out.fault)
+    return out
 
 
 def assert_killed_for_good(state: dict, enables_at_kill: int) -> None:
@@ -125,9 +139,7 @@ def test_in_process_stall_longer_than_the_heartbeat_timeout_trips_without_sendin
         assert wait_until(lambda: card.state()["killed_by_heartbeat"], 20.0)
         seen["enables"] = card.state()["enables"]
 
-    with WriteHook(UmacHardware, AT, stall) as hook:
-        out = run_captured(_cfg(card.port), tmp_path / "r.npz", hal="umac", duration=0.8)
-    assert hook.fired_n == AT
+    out = run_with_hook(_cfg(card.port), tmp_path / "r.npz", stall)
     _fault_exit(out)
     assert list(out.fault.names) == ["timeout"]
     reason = _hal_reason(out)
@@ -149,10 +161,12 @@ def test_a_stall_the_host_clock_missed_is_caught_by_the_reply(tmp_path, card):
     zs = np.zeros(4)
     try:
         hw.configure()
-        hw.activate()
+        assert hw.read(0, zs) & HAL_FAULT_MASK == 0
+        hold = hold_forces(cfg, hw.model, zs)       # the platform must not fall meanwhile
+        hw.activate(hold)
         for _ in range(5):
             assert hw.read(0, zs) & HAL_FAULT_MASK == 0
-            assert hw.write(0, np.full(4, 30.0)) == 0
+            assert hw.write(0, hold) == 0
         t0 = time.monotonic_ns()
         assert wait_until(lambda: card.state()["killed_by_heartbeat"], 20.0)
         before = card.state()
@@ -178,8 +192,7 @@ def test_a_kill_typed_on_another_connection_is_final_and_named(tmp_path, card, k
         card.command(kill)
         seen["enables"] = card.state()["enables"]
 
-    with WriteHook(UmacHardware, AT, kill_now):
-        out = run_captured(_cfg(card.port), tmp_path / "r.npz", hal="umac", duration=0.8)
+    out = run_with_hook(_cfg(card.port), tmp_path / "r.npz", kill_now)
     _fault_exit(out)
     assert list(out.fault.names) == ["amp_fault"]
     reason = _hal_reason(out)
