@@ -26,13 +26,20 @@ loop:
 # (rtctl gain-check --config config/umac.yaml --delay 1 --set controller.law=printed
 #  --set controller.gains.Lambda=[600,600,600] --set controller.gains.k=[400,400,400]), which a
 # TCP link cannot carry. This set uses the form that enforces the reaching law (33), whose gains
-# are rates (1/s), at a bandwidth that passes the gain check at 250 Hz with one cycle of delay
-# (fast-mode radius 0.895; 100 1/s passed at 500 Hz with 0.885 and fails at 250 Hz).
+# are rates (1/s), at a bandwidth that passes the gain check at 250 Hz for every delay the link
+# accepts: the reply deadline below is 2 periods, so delays 1 and 2 cycles (hal.umac
+# max_delay_cycles = ceil(exchange_timeout_fraction); rtctl gain-check --config
+# config/umac.yaml --delay 1, then --delay 2: both stable; --delay 3 is not, minimum 313 Hz).
+# Lambda = k = 60 1/s passed --delay 1 only (minimum stable rate 284 Hz at delay 2); Lambda =
+# k = 40 1/s and Lambda = 80, k = 30 1/s pass delays 1 and 2 too but tracked worse against the
+# emulator (p95 0.7 to 1.4 mm against 0.37 / 0.46 mm in y / z, a few runs on the loaded
+# development VM). rtctl run --hal sim --fast --duration 3: 0.18 / 0.27 mm max (0.14 / 0.20
+# mm with 60 / 60).
 controller:
   law: reaching
   gains:
     Lambda: [60, 60, 60]      # [1/s] sliding-surface slope
-    k: [60, 60, 60]           # [1/s] reaching rate of s (reaching form)
+    k: [40, 40, 40]           # [1/s] reaching rate of s (reaching form)
   forward_kinematics:
     # the default cap of 10 was reached now and then on the card's readings (1/32-count
     # resolution, sampled on its servo grid) and one run in about ten tripped not_converged;
@@ -47,10 +54,12 @@ hal:
     port: 1025                 # card TCP port (every known client uses 1025)
     connect_timeout_s: 2.0     # [s] bound on one connection attempt
     setup_timeout_s: 1.0       # [s] deadline of each start-up and shut-down exchange
-    # per-cycle reply deadline as a fraction of the loop period: 2.5 x 4 ms = 10 ms. A reply later
+    # per-cycle reply deadline as a fraction of the loop period: 2.0 x 4 ms = 8 ms. A reply later
     # than one period costs an overrun (counted; loop.overrun trips when they are frequent), one
-    # later than the deadline trips at once; the heartbeat PLC stays the backstop (100 ms)
-    exchange_timeout_fraction: 2.5
+    # later than the deadline trips at once; the heartbeat PLC stays the backstop (100 ms).
+    # The link accepts up to ceil(2.0) = 2 cycles of delay: the gains above pass the gain check
+    # for delays 1 and 2 (raise it only with gains that pass every delay up to its ceiling)
+    exchange_timeout_fraction: 2.0
     read_status: true          # read '#n?' of the four motors every cycle (amp enabled / faults)
     max_line_chars: 255        # VERIFY: longest command line the card accepts (>= 255 assumed)
     wvalue_byteorder: big      # VERIFY: byte order of wValue/wIndex (only CTRL_RESPONSE uses it)
@@ -90,6 +99,16 @@ hal:
       scan_variable: P102      # PLC scan counter (must advance: the PLC is running)
       timeout_variable: P103   # the PLC's timeout, written at start-up
       timeout_servo_cycles: 226   # kill after this many servo cycles without a change (100 ms at 2.2588 kHz)
+      # the host sends no output once its last confirmed exchange is older than the timeout
+      # less this margin (45 = 20 ms at 2.2588 kHz): it trips instead (docs/umac.md)
+      send_margin_servo_cycles: 45
+
+    output:                    # per-cycle outputs: M-variables on the filter-result registers
+      variables: [M1101, M1201, M1301, M1401]   # written every cycle, DAC units (32767 = 10 V)
+      # VERIFY: each motor's filter-result register (the "variable O-command"); written by the
+      # host at start-up as M1101->... ; inferred from the non-Turbo X:$003A and Turbo motor
+      # blocks of $80, UNCONFIRMED. VERIFY in the Turbo memory map before the first powered run
+      registers: ['X:$0000BA,8,16,S', 'X:$00013A,8,16,S', 'X:$0001BA,8,16,S', 'X:$00023A,8,16,S']
 
     emulator:                  # used only by 'rtctl emulate' / sim_hal.emulator
       bind: 127.0.0.1          # listen address (loopback only unless allow_non_loopback)
