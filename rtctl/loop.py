@@ -254,7 +254,6 @@ class Loop:
                 t1 = clock()
                 cs = core_step(zs, t_s, (g - prev_g) * period_s)
                 t2 = clock()
-                was = state
                 state = check(g, t_s, cs, hs)
                 if state == RUNNING:
                     fw[0] = fview[0]
@@ -262,8 +261,8 @@ class Loop:
                     fw[2] = fview[2]
                     fw[3] = fview[3]
                 else:
-                    if was == RUNNING and state == RAMPING:
-                        sup.hold_forces(fw)       # fw still holds the last forces written
+                    # fw still holds the last forces written: the first call of a ramp (for
+                    # any stop reason) starts from them
                     state = stop_output(t_s, fw)
                 wrote = state
                 hw = write(t_ns, fw)

@@ -124,6 +124,8 @@ class Supervisor:
         self._hal_mask = HAL_FAULT_MASK | HAL_STALE
         self._ramp_t0 = 0.0
         self._ramp_f0 = np.zeros(4)
+        self._ramp_held = False     # _ramp_f0 set for this stop (hold_forces or stop_output)
+        self._ramp_started = False  # _ramp_t0 set by the first stop_output of the ramp
         self._zero = np.zeros(4)
 
     @classmethod
@@ -209,23 +211,38 @@ class Supervisor:
             return
         if ramp_ok and self.stop_mode == "ramp" and self.ramp_time_s > 0:
             self._ramp_t0 = t_s
+            self._ramp_held = False
+            self._ramp_started = False
             self.state = RAMPING
         else:
             self.state = STOPPED
 
     def hold_forces(self, last_written: np.ndarray) -> None:
-        """Remember the forces the ramp starts from (non-finite values ramp from zero)."""
+        """Remember the forces the ramp starts from (non-finite values ramp from zero).
+
+        Optional: without it, the first :meth:`stop_output` of a ramp takes the forces from
+        its ``out`` argument (the loop passes the forces it wrote last).
+        """
         for i in range(4):
             v = float(last_written[i])
             self._ramp_f0[i] = v if np.isfinite(v) else 0.0
+        self._ramp_held = True
 
     def stop_output(self, t_s: float, out: np.ndarray) -> int:
         """Fill ``out`` (4,) with the output while stopping; returns the stop state.
 
-        RAMPING: ``F0 * (1 - (t - t_stop) / ramp_time)`` until that reaches zero (then STOPPED);
-        STOPPED: zero.
+        RAMPING: ``F0 * (1 - (t - t0) / ramp_time)`` until that reaches zero (then STOPPED),
+        where ``t0`` is the time of the ramp's first call (whose output is ``F0`` itself) and
+        ``F0`` the forces given to :meth:`hold_forces` or, when none were, the values ``out``
+        holds at that first call (the last forces written: whatever the stop reason, the ramp
+        starts from them); STOPPED: zero.
         """
         if self.state == RAMPING:
+            if not self._ramp_started:
+                if not self._ramp_held:
+                    self.hold_forces(out)
+                self._ramp_t0 = t_s
+                self._ramp_started = True
             frac = 1.0 - (t_s - self._ramp_t0) / self.ramp_time_s
             if frac <= 1e-9:                  # (rounding of t: the ramp's last step is zero)
                 self.state = STOPPED

@@ -402,10 +402,17 @@ def test_signal_with_ramp_mode_ramps_the_output_to_zero(tmp_path, backends):
     state = rec["stop_state"]
     assert out.result.stop_reason == "signal SIGINT" and out.result.exit_code == 128 + signal.SIGINT
     ramp = np.nonzero(state == RAMPING)[0]
-    assert ramp.size >= 15 and np.all(state[: ramp[0]] == RUNNING)
-    f = np.abs(rec.cols("F", "_cmd_n"))
-    assert np.all(np.diff(f[ramp], axis=0) <= 1e-9)
-    assert state[-1] == STOPPED and np.all(f[-1] == 0.0)
+    assert np.all(state[: ramp[0]] == RUNNING)
+    # 0.01 s at 2 kHz: 20 ramp samples, the 21st cycle writes zero and stops
+    assert ramp.size == 20 and np.array_equal(ramp, np.arange(ramp[0], ramp[0] + 20))
+    fs = rec.cols("F", "_cmd_n")
+    held = fs[ramp[0] - 1]
+    assert np.all(np.abs(held) > 1.0), held                 # the plant is held: not vacuous
+    np.testing.assert_array_equal(fs[ramp[0]], held)        # the ramp starts from the held force
+    f = np.abs(fs)
+    assert np.all(np.diff(f[ramp[0]:], axis=0) <= 1e-9)     # monotone down to the zero
+    np.testing.assert_allclose(fs[ramp], held * (1 - np.arange(20)[:, None] / 20), rtol=1e-9)
+    assert state[-1] == STOPPED and np.all(f[-1] == 0.0) and len(rec) == ramp[-1] + 2
     backends.assert_stopped()
 
 

@@ -199,6 +199,55 @@ def test_ramp_mode_ramps_the_last_forces_to_zero():
     assert f1[-1] == 0.0 and len(f1) == 11
 
 
+def _assert_ramp_from_held(hal, tel, held, ramp_cycles):
+    """The writes from the first RAMPING row on: the first equals the held force, |F| falls
+    monotonically and is zero after ``ramp_cycles`` periods, then the loop stops."""
+    from rtctl.supervisor import RAMPING
+    state = tel.rows()[:, tel_col("stop_state")]
+    ramp = np.nonzero(state == RAMPING)[0]
+    assert ramp.size == ramp_cycles, state
+    w = np.array(hal.writes)
+    np.testing.assert_array_equal(w[ramp[0]], held)
+    np.testing.assert_array_equal(w[ramp[0] - 1], held)       # the last force before the stop
+    mag = np.abs(w[ramp[0]:])
+    assert np.all(np.diff(mag, axis=0) <= 1e-12) and np.all(mag[:-1, 3] > 0)
+    np.testing.assert_array_equal(w[-1], 0.0)
+    assert state[-1] == STOPPED and len(w) == ramp[-1] + 2
+    np.testing.assert_allclose(w[ramp[0]:, 3], 40.0 * (1 - np.arange(len(w) - ramp[0]) / 10))
+
+
+def tel_col(name):
+    from rtctl.telemetry import COL
+    return COL[name]
+
+
+@pytest.mark.parametrize("how", ["request", "end"])
+def test_every_ramp_stop_starts_from_the_held_force(how):
+    """Operator stop and end of run: the ramp starts from the last forces written (non-zero),
+    is monotone and reaches zero in ramp_time_s."""
+    sup = Supervisor(L.ST_TRIP_DEFAULT, 1.0 / RATE, stop_mode="ramp", ramp_time_s=10.0 / RATE)
+    holder = {}
+    hook = (lambda k: k == 30 and holder["loop"].request_stop("operator")) if how == "request" \
+        else None
+    loop, core, hal, sup, tel, _ = make_loop(FakeCore(hook=hook), sup=sup)
+    holder["loop"] = loop
+    loop.run(100 if how == "request" else 40)
+    _assert_ramp_from_held(hal, tel, [10.0, 20.0, 30.0, 40.0], 10)
+    assert sup.fault is None and sup.stop_reason == ("operator" if how == "request" else "end")
+
+
+def test_a_signal_stop_ramps_from_the_held_force():
+    sup = Supervisor(L.ST_TRIP_DEFAULT, 1.0 / RATE, stop_mode="ramp", ramp_time_s=10.0 / RATE)
+    holder = {}
+    loop, core, hal, sup, tel, _ = make_loop(
+        FakeCore(hook=lambda k: k == 12 and holder["loop"]._on_signal(signal.SIGTERM, None)),
+        sup=sup)
+    holder["loop"] = loop
+    loop.run(100)
+    _assert_ramp_from_held(hal, tel, [10.0, 20.0, 30.0, 40.0], 10)
+    assert sup.stop_reason == "signal SIGTERM"
+
+
 def test_nonfinite_trip_zeroes_at_once_even_in_ramp_mode():
     sup = Supervisor(L.ST_TRIP_DEFAULT, 1.0 / RATE, stop_mode="ramp", ramp_time_s=10.0 / RATE)
     loop, core, hal, *_ = make_loop(FakeCore(status={5: L.ST_NONFINITE}), sup=sup)
