@@ -43,10 +43,13 @@ from rtctl.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.supervisor import Fault, Supervisor
 from rtctl.telemetry import Record, Telemetry, versions
 
-__all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S"]
+__all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S",
+           "EXIT_STOP_UNCONFIRMED"]
 
 #: tracking statistics skip the lead-in and this much more [s]
 TRANSIENT_S = 0.5
+#: exit code of a run whose safe stop the backend did not confirm (rtctl.cli.EXIT_STOP_UNCONFIRMED)
+EXIT_STOP_UNCONFIRMED = 3
 
 
 @dataclass
@@ -56,7 +59,10 @@ class RunResult:
     Attributes
     ----------
     exit_code : int
-        0 = ended normally or on an operator stop, 1 = a fault tripped or the stop had problems.
+        0 = ended normally; 128 + signal number = an operator stop by a signal; 1 = a fault
+        tripped or the stop had problems; 3 (:data:`EXIT_STOP_UNCONFIRMED`) = the safe stop's
+        kill was not confirmed by the backend (whatever else happened: it wins over 1 and
+        128 + n, since the amplifiers may still be enabled).
     fault : Fault or None
     stop_reason : str
     record_path : Path or None
@@ -70,6 +76,9 @@ class RunResult:
         Real-time set-up steps ``{name, ok, applied, message}``.
     lead_time_s : float
     stop_problems : list of str
+    stop_confirmed : bool
+        True when the backend confirmed the kill (acknowledged, amplifiers read back off).
+    stop_unconfirmed_reason : str or None
     """
 
     exit_code: int
@@ -82,6 +91,8 @@ class RunResult:
     realtime: list = field(default_factory=list)
     lead_time_s: float = 0.0
     stop_problems: list = field(default_factory=list)
+    stop_confirmed: bool = False
+    stop_unconfirmed_reason: str | None = None
 
     def table(self) -> str:
         """The end-of-run summary table (tracking, timing, faults) as text."""
@@ -231,6 +242,11 @@ def format_summary(s: dict) -> str:
         lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"]))
     fault = s.get("fault")
     lines.append(f"fault: {fault['message'] if fault else 'none'}")
+    stop = s.get("stop")
+    if stop:
+        lines.append("safe stop: confirmed (kill acknowledged, amplifiers off)"
+                     if stop.get("confirmed") else
+                     f"safe stop: UNCONFIRMED: {stop.get('unconfirmed_reason')}")
     for p in s.get("stop_problems", []):
         lines.append(f"safe-stop problem: {p}")
     lines.append("-" * 72)
@@ -390,7 +406,10 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
             stats.stop_reason = sup.stop_reason or "exception"
         summary = summarize(tel.record(), lead, period_s)
         summary.update(fault=None if sup.fault is None else sup.fault.to_dict(),
-                       stop_reason=stats.stop_reason, stop_problems=problems)
+                       stop_reason=stats.stop_reason, stop_problems=problems,
+                       stop={"confirmed": bool(sup.stop_confirmed),
+                             "unconfirmed_reason": sup.stop_unconfirmed_reason,
+                             "stopped_cleanly": sup.stopped_cleanly})
         if start_info:
             log.info("start_pose", pose=[round(v, 6) for v in start_info["pose"]],
                      fk_residual_m=start_info["fk_residual_m"],
@@ -398,27 +417,37 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         final_meta = {"loop": stats.to_dict(), "start": start_info, "supervisor": sup.summary(),
                       "realtime": rt.to_list(), "hal_info": _safe_info(backend),
                       "lead_in_s": lead, "summary": summary, "stop_problems": problems,
-                      "fault": summary["fault"]}
+                      "stop": summary["stop"], "fault": summary["fault"]}
         path = tel.finalize(final_meta, csv=csv)
         summary["record_path"] = None if path is None else str(path)
-        log.info("safe_stop", reason=stats.stop_reason, cycles=stats.cycles,
-                 fault=None if sup.fault is None else sup.fault.message,
-                 hal_error=backend.error, problems=problems or None,
-                 record=summary["record_path"])
+        (log.info if sup.stop_confirmed else log.error)(
+            "safe_stop", reason=stats.stop_reason, cycles=stats.cycles,
+            fault=None if sup.fault is None else sup.fault.message,
+            hal_error=backend.error, problems=problems or None,
+            stop_confirmed=bool(sup.stop_confirmed),
+            stop_unconfirmed_reason=sup.stop_unconfirmed_reason, record=summary["record_path"])
     if failure is not None:
+        # the CLI reads this to exit EXIT_STOP_UNCONFIRMED rather than 1
+        try:
+            failure.rtctl_stop_confirmed = bool(sup.stop_confirmed)
+        except AttributeError:
+            pass
         raise failure
     rec = tel.record()
     rec.meta.update(final_meta)
     # a fault or an unclean stop: 1; an operator stop by SIGINT / SIGTERM: 128 + signal number
     # (the shell convention, 130 / 143), so a script can tell a complete run from an interrupted one
-    if sup.fault is not None or problems:
+    if not sup.stop_confirmed:
+        code = EXIT_STOP_UNCONFIRMED
+    elif sup.fault is not None or problems:
         code = 1
     elif loop.stop_signal and stats.stop_reason.startswith("signal"):
         code = 128 + loop.stop_signal
     else:
         code = 0
     return RunResult(code, sup.fault, stats.stop_reason, path, stats, summary, rec,
-                     rt.to_list(), lead, problems)
+                     rt.to_list(), lead, problems, bool(sup.stop_confirmed),
+                     sup.stop_unconfirmed_reason)
 
 
 def _safe_info(backend) -> dict:

@@ -120,6 +120,10 @@ class Supervisor:
         self.state = RUNNING
         self.trips_after_latch = 0
         self.stopped_cleanly = False
+        # how the safe stop went (set by safe_stop): True = the backend confirmed the kill
+        # (acknowledged, amplifiers read back off); False = unconfirmed, reason below
+        self.stop_confirmed: bool | None = None
+        self.stop_unconfirmed_reason: str | None = None
         self._stale = 0
         self._hal_mask = HAL_FAULT_MASK | HAL_STALE
         self._ramp_t0 = 0.0
@@ -264,7 +268,13 @@ class Supervisor:
     def safe_stop(self, hal, t_ns: int) -> list[str]:
         """Final zero command, then ``deactivate()``. Never raises; idempotent.
 
-        Returns the list of problems met (empty when the stop was clean).
+        Reads the backend's ``stop_confirmed`` / ``stop_unconfirmed_reason`` afterwards: the
+        stop is confirmed only when the backend says so (a backend that says nothing, or a
+        ``deactivate`` that raised, is an unconfirmed stop). Sets :attr:`stop_confirmed`,
+        :attr:`stop_unconfirmed_reason` and :attr:`stopped_cleanly` (no problem and confirmed).
+
+        Returns the list of problems met (empty when the stop was clean; an unconfirmed stop is
+        one, ``stop unconfirmed: <reason>``).
         """
         problems: list[str] = []
         self.state = STOPPED
@@ -277,11 +287,24 @@ class Supervisor:
                     problems.append(f"final zero write returned {', '.join(hal_status_names(st))}")
         except Exception as exc:  # noqa: BLE001 - the stop must go on to deactivate
             problems.append(f"final zero write raised {type(exc).__name__}: {exc}")
+        raised = None
         try:
             hal.deactivate()
         except Exception as exc:  # noqa: BLE001
-            problems.append(f"deactivate raised {type(exc).__name__}: {exc}")
-        self.stopped_cleanly = not problems
+            raised = f"deactivate raised {type(exc).__name__}: {exc}"
+            problems.append(raised)
+        confirmed = getattr(hal, "stop_confirmed", None)
+        if raised is not None:
+            self.stop_confirmed, self.stop_unconfirmed_reason = False, raised
+        elif confirmed is True:
+            self.stop_confirmed, self.stop_unconfirmed_reason = True, None
+        else:
+            reason = (getattr(hal, "stop_unconfirmed_reason", None) if confirmed is False
+                      else None) or ("the backend did not report whether the kill was confirmed"
+                                     if confirmed is None else "no reason given by the backend")
+            self.stop_confirmed, self.stop_unconfirmed_reason = False, str(reason)
+            problems.append(f"stop unconfirmed: {reason}")
+        self.stopped_cleanly = not problems and bool(self.stop_confirmed)
         return problems
 
     def summary(self) -> dict:
@@ -289,4 +312,6 @@ class Supervisor:
         return {"fault": None if self.fault is None else self.fault.to_dict(),
                 "stop_reason": self.stop_reason, "trips_after_latch": self.trips_after_latch,
                 "stop_mode": self.stop_mode, "ramp_time_s": self.ramp_time_s,
+                "stopped_cleanly": self.stopped_cleanly, "stop_confirmed": self.stop_confirmed,
+                "stop_unconfirmed_reason": self.stop_unconfirmed_reason,
                 "trip_mask": self.trip_mask, "trip_names": L.status_names(self.trip_mask)}

@@ -387,10 +387,14 @@ class SimHardware(Hardware):
         return status
 
     def deactivate(self) -> None:
-        """Zero the outputs and disable; callable in any state, idempotent, never raises."""
+        """Zero the outputs and disable; callable in any state, idempotent, never raises.
+
+        The simulated amplifiers are off once this returns: the stop is always confirmed.
+        """
         self.applied[:] = 0.0
         if self.state in (_ACTIVE, _ERROR):
             self.state = _INACTIVE
+        self.stop_confirmed, self.stop_unconfirmed_reason = True, None
 
     def close(self) -> None:
         """Finalise; idempotent, never raises."""

@@ -94,6 +94,7 @@ class RecordingHal:
     def deactivate(self):
         self.events.append(("deactivate", None))
         self.state = HalState.INACTIVE
+        self.stop_confirmed = True
 
 
 def test_safe_stop_writes_one_zero_then_deactivates_and_never_raises():
@@ -107,6 +108,37 @@ def test_safe_stop_writes_one_zero_then_deactivates_and_never_raises():
     bad = RecordingHal(fail_write=True)
     problems = Supervisor(L.ST_TRIP_DEFAULT, DT).safe_stop(bad, 0)
     assert "link down" in problems[0] and bad.events[-1][0] == "deactivate"
+
+
+class UnconfirmedHal(RecordingHal):
+    def __init__(self, confirmed, reason=None):
+        super().__init__()
+        self.confirmed, self.reason = confirmed, reason
+
+    def deactivate(self):
+        super().deactivate()
+        if self.confirmed is None:
+            del self.stop_confirmed
+        else:
+            self.stop_confirmed, self.stop_unconfirmed_reason = self.confirmed, self.reason
+
+
+@pytest.mark.parametrize("confirmed, reason, expect", [
+    (False, "link gone, kill not acknowledged", "link gone, kill not acknowledged"),
+    (False, None, "no reason given"),
+    (None, None, "did not report"),
+])
+def test_an_unconfirmed_stop_is_not_clean_and_names_its_reason(confirmed, reason, expect):
+    sup = Supervisor(L.ST_TRIP_DEFAULT, DT)
+    problems = sup.safe_stop(UnconfirmedHal(confirmed, reason), 0)
+    assert sup.stop_confirmed is False and not sup.stopped_cleanly
+    assert expect in sup.stop_unconfirmed_reason and any(expect in p for p in problems)
+    d = sup.summary()
+    assert d["stop_confirmed"] is False and d["stopped_cleanly"] is False
+    assert expect in d["stop_unconfirmed_reason"]
+    ok = Supervisor(L.ST_TRIP_DEFAULT, DT)
+    assert ok.safe_stop(UnconfirmedHal(True), 0) == [] and ok.stopped_cleanly
+    assert ok.summary()["stop_confirmed"] is True
 
 
 def test_bad_arguments_raise_naming_the_argument():

@@ -395,6 +395,9 @@ class UmacHardware(Hardware):
             self.transport.allow_reconnect = True
             if self.state in (HalState.ACTIVE, HalState.ERROR):
                 self.state = HalState.INACTIVE
+            self.stop_confirmed = bool(self._stopped)
+            self.stop_unconfirmed_reason = (None if self._stopped else
+                                            "kill not confirmed (umac_stop_unconfirmed in the log)")
 
     def close(self) -> None:
         """Deactivate (zero + kill), then close the link. Never raises; idempotent."""

@@ -13,9 +13,10 @@ import sys
 EXIT_OK = 0        # success
 EXIT_FAULT = 1     # runtime fault (a trip, a hardware error, an unexpected exception)
 EXIT_USAGE = 2     # usage or configuration error
+EXIT_STOP_UNCONFIRMED = 3   # rtctl run: the safe stop's kill was not confirmed by the backend
 
-__all__ = ["EXIT_OK", "EXIT_FAULT", "EXIT_USAGE", "add_config_arguments", "config_from_args",
-           "write_out", "write_err"]
+__all__ = ["EXIT_OK", "EXIT_FAULT", "EXIT_USAGE", "EXIT_STOP_UNCONFIRMED", "add_config_arguments",
+           "config_from_args", "write_out", "write_err"]
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, *, file_required: bool = False) -> None:

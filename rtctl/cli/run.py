@@ -8,16 +8,19 @@ Usage::
 
 The default configuration is config/default.yaml. The record is written to ``--record`` (or
 ``telemetry.path``); the summary table (tracking, timing, faults) goes to stdout, the log to
-stderr. Exit code 0: the run ended without a fault; 130 / 143: it was stopped by Ctrl-C /
-SIGTERM (128 + signal number) and the safe stop was clean; 1: a fault tripped the safe stop,
-or the hardware failed; 2: bad arguments or configuration, or the gain check refused the gains.
+stderr. Exit code 0: the run ended without a fault; 128 + signal number (130 SIGINT, 143
+SIGTERM, 129 SIGHUP, 131 SIGQUIT, 148 SIGTSTP): it was stopped by that signal and the safe stop
+was clean; 1: a fault tripped the safe stop, or the hardware failed; 2: bad arguments or
+configuration, or the gain check refused the gains; 3: the safe stop's kill was not confirmed
+(the amplifiers may still be enabled: check the machine).
 """
 
 from __future__ import annotations
 
 import argparse
 
-from rtctl.cli import EXIT_FAULT, EXIT_OK, EXIT_USAGE, write_err, write_out
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_STOP_UNCONFIRMED, EXIT_USAGE, write_err,
+                       write_out)
 
 __all__ = ["add_parser", "run"]
 
@@ -28,9 +31,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "run", help="run the controller (simulated plant or UMAC card)",
         description="Run the controller against the simulated plant or the UMAC card; "
         "the summary table goes to stdout, the log to stderr.",
-        epilog="exit codes: 0 ended without a fault, 130 / 143 stopped by Ctrl-C / SIGTERM, "
-        "1 a fault tripped the safe stop or the hardware failed, 2 bad arguments, "
-        "configuration or gains")
+        epilog="exit codes: 0 ended without a fault, 128 + signal (130 Ctrl-C, 143 SIGTERM, "
+        "129 SIGHUP, 131 SIGQUIT, 148 SIGTSTP) stopped by that signal, 1 a fault tripped the "
+        "safe stop or the hardware failed, 2 bad arguments, configuration or gains, 3 the safe "
+        "stop's kill was not confirmed")
     p.add_argument("--hal", choices=("sim", "umac"), default="sim",
                    help="backend: the simulated plant (default) or the UMAC card")
     p.add_argument("--config", metavar="FILE", default=None,
@@ -88,19 +92,27 @@ def run(args: argparse.Namespace) -> int:
                                 controller=args.controller, trajectory=args.trajectory,
                                 record_path=args.record, mode=args.mode, status=args.status,
                                 csv=args.csv)
-    except ConfigErrors as exc:
-        write_err(str(exc))
-        return EXIT_USAGE
-    except GainCheckError as exc:
-        write_err(f"rtctl run: gain check failed: {exc}")
-        return EXIT_USAGE
-    except HalError as exc:
-        write_err(f"rtctl run: hardware: {exc}")
-        return EXIT_FAULT
-    except ValueError as exc:
-        write_err(f"rtctl run: {exc}")
-        return EXIT_USAGE
+    except BaseException as exc:
+        if getattr(exc, "rtctl_stop_confirmed", True) is False:
+            write_err(f"rtctl run: {type(exc).__name__}: {exc}; the safe stop was NOT "
+                      "confirmed (the amplifiers may still be enabled)")
+            return EXIT_STOP_UNCONFIRMED
+        if isinstance(exc, ConfigErrors):
+            write_err(str(exc))
+            return EXIT_USAGE
+        if GainCheckError and isinstance(exc, GainCheckError):
+            write_err(f"rtctl run: gain check failed: {exc}")
+            return EXIT_USAGE
+        if isinstance(exc, HalError):
+            write_err(f"rtctl run: hardware: {exc}")
+            return EXIT_FAULT
+        if isinstance(exc, ValueError):
+            write_err(f"rtctl run: {exc}")
+            return EXIT_USAGE
+        raise
     write_out(format_summary(result.summary))
-    if result.exit_code > 128:                  # stopped by SIGINT / SIGTERM: 130 / 143
+    if result.exit_code == EXIT_STOP_UNCONFIRMED:
+        return EXIT_STOP_UNCONFIRMED
+    if result.exit_code > 128:                  # stopped by a signal: 128 + its number
         return result.exit_code
     return EXIT_OK if result.exit_code == 0 else EXIT_FAULT
