@@ -134,9 +134,11 @@ loop:
     cpu: -1   # CPU to pin the loop to; -1 = none; >= -1
     mlockall: false   # lock all memory (MCL_CURRENT | MCL_FUTURE)
     timer_slack_ns: 1   # [ns] PR_SET_TIMERSLACK; 0 = leave as is; >= 0
-    # garbage collector after start-up: freeze (collect, freeze, disable), disable, none; one of:
-    # freeze, disable, none
-    gc: freeze
+    # cyclic garbage collector from the real-time set-up to the end of the run (restored on
+    # every exit path): disable = gc.collect(), gc.freeze(), gc.disable(): no collection runs
+    # in the loop; freeze = gc.collect(), gc.freeze() only: the collector stays enabled and
+    # collects objects made after the freeze; none = left alone; one of: disable, freeze, none
+    gc: disable
   status_interval_s: 0.5   # [s] period of the live status line; > 0
 
 # --- Limits and safe stop.

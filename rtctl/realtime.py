@@ -12,7 +12,7 @@ step                what                                                        
 ``cpu_affinity``    ``os.sched_setaffinity(0, {cpu})``                           yes
 ``mlockall``        ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes        munlockall
 ``switch_interval`` ``sys.setswitchinterval`` (matters only if threads exist)    yes
-``gc``              ``gc.collect()`` then ``gc.freeze()`` (+ ``gc.disable()``)     yes
+``gc``              ``gc.collect()``, ``gc.freeze()``, ``gc.disable()`` (default)  yes
 =================== ============================================================ ============
 
 SCHED_FIFO needs ``rtprio`` (``ulimit -r``) or CAP_SYS_NICE, mlockall needs ``memlock``
@@ -56,7 +56,8 @@ class RtSettings:
     timer_slack_ns : int
         Timer slack [ns], 0 = leave.
     gc : str
-        ``freeze`` (collect + freeze), ``disable`` (collect + freeze + disable) or ``none``.
+        ``disable`` (collect + freeze + disable: no collection until :meth:`RtApplied.restore`),
+        ``freeze`` (collect + freeze; the collector stays enabled) or ``none``.
     os_level : bool
         False skips the scheduler/affinity/mlock/slack/switch-interval steps (fast mode: no
         waiting, so nothing to gain, and a SCHED_FIFO busy process would be throttled).
@@ -66,7 +67,7 @@ class RtSettings:
     cpu: int = -1
     mlockall: bool = False
     timer_slack_ns: int = 1
-    gc: str = "freeze"
+    gc: str = "disable"
     os_level: bool = True
 
     @classmethod

@@ -170,9 +170,12 @@ LOOP = Section("The fixed-rate control loop.", {
         "cpu": Key(int, -1, lo=-1, doc="CPU to pin the loop to; -1 = none"),
         "mlockall": Key(bool, False, doc="lock all memory (MCL_CURRENT | MCL_FUTURE)"),
         "timer_slack_ns": Key(int, 1, unit="ns", lo=0, doc="PR_SET_TIMERSLACK; 0 = leave as is"),
-        "gc": Key(str, "freeze", choices=("freeze", "disable", "none"),
-                  doc="garbage collector after start-up: freeze (collect, freeze, disable), "
-                      "disable, none"),
+        "gc": Key(str, "disable", choices=("disable", "freeze", "none"),
+                  doc="cyclic garbage collector from the real-time set-up to the end of the run "
+                      "(restored on every exit path): disable = gc.collect(), gc.freeze(), "
+                      "gc.disable(): no collection runs in the loop; freeze = gc.collect(), "
+                      "gc.freeze() only: the collector stays enabled and collects objects made "
+                      "after the freeze; none = left alone"),
     }),
     "status_interval_s": Key(float, 0.5, unit="s", lo=0, lo_open=True,
                              doc="period of the live status line"),
