@@ -159,7 +159,13 @@ supervisor:
   stop:
     mode: zero   # zero at once, or ramp to zero; one of: zero, ramp
     ramp_time_s: 0.02   # [s] ramp length for mode ramp (assumption); >= 0
-  ignore: []   # status names that do not trip (rtctl.layout.STATUS_NAMES)
+  # status names that do not trip (rtctl.layout.STATUS_NAMES); the trips that guard against
+  # corrupt state (nonfinite, encoder_fault, not_converged, singular, bad_input) only with
+  # unsafe_ignore
+  ignore: []
+  # acknowledge that ignore switches off a trip that guards against corrupt state (set by
+  # rtctl run --unsafe-ignore; logged and recorded)
+  unsafe_ignore: false
   hal_stale_max_cycles: 3   # consecutive stale reads tolerated (assumption); >= 0
 
 # --- The simulated machine (its own model may differ from the controller's).

@@ -35,8 +35,9 @@ from typing import IO, Any, Callable
 
 import numpy as np
 
-from hal.interface import HAL_FAULT_MASK, HalError, hal_status_names
+from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK, HalError, hal_status_names
 from rtctl import layout as L
+from rtctl.config.schema import CORRUPT_STATE_NAMES
 from rtctl.logs import get_logger
 from rtctl.loop import Loop, LoopStats
 from rtctl.realtime import RtApplied, RtSettings, apply_realtime
@@ -202,6 +203,8 @@ def summarize(rec: Record, lead_time_s: float, period_s: float,
         x = rec[col] * 1e-3
         timing[col] = {"p50_us": _pct(x, 50), "p99_us": _pct(x, 99),
                        "max_us": float(np.max(x)), "mean_us": float(np.mean(x))}
+    out["clipped_cycles"] = int(np.count_nonzero(rec["hal_write_status"].astype(np.int64)
+                                                 & HAL_CLIPPED))
     timing["overruns"] = int(rec["overruns_total"][-1])
     timing["missed"] = int(rec["missed_total"][-1])
     timing["period_us"] = period_s * 1e6
@@ -239,7 +242,10 @@ def format_summary(s: dict) -> str:
             lines.append(f"  {col[:-3]:<12}{d['p50_us']:10.1f}{d['p99_us']:10.1f}"
                          f"{d['max_us']:10.1f}{d['mean_us']:10.1f}")
     if "forces" in s:
-        lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"]))
+        lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"])
+                     + f"   clipped by the backend in {s.get('clipped_cycles', 0)} cycles")
+    if s.get("unsafe_ignore"):
+        lines.append("UNSAFE: corrupt-state trips ignored: " + ", ".join(s["unsafe_ignore"]))
     fault = s.get("fault")
     lines.append(f"fault: {fault['message'] if fault else 'none'}")
     stop = s.get("stop")
@@ -327,6 +333,11 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     period_s = arrays.dt
     n_cycles = max(1, int(math.ceil(duration * arrays.rate_hz - 1e-9)))
     ramp_cycles = int(math.ceil(float(sc["stop"]["ramp_time_s"]) / period_s)) + 2
+    unsafe = sorted(set(sc["ignore"]) & set(CORRUPT_STATE_NAMES)) if sc["unsafe_ignore"] else []
+    if unsafe:
+        log.warning("unsafe_ignore", ignored=unsafe,
+                    message="trips that guard against corrupt state are switched off "
+                            "(--unsafe-ignore)")
     backend = _make_backend(hal, cfg, arrays, faults)
     delay = int(getattr(backend, "measurement_delay_cycles", 0))
     gain_check = _run_gain_check(cfg, delay, log)
@@ -339,6 +350,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         "hal": hal, "mode": mode, "rate_hz": arrays.rate_hz, "dt_s": period_s,
         "duration_s": duration, "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "gain_check": gain_check, "measurement_delay_cycles": delay,
+        "unsafe_ignore": unsafe,
     }
     tel = Telemetry(record_path, n_cycles + ramp_cycles, block_cycles=int(tc["block_cycles"]),
                     meta=meta)
@@ -407,6 +419,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         summary = summarize(tel.record(), lead, period_s)
         summary.update(fault=None if sup.fault is None else sup.fault.to_dict(),
                        stop_reason=stats.stop_reason, stop_problems=problems,
+                       unsafe_ignore=unsafe,
                        stop={"confirmed": bool(sup.stop_confirmed),
                              "unconfirmed_reason": sup.stop_unconfirmed_reason,
                              "stopped_cleanly": sup.stopped_cleanly})

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hal.interface import HAL_FAULT_MASK, HAL_STALE, HalState, hal_status_names
+from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK, HAL_STALE, HalState, hal_status_names
 from rtctl import layout as L
 
 __all__ = ["Fault", "Supervisor", "RUNNING", "RAMPING", "STOPPED"]
@@ -119,6 +119,7 @@ class Supervisor:
         self.stop_reason: str | None = None
         self.state = RUNNING
         self.trips_after_latch = 0
+        self.clipped_cycles = 0     # writes the backend reported as clipped (HAL_CLIPPED)
         self.stopped_cleanly = False
         # how the safe stop went (set by safe_stop): True = the backend confirmed the kill
         # (acknowledged, amplifiers read back off); False = unconfirmed, reason below
@@ -172,7 +173,12 @@ class Supervisor:
             self.trip("core", core_bits, cycle, t_s)
 
     def check_write(self, cycle: int, t_s: float, hal_status: int) -> int:
-        """Check a write's status (after the write: zero output from the next cycle)."""
+        """Check a write's status (after the write: zero output from the next cycle).
+
+        A clipped write (``HAL_CLIPPED``) does not trip; it is counted in ``clipped_cycles``.
+        """
+        if hal_status & HAL_CLIPPED:
+            self.clipped_cycles += 1
         bits = hal_status & HAL_FAULT_MASK
         if bits:
             self.trip("hal", bits, cycle, t_s, detail="on write")
@@ -311,6 +317,7 @@ class Supervisor:
         """Metadata for the record: fault (or None), stop reason, extra trips."""
         return {"fault": None if self.fault is None else self.fault.to_dict(),
                 "stop_reason": self.stop_reason, "trips_after_latch": self.trips_after_latch,
+                "clipped_cycles": self.clipped_cycles,
                 "stop_mode": self.stop_mode, "ramp_time_s": self.ramp_time_s,
                 "stopped_cleanly": self.stopped_cleanly, "stop_confirmed": self.stop_confirmed,
                 "stop_unconfirmed_reason": self.stop_unconfirmed_reason,

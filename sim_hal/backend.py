@@ -9,7 +9,8 @@ substeps; this backend wraps it in the :class:`hal.interface.Hardware` contract:
 * ``activate()`` enables the (simulated) amplifiers with zero output.
 * ``read(t_ns, out_zs)`` returns the encoder reading as of the plant's time, delayed by
   ``delay_cycles`` cycles (a ring of past readings; 0 = the current one).
-* ``write(t_ns, forces)`` holds ``forces`` (saturated to ``plant.force_saturation``) and
+* ``write(t_ns, forces)`` holds ``forces`` (saturated to ``plant.force_saturation``; a
+  clipped force returns ``HAL_CLIPPED``, not a fault) and
   integrates the plant from its time to the next cycle's time, then takes the next reading.
   With ``pacing="lockstep"`` (fast mode) every write advances exactly one period; with
   ``pacing="realtime"`` the plant advances to ``(t_ns - t_first) + period`` after the first
@@ -34,7 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hal.interface import (HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_FAULT_MASK, HAL_IO_ERROR,
+from hal.interface import (HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR, HAL_FAULT_MASK,
+                           HAL_IO_ERROR,
                            HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, Hardware, HalError, HalState,
                            hal_status_names)
 from rtctl import layout as L
@@ -48,6 +50,7 @@ __all__ = ["SimHardware", "SimFaults", "saturate_forces", "sim_write"]
 _UNCONFIGURED, _INACTIVE, _ACTIVE = HalState.UNCONFIGURED, HalState.INACTIVE, HalState.ACTIVE
 _ERROR, _FINALIZED = HalState.ERROR, HalState.FINALIZED
 _ST_NONFINITE = L.ST_NONFINITE
+_ST_SATURATED = L.ST_FORCE_SATURATED
 
 
 @dataclass(frozen=True)
@@ -380,6 +383,8 @@ class SimHardware(Hardware):
         status = HAL_OK
         if r & _ST_NONFINITE and mode > 0:
             status = self._latch(HAL_BAD_VALUE, "non-finite force commanded")
+        elif r & _ST_SATURATED and mode > 0:
+            status = HAL_CLIPPED          # reported, not latched: the clipped force was applied
         st = r >> 16
         if st and self.state == _ACTIVE:  # the clock went on; the pose stays the last good
             status = self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "

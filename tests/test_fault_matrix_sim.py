@@ -191,7 +191,10 @@ def test_stale_reads_within_the_allowed_count_do_not_trip(tmp_path):
 # ----------------------------------------------------------------------------- limits
 LIMITS = {
     # name: (overrides, trip names, twin condition)
-    "force": (["supervisor.force_trip=[400.0, 400.0, 400.0, 400.0]"], ["force_limit"],
+    # (the bounded allocation keeps |F| <= allocation.force_max <= supervisor.force_trip: the
+    # force trip guards the unbounded one, and its twin runs that allocation too)
+    "force": (["supervisor.force_trip=[400.0, 400.0, 400.0, 400.0]", "allocation.kind=min_norm"],
+              ["force_limit"],
               lambda r: np.max(np.abs(r.cols("F", "_ctrl_n")), axis=1) > 400.0),
     "velocity": (["supervisor.velocity_max=[0.2, 0.2, 5.0]"], ["velocity_limit"],
                  lambda r: np.maximum(np.abs(r["qdot_y_m_s"]), np.abs(r["qdot_z_m_s"])) > 0.2),
@@ -201,6 +204,9 @@ LIMITS = {
 @pytest.mark.parametrize("name", sorted(LIMITS))
 def test_limit_trips_in_the_first_cycle_beyond_it(tmp_path, backends, twin, name):
     overrides, names, crosses = LIMITS[name]
+    if "allocation.kind=min_norm" in overrides:
+        twin = run_captured(cfg_with("allocation.kind=min_norm"), tmp_path / "twin.npz",
+                            duration=DURATION_S).record
     shows = first_row(crosses(twin))
     assert 10 < shows < len(twin) - 10, f"the twin crosses the {name} limit at row {shows}"
     out = run_captured(cfg_with(*overrides), tmp_path / "r.npz", duration=DURATION_S)

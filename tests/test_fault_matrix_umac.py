@@ -259,7 +259,8 @@ def test_encoder_jump_on_the_card_trips_the_consistency_check(tmp_path, card):
 def test_force_limit_trip_zeroes_and_kills_on_the_card(tmp_path, card):
     trip = 330.0
     out, _ = umac_run(tmp_path, card.port,
-                      f"supervisor.force_trip=[{trip}, {trip}, {trip}, {trip}]")
+                      f"supervisor.force_trip=[{trip}, {trip}, {trip}, {trip}]",
+                      "allocation.kind=min_norm")
     rec = out.record
     beyond = np.nonzero(np.max(np.abs(rec.cols("F", "_ctrl_n")), axis=1) > trip)[0]
     assert beyond.size, "the forces never exceed the trip level"

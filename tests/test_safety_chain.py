@@ -7,6 +7,7 @@ the loop."""
 from __future__ import annotations
 
 import gc
+import json
 import os
 import signal
 
@@ -147,3 +148,70 @@ def test_the_freeze_mode_leaves_the_collector_running_as_documented(tmp_path, mo
 
 def test_the_default_configuration_disables_the_gc():
     assert load_default().loop.realtime.gc == "disable"
+
+
+# ----------------------------------------------------------------------------- item 6
+@pytest.mark.parametrize("name", ["nonfinite", "encoder_fault", "not_converged", "singular",
+                                  "bad_input"])
+def test_ignoring_a_corrupt_state_trip_needs_unsafe_ignore(name):
+    from rtctl.config.spec import ConfigErrors
+    with pytest.raises(ConfigErrors) as info:
+        load_default([f"supervisor.ignore=[following_error, {name}]"])
+    errs = info.value.errors
+    assert [e.path for e in errs] == ["supervisor.ignore[1]"]
+    assert f"supervisor.ignore[1] = '{name}'" in str(info.value)
+    assert "--unsafe-ignore" in str(info.value)
+    cfg = load_default([f"supervisor.ignore=[{name}]", "supervisor.unsafe_ignore=true"])
+    assert cfg.supervisor.ignore == (name,)
+    load_default(["supervisor.ignore=[following_error, near_singular]"])    # not corrupt state
+
+
+def test_unsafe_ignore_from_the_cli_is_logged_and_recorded(tmp_path, capsys):
+    from rtctl.cli.main import main
+    argv = ["run", "--hal", "sim", "--fast", "--duration", "0.05", "--record",
+            str(tmp_path / "ui.npz"), *sum((["--set", o] for o in BASE), []),
+            "--set", "supervisor.ignore=[encoder_fault]"]
+    assert main(argv) == 2
+    assert "supervisor.ignore[0] = 'encoder_fault'" in capsys.readouterr().err
+    assert main(["--log-json", *argv, "--unsafe-ignore"]) == 0
+    out, err = capsys.readouterr()
+    logs = [json.loads(line) for line in err.splitlines() if line.startswith("{")]
+    warn = [e for e in logs if e.get("event") == "unsafe_ignore"]
+    assert warn and warn[0]["ignored"] == ["encoder_fault"] and warn[0]["level"] == "warning"
+    assert "UNSAFE: corrupt-state trips ignored: encoder_fault" in out
+    rec = load_record(tmp_path / "ui.npz")
+    assert rec.meta["unsafe_ignore"] == ["encoder_fault"]
+    assert rec.meta["summary"]["unsafe_ignore"] == ["encoder_fault"]
+    assert rec.meta["config"]["supervisor"]["unsafe_ignore"] is True
+
+
+def test_force_max_above_the_force_trip_is_a_config_error():
+    from rtctl.config.spec import ConfigErrors
+    with pytest.raises(ConfigErrors) as info:
+        load_default(["allocation.force_max=[3000, 3600, 3000, 3000]"])
+    msg = str(info.value)
+    assert "allocation.force_max[1] = 3600: must be <= supervisor.force_trip[1] = 3500" in msg
+    with pytest.raises(ConfigErrors, match=r"allocation.force_min\[3\] = -3600: must be >= "):
+        load_default(["allocation.force_min=[-3000, -3000, -3000, -3600]"])
+    # the unbounded allocation does not use the bounds
+    load_default(["allocation.force_max=[3000, 3600, 3000, 3000]", "allocation.kind=min_norm"])
+
+
+def test_a_clipped_force_is_reported_counted_and_recorded(tmp_path):
+    # the plant saturates at 60 N while the allocation may ask for 3 kN: the start clips
+    res = run(cfg_with("plant.force_saturation=[60, 60, 60, 60]",
+                       "supervisor.following_error_max=[0.5, 0.5, 0.5]",
+                       "supervisor.velocity_max=[10, 10, 50]",
+                       "supervisor.position_max=[0.15, 0.15, 0.5]",
+                       "supervisor.position_min=[-0.15, -0.15, -0.5]"),
+              duration=0.1, record_path=tmp_path / "clip.npz", signals=False)
+    from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK
+    assert HAL_CLIPPED & HAL_FAULT_MASK == 0
+    rec = load_record(tmp_path / "clip.npz")
+    ws = rec["hal_write_status"].astype(np.int64)
+    clipped = (ws & HAL_CLIPPED) != 0
+    big = np.max(np.abs(rec.cols("F", "_cmd_n")), axis=1) > 60.0
+    assert big.any() and np.array_equal(clipped, big)
+    assert res.summary["clipped_cycles"] == int(clipped.sum()) > 0
+    assert rec.meta["supervisor"]["clipped_cycles"] == int(clipped.sum())
+    assert f"clipped by the backend in {int(clipped.sum())} cycles" in res.table()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hal.interface import (HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_IO_ERROR, HAL_NOT_ACTIVE, HAL_OK,
-                           HAL_STALE, HalError, HalState)
+from hal.interface import (HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR, HAL_IO_ERROR,
+                           HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, HalError, HalState)
 from rtctl import layout as L
 from rtctl.config.build import build_plant_arrays
 from rtctl.config.loader import load_default
@@ -169,8 +169,10 @@ def test_saturation_clips_to_the_plant_limits(quiet_cfg):
     hw = active(quiet_cfg)
     lim = np.asarray(quiet_cfg.plant.force_saturation)
     f = np.array([1e5, -1e5, 0.5 * lim[2], -2 * lim[3]])
-    assert hw.write(0, f) == HAL_OK
+    assert hw.write(0, f) == HAL_CLIPPED          # reported, not a fault: nothing latched
     np.testing.assert_array_equal(hw.applied, [lim[0], -lim[1], 0.5 * lim[2], -lim[3]])
+    assert hw.state == HalState.ACTIVE and hw.error is None
+    assert hw.write(0, 0.5 * lim) == HAL_OK
     out = np.zeros(4)
     assert saturate_forces(hw.plant, f, out) == L.ST_FORCE_SATURATED
 

@@ -176,7 +176,8 @@ HEAVY_Y = ["trajectory.kind=hold", "controller.type=pd_gravity",
            "supervisor.following_error_max=[0.1, 0.1, 0.1]"]
 
 CASES = {
-    "force": (["supervisor.force_trip=[150, 150, 150, 150]"], None, "core", "force_limit"),
+    "force": (["supervisor.force_trip=[150, 150, 150, 150]", "allocation.kind=min_norm"], None,
+              "core", "force_limit"),
     "position": (HEAVY_Y, None, "core", "position_limit"),
     "velocity": (["supervisor.velocity_max=[0.1, 0.1, 5.0]"], None, "core", "velocity_limit"),
     "following": (["supervisor.following_error_max=[0.00005, 0.00005, 0.1]"], None, "core",

@@ -4,7 +4,7 @@ Usage::
 
     rtctl run --hal sim|umac [--config FILE] [--duration S] [--controller NAME]
               [--trajectory NAME] [--record PATH] [--realtime|--fast] [--set KEY=VALUE ...]
-              [--status] [--csv] [--log-json]
+              [--unsafe-ignore] [--status] [--csv] [--log-json]
 
 The default configuration is config/default.yaml. The record is written to ``--record`` (or
 ``telemetry.path``); the summary table (tracking, timing, faults) goes to stdout, the log to
@@ -54,6 +54,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                       help="no waiting: the simulated plant runs in lockstep")
     p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
                    help="override a key, e.g. --set controller.type=smc (repeatable)")
+    p.add_argument("--unsafe-ignore", dest="unsafe_ignore", action="store_true", default=False,
+                   help="allow supervisor.ignore to switch off a trip that guards against "
+                   "corrupt state (nonfinite, encoder_fault, not_converged, singular, "
+                   "bad_input); logged and recorded")
     p.add_argument("--status", action="store_true", default=None,
                    help="live status line on stderr in real-time mode even if not a TTY")
     p.add_argument("--csv", action="store_true", default=None,
@@ -73,9 +77,12 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0 and args.duration < float("inf")):
         write_err(f"rtctl run: --duration = {args.duration!r}: must be > 0 and finite (unit s)")
         return EXIT_USAGE
+    overrides = list(args.overrides)
+    if getattr(args, "unsafe_ignore", False):
+        overrides.append("supervisor.unsafe_ignore=true")
     try:
-        cfg = (load_default(args.overrides) if args.config is None
-               else load_config(args.config, args.overrides))
+        cfg = (load_default(overrides) if args.config is None
+               else load_config(args.config, overrides))
     except ConfigErrors as exc:
         write_err(str(exc))
         return EXIT_USAGE

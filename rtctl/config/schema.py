@@ -17,6 +17,10 @@ import importlib
 from rtctl.config.spec import ConfigError, Key, Section
 from rtctl.layout import STATUS_NAMES
 
+#: trips that guard against corrupt state: ignoring one needs ``supervisor.unsafe_ignore``
+#: (``rtctl run --unsafe-ignore``), which the run logs and records
+CORRUPT_STATE_NAMES = ("nonfinite", "encoder_fault", "not_converged", "singular", "bad_input")
+
 __all__ = ["SCHEMA", "check_consistency", "UMAC_SECTION"]
 
 _P5 = "paper Sec. 5"
@@ -204,7 +208,13 @@ SUPERVISOR = Section("Limits and safe stop.", {
             doc=f"ramp length for mode ramp ({_ASSUME})"),
     }),
     "ignore": Key(str, [], shape=(None,), choices=tuple(STATUS_NAMES.values()),
-                  doc="status names that do not trip (rtctl.layout.STATUS_NAMES)"),
+                  doc="status names that do not trip (rtctl.layout.STATUS_NAMES); the trips "
+                      "that guard against corrupt state (" + ", ".join(CORRUPT_STATE_NAMES)
+                      + ") only with unsafe_ignore"),
+    "unsafe_ignore": Key(bool, False,
+                         doc="acknowledge that supervisor.ignore switches off a trip that guards "
+                             "against corrupt state (set by rtctl run --unsafe-ignore; logged "
+                             "and recorded)"),
     "hal_stale_max_cycles": Key(int, 3, lo=0, doc=f"consecutive stale reads tolerated ({_ASSUME})"),
 })
 
@@ -348,6 +358,23 @@ def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:
                 errors.append(ConfigError(
                     source, "trajectory.radius", f"the circle spans {axis} in [{c - r:g}, {c + r:g}]"
                     f", outside the supervisor position limits [{qmin[i]:g}, {qmax[i]:g}] (unit m)", r))
+    for i, name in enumerate(sup["ignore"]):
+        if name in CORRUPT_STATE_NAMES and not sup["unsafe_ignore"]:
+            errors.append(ConfigError(
+                source, f"supervisor.ignore[{i}]", "guards against corrupt state ("
+                + ", ".join(CORRUPT_STATE_NAMES) + "); ignoring it needs the explicit "
+                "rtctl run --unsafe-ignore (supervisor.unsafe_ignore: true)", name))
+    if alloc["kind"] == "bounded":
+        for i, (lo, hi, trip) in enumerate(zip(alloc["force_min"], alloc["force_max"],
+                                               sup["force_trip"])):
+            if hi > trip:
+                errors.append(ConfigError(source, f"allocation.force_max[{i}]", "must be <= "
+                                          f"supervisor.force_trip[{i}] = {trip:g} (unit N): "
+                                          "the allocation would command forces that trip", hi))
+            if lo < -trip:
+                errors.append(ConfigError(source, f"allocation.force_min[{i}]", "must be >= "
+                                          f"-supervisor.force_trip[{i}] = {-trip:g} (unit N): "
+                                          "the allocation would command forces that trip", lo))
     if sup["stop"]["mode"] == "ramp" and sup["stop"]["ramp_time_s"] <= 0:
         errors.append(ConfigError(source, "supervisor.stop.ramp_time_s", "must be > 0 when "
                                   "supervisor.stop.mode is ramp (unit s)", sup["stop"]["ramp_time_s"]))
