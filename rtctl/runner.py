@@ -45,7 +45,7 @@ from rtctl.supervisor import Fault, Supervisor
 from rtctl.telemetry import Record, Telemetry, versions
 
 __all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S",
-           "EXIT_STOP_UNCONFIRMED"]
+           "EXIT_STOP_UNCONFIRMED", "gain_check_delays"]
 
 #: tracking statistics skip the lead-in and this much more [s]
 TRANSIENT_S = 0.5
@@ -142,7 +142,15 @@ def _make_backend(hal: str, cfg, arrays, faults):
     return UmacHardware.from_config(cfg, arrays.model, arrays.dt)
 
 
-def _run_gain_check(cfg, delay_cycles: int, log) -> str:
+def gain_check_delays(backend) -> list[int]:
+    """The delays [cycles] the gain check must cover for ``backend``: its measurement delay
+    and every delay 1..``max_delay_cycles`` its link accepts before reporting a timeout."""
+    delay = int(getattr(backend, "measurement_delay_cycles", 0))
+    top = int(getattr(backend, "max_delay_cycles", 0))
+    return sorted({delay, *range(1, top + 1)})
+
+
+def _run_gain_check(cfg, delays: list[int], log) -> str:
     try:
         from rtctl.control import gaincheck
     except ImportError:
@@ -151,13 +159,21 @@ def _run_gain_check(cfg, delay_cycles: int, log) -> str:
     if not cfg["gain_check"]["enabled"]:
         log.info("gain_check", result="disabled in the configuration")
         return "disabled"
-    report = gaincheck.enforce_gain_check(cfg, delay_cycles)   # raises GainCheckError
-    if report is None:
-        return "disabled"
-    radius = getattr(report, "radius", None)
-    log.info("gain_check", result="passed", delay_cycles=delay_cycles,
-             fast_mode_radius=None if radius is None else round(float(radius), 6))
-    return report.table() if hasattr(report, "table") else str(report)
+    tables = []
+    for d in delays:
+        try:
+            report = gaincheck.enforce_gain_check(cfg, d)
+        except gaincheck.GainCheckError as exc:
+            raise gaincheck.GainCheckError(
+                f"{exc} (the link accepts delays up to {max(delays)} cycle(s): every delay in "
+                f"{delays} is checked)") from None
+        if report is None:
+            return "disabled"
+        radius = getattr(report, "radius", None)
+        log.info("gain_check", result="passed", delay_cycles=d,
+                 fast_mode_radius=None if radius is None else round(float(radius), 6))
+        tables.append(report.table() if hasattr(report, "table") else str(report))
+    return "\n".join(tables)
 
 
 def _status_printer(tel: Telemetry, stream: IO[str], period_s: float) -> Callable:
@@ -340,7 +356,8 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
                             "(--unsafe-ignore)")
     backend = _make_backend(hal, cfg, arrays, faults)
     delay = int(getattr(backend, "measurement_delay_cycles", 0))
-    gain_check = _run_gain_check(cfg, delay, log)
+    delays = gain_check_delays(backend)
+    gain_check = _run_gain_check(cfg, delays, log)
 
     core = Core(arrays, LeadIn.from_config(cfg))
     sup = Supervisor.from_config(cfg, arrays.trip_mask, period_s)
@@ -350,6 +367,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         "hal": hal, "mode": mode, "rate_hz": arrays.rate_hz, "dt_s": period_s,
         "duration_s": duration, "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "gain_check": gain_check, "measurement_delay_cycles": delay,
+        "gain_check_delays": delays,
         "unsafe_ignore": unsafe,
     }
     tel = Telemetry(record_path, n_cycles + ramp_cycles, block_cycles=int(tc["block_cycles"]),

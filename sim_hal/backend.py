@@ -215,6 +215,7 @@ class SimHardware(Hardware):
         self.period_ns = max(1, int(round(period_s * 1e9)))
         self.delay_cycles = int(delay_cycles)
         self.measurement_delay_cycles = int(delay_cycles)
+        self.max_delay_cycles = int(delay_cycles)     # the simulated link never runs late
         self.pacing = pacing
         self.faults = faults if faults is not None else NO_FAULTS   # (property: see below)
         self.pstate = self._pstate0.copy()

@@ -215,3 +215,35 @@ def test_a_clipped_force_is_reported_counted_and_recorded(tmp_path):
     assert res.summary["clipped_cycles"] == int(clipped.sum()) > 0
     assert rec.meta["supervisor"]["clipped_cycles"] == int(clipped.sum())
     assert f"clipped by the backend in {int(clipped.sum())} cycles" in res.table()
+
+
+# ----------------------------------------------------------------------------- item 7
+def test_the_gain_check_covers_every_delay_the_link_accepts(tmp_path, monkeypatch, capsys):
+    """The default gains pass at 2 kHz without delay and fail with one cycle (they need about
+    4 kHz): a backend whose link accepts one cycle of lateness is refused, exit 2."""
+    from rtctl.cli.main import main
+    from rtctl.control.gaincheck import GainCheckError
+    from rtctl.runner import gain_check_delays
+    hw = SimHardware.from_config(cfg_with())
+    assert hw.max_delay_cycles == hw.measurement_delay_cycles == 0
+    assert gain_check_delays(hw) == [0]
+    orig_init = SimHardware.__init__
+
+    def init(self, *a, **k):
+        orig_init(self, *a, **k)
+        self.max_delay_cycles = 3
+    monkeypatch.setattr(SimHardware, "__init__", init)
+    assert gain_check_delays(SimHardware.from_config(cfg_with())) == [0, 1, 2, 3]
+    with pytest.raises(GainCheckError, match=r"1 cycle\(s\) of measurement delay.*\[0, 1, 2, 3\]"):
+        run(cfg_with(), duration=0.05, record_path=tmp_path / "g.npz", signals=False)
+    assert not (tmp_path / "g.npz").exists()
+    code = main(["run", "--hal", "sim", "--fast", "--duration", "0.05", "--record",
+                 str(tmp_path / "g2.npz"), *sum((["--set", o] for o in BASE), [])])
+    assert code == 2 and "gain check failed" in capsys.readouterr().err
+
+
+def test_the_measurement_delay_itself_is_checked(tmp_path):
+    from rtctl.control.gaincheck import GainCheckError
+    with pytest.raises(GainCheckError, match=r"1 cycle\(s\) of measurement delay"):
+        run(cfg_with("hal.sim.delay_cycles=1"), duration=0.05, record_path=tmp_path / "d.npz",
+            signals=False)
