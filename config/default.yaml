@@ -206,6 +206,9 @@ hal:
   # The simulated backend.
   sim:
     delay_cycles: 0   # measurement/command delay in cycles; in [0, 10]
+    # periods the plant runs on the enable's forces (the hold forces) before the first write,
+    # as a card does between the enable and the first command landing; in [0, 1000]
+    enable_latency_cycles: 0
     pacing: null   # lockstep or realtime; null follows loop.mode; one of: lockstep, realtime
   # The UMAC backend: its keys and defaults are declared in hal/umac/settings.py; the
   # deployment file config/umac.yaml sets them for the real card.

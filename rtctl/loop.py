@@ -26,9 +26,15 @@ Fast mode (``mode="fast"``)
 
 Per cycle nothing is logged, nothing compiled, and nothing allocated beyond the Python
 integers and floats the interpreter must create. Stage timings (lateness, read, compute,
-write + checks) go into the telemetry row. A stop request (:meth:`Loop.request_stop`, called
-by the SIGINT / SIGTERM handlers, which only set a flag) ends the loop through the supervisor's
-safe stop at the next cycle boundary.
+write + checks) go into the telemetry row. A stop request (:meth:`Loop.request_stop`, or one of
+the :data:`STOP_SIGNALS` SIGINT, SIGTERM, SIGHUP, SIGQUIT and SIGTSTP, whose handlers only set a
+flag) ends the loop through the supervisor's safe stop at the next cycle boundary. SIGTSTP
+(Ctrl-Z) is a named safe stop like the others, never a pause: a paused controller would leave
+the card holding its last force.
+
+Before the loop exists, :class:`SignalStop` holds the same handlers for the whole run: the
+runner installs it first, checks it between start-up stages (:meth:`SignalStop.check` raises
+:class:`StopRequested`) and binds it to the loop once there is one.
 """
 
 from __future__ import annotations
@@ -44,7 +50,62 @@ from rtctl import layout as L
 from rtctl import telemetry as T
 from rtctl.supervisor import RAMPING, RUNNING, STOPPED
 
-__all__ = ["Loop", "LoopStats"]
+__all__ = ["Loop", "LoopStats", "SignalStop", "StopRequested", "STOP_SIGNALS"]
+
+#: the signals that stop a run through the safe stop (exit code 128 + signal number)
+STOP_SIGNALS = tuple(getattr(signal, name) for name in
+                     ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGTSTP")
+                     if hasattr(signal, name))
+
+
+class StopRequested(Exception):
+    """A stop signal arrived during start-up: raised at the next stage boundary."""
+
+    def __init__(self, signum: int, stage: str) -> None:
+        self.signum = int(signum)
+        self.stage = stage
+        super().__init__(f"signal {signal.Signals(signum).name} during start-up "
+                         f"(before {stage})")
+
+
+class SignalStop:
+    """The run's stop-signal handlers, installed before anything slow.
+
+    The handler only records the first signal number and, once :meth:`bind` gave it a loop,
+    forwards it to :meth:`Loop._on_signal` (a flag read at the next cycle boundary).
+    """
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._loop: "Loop | None" = None
+
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
+        if not self.signum:
+            self.signum = signum
+        loop = self._loop
+        if loop is not None:
+            loop._on_signal(signum, frame)
+
+    def install(self) -> Callable[[], None]:
+        """Route every :data:`STOP_SIGNALS` here; returns a function restoring the old handlers
+        (main thread only)."""
+        old = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
+
+        def restore() -> None:
+            for s, h in old.items():
+                signal.signal(s, h)
+        return restore
+
+    def bind(self, loop: "Loop") -> None:
+        """From now on signals go to ``loop``; one that came already is handed over."""
+        self._loop = loop
+        if self.signum:
+            loop._on_signal(self.signum, None)
+
+    def check(self, stage: str) -> None:
+        """Raise :class:`StopRequested` if a stop signal came (call between start-up stages)."""
+        if self.signum:
+            raise StopRequested(self.signum, stage)
 
 
 @dataclass
@@ -143,15 +204,17 @@ class Loop:
         self._stop_flag = True
 
     def _on_signal(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
-        self._stop_signal = signum
+        if not self._stop_signal:
+            self._stop_signal = signum
         self._stop_flag = True
 
     def install_signal_handlers(self) -> Callable[[], None]:
-        """Route SIGINT and SIGTERM to a stop request; returns a function restoring the old ones.
+        """Route every :data:`STOP_SIGNALS` (SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGTSTP) to a
+        stop request; returns a function restoring the old ones.
 
         The handler only sets a flag. Must be called from the main thread.
         """
-        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        old = {s: signal.signal(s, self._on_signal) for s in STOP_SIGNALS}
 
         def restore() -> None:
             for s, h in old.items():
@@ -168,13 +231,16 @@ class Loop:
             return f"signal {signal.Signals(self._stop_signal).name}"
         return self._stop_reason or "stop"
 
-    def prime(self, zs0: np.ndarray) -> None:
-        """Start the slider buffer from the start-pose reading (4,) [m].
+    def prime(self, zs0: np.ndarray, hold_forces: np.ndarray | None = None) -> None:
+        """Start the slider buffer from the start-pose reading (4,) [m], and the held output
+        from the forces the enable carried (4,) [N] (zero when None).
 
         A first read that delivers nothing new (HAL_STALE) then leaves the last good reading,
-        not zeros, in front of the core.
+        not zeros, in front of the core; a stop before the first computed force ramps from
+        the hold forces, as the backend applies them.
         """
         self._zs[:] = zs0
+        self._fw[:] = 0.0 if hold_forces is None else hold_forces
 
     # ------------------------------------------------------------------ warm-up
     def warm_up(self) -> None:

@@ -2,17 +2,26 @@
 
 Order of events (each step is logged before the loop starts; nothing is logged in it)::
 
-    overrides -> arrays -> backend object -> gain check -> signal handlers -> configure()
-    -> core warm-up (compile) -> telemetry + loop warm-up -> real-time set-up
-    -> read the start pose (FK) -> core.activate(p0) (plans the lead-in) -> backend activate()
-    -> loop -> safe stop (final zero, deactivate) -> close -> restore -> finalise the record
+    signal handlers -> overrides -> arrays -> backend object -> gain check [gain_check]
+    -> configure() [configure] -> core warm-up (compile) [compile] -> telemetry + loop
+    warm-up -> real-time set-up [warm_up] -> read the start pose (FK) -> core.activate(p0)
+    (plans the lead-in) -> hold forces at p0 (:func:`rtctl.hold.hold_forces`: J^T F = G)
+    [activation] -> backend activate(hold forces) -> loop -> safe stop (final zero,
+    deactivate) -> close -> restore -> finalise the record
+
+The stop-signal handlers (SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGTSTP: :class:`rtctl.loop.
+SignalStop`) are installed first. At each ``[stage]`` boundary a pending stop raises
+:class:`rtctl.loop.StopRequested`: the run ends there, before any amplifier is enabled
+(128 + signal number, stop reason ``signal NAME during start-up (stopped after STAGE, ...)``);
+a signal during or after ``activate()`` reaches the loop, which stops through the safe stop at
+its first cycle boundary.
 
 Nothing is logged between the start-pose reading and the end of the loop, so that the pose
 the lead-in starts from is as fresh as possible when the first cycle runs.
 
 The safe stop, the close, the restore and the finalisation sit in ``finally``: they run at the
-normal end, after a trip, on an exception, on Ctrl-C (SIGINT) and SIGTERM (whose handlers only
-ask the loop to stop).
+normal end, after a trip, on an exception and on every stop signal (whose handlers only ask
+the loop to stop).
 
 Process model
 -------------
@@ -27,6 +36,7 @@ it by reading the partial record (:func:`rtctl.telemetry.load_record` on ``<reco
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -38,8 +48,9 @@ import numpy as np
 from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK, HalError, hal_status_names
 from rtctl import layout as L
 from rtctl.config.schema import CORRUPT_STATE_NAMES
+from rtctl.hold import hold_forces
 from rtctl.logs import get_logger
-from rtctl.loop import Loop, LoopStats
+from rtctl.loop import Loop, LoopStats, SignalStop, StopRequested
 from rtctl.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.supervisor import Fault, Supervisor
 from rtctl.telemetry import Record, Telemetry, versions
@@ -281,7 +292,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         mode: str | None = None, *, faults=None, clock: Callable[[], int] | None = None,
         sleeper: Callable[[float], None] | None = None, status: bool | None = None,
         status_stream: IO[str] | None = None, signals: bool = True,
-        csv: bool | None = None) -> RunResult:
+        csv: bool | None = None, stage_hook: Callable[[str], None] | None = None) -> RunResult:
     """Run the controller once and return its result (the record is always finalised).
 
     Parameters
@@ -303,9 +314,15 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     status : bool, optional
         Live status line on stderr in real-time mode (default: when stderr is a TTY).
     signals : bool
-        Install SIGINT / SIGTERM handlers (main thread only).
+        Install the stop-signal handlers (SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGTSTP; main
+        thread only) first, before anything slow: a signal during start-up ends the run at the
+        next stage boundary, before any amplifier is enabled (exit code 128 + signal number).
     csv : bool, optional
         Also write a CSV (default ``telemetry.csv``).
+    stage_hook : callable (stage name) -> None, optional
+        Called at each start-up stage boundary (``gain_check``, ``configure``, ``compile``,
+        ``warm_up``, ``activation``: the stage that just ended, or for ``activation`` the one
+        about to begin), right before the pending-stop check (tests inject signals with it).
 
     Raises
     ------
@@ -320,6 +337,41 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     """
     if hal not in ("sim", "umac"):
         raise ValueError(f"hal = {hal!r}: must be one of sim, umac")
+    stop = SignalStop()
+    restore_signals = stop.install() if signals else (lambda: None)
+    try:
+        return _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults,
+                    clock, sleeper, status, status_stream, csv, stop, stage_hook)
+    except StopRequested as exc:      # before the backend was configured: nothing to stop
+        return _stopped_before_start(exc)
+    finally:
+        restore_signals()
+
+
+def _stopped_before_start(exc: StopRequested) -> RunResult:
+    from rtctl.telemetry import COLUMNS, NCOL
+    reason = _start_stop_reason(exc)
+    get_logger("rtctl.run").info("safe_stop", reason=reason, cycles=0, fault=None,
+                                 stop_confirmed=True, record=None)
+    summary = {"cycles": 0, "fault": None, "stop_reason": reason, "stop_problems": [],
+               "stop": {"confirmed": True, "unconfirmed_reason": None, "stopped_cleanly": True},
+               "record_path": None}
+    return RunResult(128 + exc.signum, None, reason, None, LoopStats(stop_reason=reason),
+                     summary, Record(np.zeros((0, NCOL)), COLUMNS, {}), [], 0.0, [], True, None)
+
+
+def _start_stop_reason(exc: StopRequested) -> str:
+    return (f"signal {signal.Signals(exc.signum).name} during start-up (stopped after "
+            f"{exc.stage}, before any amplifier was enabled)")
+
+
+def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, clock, sleeper,
+         status, status_stream, csv, stop: SignalStop, stage_hook) -> RunResult:
+    def stage(name: str) -> None:
+        if stage_hook is not None:
+            stage_hook(name)
+        stop.check(name)
+
     overrides = []
     if controller is not None:
         overrides.append(f"controller.type={controller}")
@@ -358,6 +410,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     delay = int(getattr(backend, "measurement_delay_cycles", 0))
     delays = gain_check_delays(backend)
     gain_check = _run_gain_check(cfg, delays, log)
+    stage("gain_check")
 
     core = Core(arrays, LeadIn.from_config(cfg))
     sup = Supervisor.from_config(cfg, arrays.trip_mask, period_s)
@@ -380,7 +433,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
                 overrun_window=int(lc["overrun"]["window_cycles"]),
                 status_fn=_status_printer(tel, stream, period_s) if show_status else None,
                 status_interval_s=float(lc["status_interval_s"]))
-    restore_signals = loop.install_signal_handlers() if signals else (lambda: None)
+    stop.bind(loop)
     rt = RtApplied()
     lead = 0.0
     problems: list[str] = []
@@ -391,7 +444,9 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         info = _safe_info(backend)
         log.info("configured", backend_class=info.get("backend"), pacing=info.get("pacing"),
                  delay_cycles=delay, period_s=period_s)
+        stage("configure")
         core.warm_up()
+        stage("compile")
         loop.warm_up()
         log.info("compiled", core_warm_up_s=round(core.warm_up_s or 0.0, 3))
         log.info("loop_start", cycles=n_cycles, rate_hz=arrays.rate_hz, duration_s=duration)
@@ -401,6 +456,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         for step in rt.steps:
             (log.info if step.ok else log.warning)("realtime", step=step.name, ok=step.ok,
                                                     message=step.message)
+        stage("warm_up")
         zs = np.zeros(4)
         st = backend.read(0, zs)
         if st & HAL_FAULT_MASK:
@@ -410,13 +466,19 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         # the reading of cycle t is measurement_delay_cycles old: start the reference that much
         # later, so the error compares pose and reference at the same (measurement) time
         lead = core.activate(p0, backend.measurement_delay_cycles * core.dt)
+        # the enable carries the forces that hold the measured pose (J^T F = G at p0)
+        hold, hold_res = hold_forces(core.params, core.opts, p0)
         start_info = {"pose": [float(v) for v in p0], "zs_m": [float(v) for v in zs],
-                      "fk_residual_m": res, "lead_in_s": lead}
-        backend.activate()
-        loop.prime(zs)
+                      "fk_residual_m": res, "lead_in_s": lead,
+                      "hold_forces_n": [float(v) for v in hold], "hold_residual": hold_res}
+        stage("activation")
+        backend.activate(hold)
+        loop.prime(zs, hold)
         loop.run(n_cycles)
         log.info("loop_end", cycles=loop.stats.cycles, overruns=loop.stats.overruns,
                  missed=loop.stats.missed)
+    except StopRequested as exc:  # a signal during start-up: no amplifier was enabled
+        sup.request_stop(_start_stop_reason(exc), float("nan"))
     except BaseException as exc:  # noqa: BLE001 - recorded, then re-raised after the stop
         failure = exc
         g = loop.stats.last_grid
@@ -428,7 +490,6 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         except Exception as exc:  # noqa: BLE001 - close must not mask the stop
             problems.append(f"close raised {type(exc).__name__}: {exc}")
         rt.restore()
-        restore_signals()
         if show_status:
             stream.write("\n")
         stats = loop.stats
@@ -444,6 +505,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         if start_info:
             log.info("start_pose", pose=[round(v, 6) for v in start_info["pose"]],
                      fk_residual_m=start_info["fk_residual_m"],
+                     hold_forces_n=[round(v, 3) for v in start_info["hold_forces_n"]],
                      lead_in_s=round(start_info["lead_in_s"], 4))
         final_meta = {"loop": stats.to_dict(), "start": start_info, "supervisor": sup.summary(),
                       "realtime": rt.to_list(), "hal_info": _safe_info(backend),

@@ -6,7 +6,8 @@ substeps; this backend wraps it in the :class:`hal.interface.Hardware` contract:
 * ``configure()`` copies the initial plant state, seeds the encoder-noise generator, compiles
   the plant kernels (on scratch copies, so the run itself starts from the seeded state) and
   fills the measurement pipeline with the first reading. Reads work, writes are refused.
-* ``activate()`` enables the (simulated) amplifiers with zero output.
+* ``activate(hold_forces)`` enables the (simulated) amplifiers with the hold forces applied
+  (zero when None); ``enable_latency_cycles`` periods pass on them before the first write.
 * ``read(t_ns, out_zs)`` returns the encoder reading as of the plant's time, delayed by
   ``delay_cycles`` cycles (a ring of past readings; 0 = the current one).
 * ``write(t_ns, forces)`` holds ``forces`` (saturated to ``plant.force_saturation``; a
@@ -194,7 +195,7 @@ class SimHardware(Hardware):
 
     def __init__(self, model, plant, pstate0, seed: int, *, period_s: float,
                  delay_cycles: int = 0, pacing: str = "lockstep",
-                 faults: SimFaults | None = None) -> None:
+                 faults: SimFaults | None = None, enable_latency_cycles: int = 0) -> None:
         super().__init__()
         model = np.asarray(model, dtype=np.float64)
         plant = np.asarray(plant, dtype=np.float64)
@@ -209,6 +210,11 @@ class SimHardware(Hardware):
             raise ValueError(f"delay_cycles = {delay_cycles!r}: must be an integer in 0..10")
         if pacing not in ("lockstep", "realtime"):
             raise ValueError(f"pacing = {pacing!r}: must be one of lockstep, realtime")
+        if not (isinstance(enable_latency_cycles, (int, np.integer))
+                and 0 <= enable_latency_cycles <= 1000):
+            raise ValueError(f"enable_latency_cycles = {enable_latency_cycles!r}: must be an "
+                             "integer in 0..1000")
+        self.enable_latency_cycles = int(enable_latency_cycles)
         self.model, self.plant, self._pstate0 = model, plant, pstate0.copy()
         self.seed = int(seed)
         self.period_s = float(period_s)
@@ -252,7 +258,8 @@ class SimHardware(Hardware):
         if period_s is None:
             period_s = 1.0 / float(cfg["loop"]["rate_hz"])
         return cls(pa.model, pa.plant, pa.pstate0, pa.seed, period_s=period_s,
-                   delay_cycles=int(sim["delay_cycles"]), pacing=pacing, faults=faults)
+                   delay_cycles=int(sim["delay_cycles"]), pacing=pacing, faults=faults,
+                   enable_latency_cycles=int(sim["enable_latency_cycles"]))
 
     @property
     def faults(self) -> SimFaults:
@@ -293,11 +300,25 @@ class SimHardware(Hardware):
         self.state = HalState.INACTIVE
 
     def activate(self, hold_forces: np.ndarray | None = None) -> None:
-        """Enable with zero output; the cycle counter and the time origin restart."""
+        """Enable with ``hold_forces`` (4,) [N] applied (saturated; zero when None); the cycle
+        counter and the time origin restart.
+
+        With ``enable_latency_cycles`` > 0 the plant first runs that many periods on these
+        forces (the enable-to-first-command latency of a card) and takes a fresh reading.
+        """
         if self.state != HalState.INACTIVE:
             raise HalError(f"activate() in state {self.state.name}: configure() first "
                            "(or deactivate() after a fault)")
-        self.applied[:] = 0.0
+        hold = np.zeros(4)
+        if hold_forces is not None:
+            hold = np.asarray(hold_forces, dtype=np.float64)
+            if hold.shape != (4,) or not np.all(np.isfinite(hold)):
+                raise HalError(f"activate(hold_forces = {hold_forces!r}): must be 4 finite "
+                               "forces [N]")
+        saturate_forces(self.plant, hold, self.applied)
+        if self.enable_latency_cycles:
+            self._advance(float(self.pstate[L.PS_T]) + self.enable_latency_cycles
+                          * self.period_s)
         self.cycle = -1
         self._origin_ns = -1
         self._t_base = float(self.pstate[L.PS_T])
@@ -421,6 +442,7 @@ class SimHardware(Hardware):
     def info(self) -> dict:
         d = super().info()
         d.update(pacing=self.pacing, delay_cycles=self.delay_cycles, period_s=self.period_s,
+                 enable_latency_cycles=self.enable_latency_cycles,
                  seed=self.seed, writes=self.writes, plant_time_s=self.plant_time,
                  faults={k: v for k, v in self.faults.__dict__.items()},
                  error=self.error, error_status=hal_status_names(self.error_status))

@@ -247,3 +247,131 @@ def test_the_measurement_delay_itself_is_checked(tmp_path):
     with pytest.raises(GainCheckError, match=r"1 cycle\(s\) of measurement delay"):
         run(cfg_with("hal.sim.delay_cycles=1"), duration=0.05, record_path=tmp_path / "d.npz",
             signals=False)
+
+
+# ----------------------------------------------------------------------------- item 4
+STAGES = ["gain_check", "configure", "compile", "warm_up", "activation"]
+START_SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT]
+
+
+class _Activations:
+    def __init__(self, monkeypatch, after=None):
+        self.calls: list = []
+        self.made: list = []
+        orig_act, orig_conf = SimHardware.activate, SimHardware.configure
+        probe = self
+
+        def activate(hw, hold_forces=None):
+            probe.calls.append(None if hold_forces is None else np.array(hold_forces))
+            orig_act(hw, hold_forces)
+            if after is not None:
+                after()
+
+        def configure(hw):
+            probe.made.append(hw)
+            return orig_conf(hw)
+        monkeypatch.setattr(SimHardware, "activate", activate)
+        monkeypatch.setattr(SimHardware, "configure", configure)
+
+
+@pytest.mark.parametrize("stage", STAGES)
+@pytest.mark.parametrize("sig", START_SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_a_signal_during_start_up_ends_the_run_before_any_enable(tmp_path, monkeypatch, stage,
+                                                                  sig):
+    name = signal.Signals(sig).name
+    acts = _Activations(monkeypatch)
+    seen = []
+
+    def hook(s):
+        seen.append(s)
+        if s == stage:
+            os.kill(os.getpid(), sig)        # delivered to the run's handler before this returns
+    before = {s: signal.getsignal(s) for s in START_SIGNALS}
+    res = run(cfg_with(), duration=0.2, record_path=tmp_path / "s.npz", signals=True,
+              stage_hook=hook)
+    assert {s: signal.getsignal(s) for s in START_SIGNALS} == before      # restored
+    assert seen == STAGES[:STAGES.index(stage) + 1]                       # stopped right there
+    assert acts.calls == []                                               # never enabled
+    assert res.exit_code == 128 + sig and res.fault is None and res.stop_confirmed
+    assert res.stop_reason.startswith(f"signal {name} during start-up (stopped after {stage}")
+    assert len(res.record) == 0
+    if stage == "gain_check":                      # before the record existed
+        assert res.record_path is None and not (tmp_path / "s.npz").exists()
+    else:
+        rec = load_record(tmp_path / "s.npz")
+        assert rec.complete and len(rec) == 0 and rec.meta["loop"]["stop_reason"] == res.stop_reason
+        assert acts.made and acts.made[-1].state.name == "FINALIZED"
+
+
+@pytest.mark.parametrize("sig", START_SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_a_signal_during_the_enable_ends_through_the_safe_stop(tmp_path, monkeypatch, sig):
+    acts = _Activations(monkeypatch, after=lambda: os.kill(os.getpid(), sig))
+    res = run(cfg_with(), duration=0.2, record_path=tmp_path / "e.npz", signals=True)
+    assert len(acts.calls) == 1
+    assert res.exit_code == 128 + sig and res.fault is None and res.stop_confirmed
+    assert res.stop_reason == f"signal {signal.Signals(sig).name}"
+    hw = acts.made[-1]
+    assert hw.state.name == "FINALIZED" and np.all(hw.applied == 0.0)
+    assert len(load_record(tmp_path / "e.npz")) == 0      # stopped before the first cycle
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGQUIT, signal.SIGTSTP],
+                         ids=lambda s: signal.Signals(s).name)
+def test_sighup_sigquit_sigtstp_in_the_loop_are_named_safe_stops(tmp_path, monkeypatch, sig):
+    from tests.faults import WriteHook, assert_record_intact
+    acts = _Activations(monkeypatch)
+    with WriteHook(SimHardware, 100, lambda n: os.kill(os.getpid(), sig)):
+        res = run(cfg_with(), duration=0.5, record_path=tmp_path / "l.npz", signals=True)
+    name = signal.Signals(sig).name
+    assert res.exit_code == 128 + sig and res.fault is None
+    assert res.stop_reason == f"signal {name}"
+    rec = load_record(tmp_path / "l.npz")
+    assert_record_intact(rec)
+    assert len(rec) == 101          # the next cycle boundary stops: the safe stop writes zero
+    assert acts.made[-1].state.name == "FINALIZED" and np.all(acts.made[-1].applied == 0.0)
+
+
+# ----------------------------------------------------------------------------- item 8
+def _sag(tmp_path, monkeypatch, name, with_hold: bool, latency: int):
+    import rtctl.runner as runner
+    if not with_hold:
+        monkeypatch.setattr(runner, "hold_forces", lambda p, o, q: (np.zeros(4), 0.0))
+    cfg = cfg_with("trajectory.kind=hold", "plant.encoders.noise_counts=[0, 0, 0, 0]",
+                   f"hal.sim.enable_latency_cycles={latency}",
+                   "supervisor.following_error_max=[0.1, 0.1, 0.5]")
+    res = run(cfg, duration=0.01, record_path=tmp_path / f"{name}.npz", signals=False)
+    monkeypatch.undo()
+    rec = load_record(tmp_path / f"{name}.npz")
+    p0 = np.array(rec.meta["start"]["pose"])
+    first = np.array([rec["q_y_m"][0], rec["q_z_m"][0], rec["q_b_rad"][0]])
+    return res, first - p0, np.array(rec.meta["start"]["hold_forces_n"]), p0
+
+
+def test_the_enable_holds_the_start_pose(tmp_path, monkeypatch):
+    """16 ms between enable and the first computed force (4 periods at 250 Hz): without hold
+    forces the platform falls ~ 1/2 M^-1 G t^2; with them it stays within the encoder
+    resolution (the hold's residual is zero: the allocation is feasible)."""
+    from rtctl.core import Core
+    from rtctl.dynamics import gravity_vector_checked, mass_matrix_checked
+    from rtctl.hold import hold_forces
+    from rtctl.kinematics import jacobian_checked
+    latency = 32                                     # 16 ms at the default 2 kHz
+    t = latency / 2000.0
+    res_h, d_hold, hold, p0 = _sag(tmp_path, monkeypatch, "hold", True, latency)
+    res_0, d_zero, zero, _ = _sag(tmp_path, monkeypatch, "zero", False, latency)
+    assert res_h.exit_code == 0 and res_0.exit_code == 0 and np.all(zero == 0.0)
+    core = Core.from_config(cfg_with())
+    f, resid = hold_forces(core.params, core.opts, p0)
+    np.testing.assert_allclose(hold, f, rtol=0, atol=1e-9)
+    j, g = jacobian_checked(core.model, p0), gravity_vector_checked(core.model, p0)
+    np.testing.assert_allclose(j.T @ f, g, atol=1e-9)                  # J^T F = G
+    assert resid < 1e-9
+    acc = np.linalg.solve(mass_matrix_checked(core.model, p0), g)     # fall without hold
+    fall = 0.5 * acc * t * t
+    assert abs(fall[1]) > 1e-3                                        # > 1 mm: a real sag
+    np.testing.assert_allclose(-d_zero[1], fall[1], rtol=0.1)
+    count = 1.0 / 13107200.0                                          # encoder resolution [m]
+    bound = 0.5 * resid * t * t / min(np.linalg.eigvalsh(mass_matrix_checked(core.model, p0))) \
+        + 2 * count
+    assert np.all(np.abs(d_hold[:2]) <= bound), (d_hold, bound)
+    assert abs(d_zero[1]) > 1000 * max(abs(d_hold[1]), count)

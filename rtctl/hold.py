@@ -1,0 +1,62 @@
+"""The slider forces that hold a pose at rest: gravity at that pose, allocated as the core does.
+
+At rest (``qd = qdd = 0``) the dynamics ``M qdd + C qd + G = J^T F`` reduce to ``J^T F = G``:
+:func:`hold_forces` evaluates the controller model's gravity vector ``G`` at the pose
+(:func:`rtctl.dynamics.gravity_vector`) and maps it to four slider forces with the allocation
+the core uses (``allocation.kind``: minimum-norm, or bounded with the configured limits and
+preload; :func:`rtctl.control.allocation.allocate_forces`). The runner passes them to the
+backend's ``activate(hold_forces)``, so the enable already holds the measured start pose, and
+starts the loop's held output (the force a ramp stop starts from before the first computed
+force) from them. Not for the cycle: it allocates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rtctl import layout as L
+
+__all__ = ["hold_forces"]
+
+
+def hold_forces(params: np.ndarray, opts: np.ndarray, pose) -> tuple[np.ndarray, float]:
+    """Slider forces (4,) [N] that hold ``pose`` (3,) [m, m, rad] at rest, and the residual.
+
+    Parameters
+    ----------
+    params, opts : ndarray
+        The core's parameter and option arrays (:class:`rtctl.core.Core` ``params`` /
+        ``opts``): the model, the allocation kind and its limits come from them.
+    pose : (3,) array_like
+        The pose to hold (the measured start pose).
+
+    Returns
+    -------
+    F : ndarray (4,)
+        Slider forces [N] with ``J^T F = G`` (when the allocation is feasible).
+    residual : float
+        ``||J^T F - G||`` [N, N m mixed]: zero unless the bounds cannot give G.
+
+    Raises
+    ------
+    ValueError
+        If the pose is outside the workspace, not finite, or J is singular there.
+    """
+    from rtctl.control.allocation import allocate_forces
+    from rtctl.dynamics import gravity_vector_checked
+    from rtctl.kinematics import jacobian_checked
+
+    model = np.asarray(params)[L.OFF_MODEL:L.OFF_MODEL + L.MODEL_SIZE]
+    q = np.asarray(pose, dtype=np.float64)
+    g = gravity_vector_checked(model, q)
+    j = jacobian_checked(model, q)
+    if int(opts[L.OPT_ALLOC]) == L.ALLOC_BOUNDED:
+        lim = np.asarray(params)[L.OFF_LIMITS:L.OFF_LIMITS + L.LIM_SIZE]
+        f, _ = allocate_forces(j, g, lim[L.LIM_FMIN:L.LIM_FMIN + 4],
+                               lim[L.LIM_FMAX:L.LIM_FMAX + 4],
+                               lim[L.LIM_PRELOAD:L.LIM_PRELOAD + 4])
+    else:
+        f, _ = allocate_forces(j, g)
+    if not np.all(np.isfinite(f)):
+        raise ValueError(f"hold forces at pose {q.tolist()}: not finite ({f.tolist()})")
+    return f, float(np.linalg.norm(j.T @ f - g))
