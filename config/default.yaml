@@ -217,6 +217,9 @@ hal:
 # --- Recording of the per-cycle signals.
 telemetry:
   path: runs/latest.npz   # output .npz; null = no recording
+  # each run writes its own <dir of path>/run-<UTC time>.npz and path links to it (an explicit
+  # --record PATH is written as given)
+  per_run: true
   csv: false   # also write a CSV next to the .npz
   block_cycles: 4096   # ring-buffer block length in cycles; in [16, 4194304]
 

@@ -24,6 +24,11 @@ Fast mode (``mode="fast"``)
     virtual grid ``g * period``, so the simulated plant runs in lockstep, faster than real time.
     Stage timings are still measured with the clock.
 
+Record blocks: when the telemetry completed a block (``Telemetry.flush_due``), the loop hands
+it to writeback (:meth:`rtctl.telemetry.Telemetry.flush_blocks`, which does not wait for the
+disk) before waiting for the next deadline, and in real-time mode only when sleep time is left
+before it: never between a reading and its write.
+
 Per cycle nothing is logged, nothing compiled, and nothing allocated beyond the Python
 integers and floats the interpreter must create. Stage timings (lateness, read, compute,
 write + checks) go into the telemetry row. A stop request (:meth:`Loop.request_stop`, or one of
@@ -262,8 +267,9 @@ class Loop:
         read, write = self.hal.read, self.hal.write
         sup = self.sup
         check, check_write, stop_output = sup.check, sup.check_write, sup.stop_output
-        append = self.tel.append
-        capacity = self.tel.capacity
+        tel = self.tel
+        append, flush_blocks = tel.append, tel.flush_blocks
+        capacity = tel.capacity
         clock, sleeper = self.clock, self.sleeper
         period, period_s, spin = self.period_ns, self.period_s, self.spin_ns
         realtime = self.mode == "realtime"
@@ -280,6 +286,10 @@ class Loop:
         t_s = 0.0
         try:
             while True:
+                # a completed record block goes to writeback in the slack before the deadline
+                # (realtime: only with sleep time ahead, else at a later cycle)
+                if tel.flush_due and (not realtime or deadline - clock() > spin):
+                    flush_blocks()
                 # ---------------------------------------------------------- wait
                 if realtime:
                     now = clock()

@@ -53,7 +53,8 @@ from rtctl.logs import get_logger
 from rtctl.loop import Loop, LoopStats, SignalStop, StopRequested
 from rtctl.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.supervisor import Fault, Supervisor
-from rtctl.telemetry import Record, Telemetry, versions
+from rtctl.telemetry import (Record, Telemetry, new_run_path, point_latest, recover_crashed,
+                             versions)
 
 __all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S",
            "EXIT_STOP_UNCONFIRMED", "gain_check_delays"]
@@ -392,8 +393,12 @@ def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, 
     duration = float(lc["duration_s"])
     if not math.isfinite(duration):
         raise ValueError(f"loop.duration_s = {duration}: must be finite for a recorded run")
+    latest = None
     if record_path is None and tc["path"] is not None:
         record_path = tc["path"]
+        if tc["per_run"]:
+            latest = Path(record_path)
+            record_path = new_run_path(latest.parent)
     csv = bool(tc["csv"]) if csv is None else bool(csv)
     log = get_logger("rtctl.run", backend=hal, mode=mode)
 
@@ -423,8 +428,19 @@ def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, 
         "gain_check_delays": delays,
         "unsafe_ignore": unsafe,
     }
+    if record_path is not None:
+        # the records of runs that crashed in this folder: recovered, never deleted
+        for p in recover_crashed(Path(record_path).parent):
+            log.warning("record_recovered", record=str(p),
+                        message="a run that did not finalise; its rows are kept")
     tel = Telemetry(record_path, n_cycles + ramp_cycles, block_cycles=int(tc["block_cycles"]),
                     meta=meta)
+    for p in tel.recovered:
+        log.warning("record_recovered", record=str(p),
+                    message="a run that did not finalise; its rows are kept")
+    if latest is not None:
+        point_latest(latest, record_path)
+        meta["latest"] = str(latest)
     show_status = (sys.stderr.isatty() if status is None else bool(status)) and mode == "realtime"
     stream = status_stream if status_stream is not None else sys.stderr
     loop = Loop(core, backend, sup, tel, rate_hz=arrays.rate_hz, mode=mode, clock=clock,

@@ -13,9 +13,21 @@ call). Both files are shared mappings, so the rows written so far are in the pag
 survive a crash, SIGKILL or Ctrl-C of the writing process: :func:`load_record` trusts the
 header count and extends it over the following rows whose ``valid`` flag is set.
 
+Each completed block is also handed to the kernel for writeback (``sync_file_range``, which
+starts the write and does not wait) by :meth:`Telemetry.flush_blocks`, which the loop calls
+in the wait before a deadline, never between a reading and its write.
+
 At the end :meth:`Telemetry.finalize` writes ``<record>.npz`` (``data``, ``columns`` and a
 JSON string ``meta``: resolved config, versions, real-time settings applied, the fault record,
 loop statistics), optionally ``<record>.csv``, and removes the run directory.
+
+Records are never destroyed. A run directory left by a crashed run (its writer's pid, stored in
+``meta.json``, is gone) is **recovered**, not deleted: :func:`recover_partial` writes its rows
+and metadata to a complete ``.npz`` (``meta["recovered"]`` says when and from where) next to
+it, under the name the run would have finalised to (or ``<stem>.recovered-<UTC time>.npz`` if
+that exists), and only then removes the directory. :func:`recover_crashed` does this for every
+crashed run directory in a folder; the runner calls it at start, ``rtctl recover`` on demand.
+A new record on a path whose run directory still exists recovers that directory first.
 
 Columns (units in the names, as everywhere in the records)
 -----------------------------------------------------------
@@ -30,6 +42,9 @@ see :data:`OUT_COLUMNS`), the stage timings ``lateness_ns``, ``read_ns``, ``comp
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import datetime
 import json
 import math
 import os
@@ -46,7 +61,8 @@ from rtctl._jit import kernel
 
 __all__ = [
     "COLUMNS", "OUT_COLUMNS", "NCOL", "CYC_SIZE", "Telemetry", "Record", "load_record",
-    "pack_row", "versions", "partial_dir_for", "FORMAT_VERSION",
+    "pack_row", "versions", "partial_dir_for", "FORMAT_VERSION", "recover_partial",
+    "recover_crashed", "crashed_partials", "new_run_path", "point_latest",
 ]
 
 FORMAT_VERSION = 1
@@ -216,6 +232,10 @@ class Telemetry:
         self.final_path: Path | None = None
         self._mm = None
         self._hdr = None
+        self._fd = -1
+        self._flushed_rows = 0
+        self.flush_due = False       # a block completed and was not handed to writeback yet
+        self.recovered: list[Path] = []
         if self.record_path is None:
             self.data = np.zeros((self.capacity, NCOL))
             self.header = np.zeros(8, dtype=np.int64)
@@ -223,14 +243,18 @@ class Telemetry:
             self._open_files()
         self.header[1:6] = (self.capacity, NCOL, self.block, FORMAT_VERSION, 0)
         self.data.fill(0.0)          # pre-fault every page before the loop starts
+        self.header[0] = 0           # (and the header's)
         self._cyc = np.zeros(CYC_SIZE)
         self._z4 = np.zeros(4)
         self._o = np.zeros(L.OUT_SIZE)
 
     def _open_files(self) -> None:
         run_dir = partial_dir_for(self.record_path)
-        if run_dir.exists():
-            shutil.rmtree(run_dir)
+        if run_dir.exists():      # an earlier run on this path did not finalise: keep its rows
+            if (run_dir / "telemetry.npy").exists():
+                self.recovered.append(recover_partial(run_dir))
+            else:
+                shutil.rmtree(run_dir)          # no rows in it: nothing to keep
         run_dir.mkdir(parents=True)
         self.run_dir = run_dir
         self._mm = np.lib.format.open_memmap(run_dir / "telemetry.npy", mode="w+",
@@ -240,12 +264,19 @@ class Telemetry:
         # plain ndarray views over the shared mappings: what the compiled kernel writes into
         self.data = self._mm.view(np.ndarray)
         self.header = self._hdr.view(np.ndarray)
+        self._offset = int(self._mm.offset)
+        self._row_bytes = NCOL * 8
+        try:
+            self._fd = os.open(run_dir / "telemetry.npy", os.O_RDWR)
+        except OSError:
+            self._fd = -1
         self._write_meta_json()
 
     def _write_meta_json(self) -> None:
         if self.run_dir is None:
             return
-        doc = {"columns": list(COLUMNS), "format": FORMAT_VERSION, "meta": jsonable(self.meta)}
+        doc = {"columns": list(COLUMNS), "format": FORMAT_VERSION, "pid": os.getpid(),
+               "meta": jsonable(self.meta)}
         tmp = self.run_dir / "meta.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.run_dir / "meta.json")
@@ -268,7 +299,21 @@ class Telemetry:
         self.n = i
         if i % self.block == 0:
             self.header[0] = i
+            self.flush_due = True
         return i - 1
+
+    def flush_blocks(self) -> None:
+        """Start the writeback of the rows completed since the last call and of the header
+        (``sync_file_range(SYNC_FILE_RANGE_WRITE)``: queued, not waited for). For the wait
+        before a deadline; costs one or two system calls, allocates nothing."""
+        self.flush_due = False
+        fd = self._fd
+        if fd < 0:
+            return
+        lo, hi = self._flushed_rows, int(self.header[0])
+        if hi > lo:
+            _start_writeback(fd, self._offset + lo * self._row_bytes, (hi - lo) * self._row_bytes)
+            self._flushed_rows = hi
 
     @property
     def full(self) -> bool:
@@ -328,6 +373,12 @@ class Telemetry:
 
     def close(self) -> None:
         """Replace the mappings by an in-memory copy of the rows; no appends afterwards."""
+        if self._fd >= 0:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+            self._fd = -1
         if self._mm is not None:
             self._mm.flush()
             self._hdr.flush()
@@ -405,6 +456,125 @@ def _load_partial(run_dir: Path) -> Record:
     return Record(np.array(data[:n]), columns, meta, complete=False, path=run_dir)
 
 
+# ----------------------------------------------------------------------------- writeback
+_SYNC_FILE_RANGE_WRITE = 2
+
+
+def _writeback_fn():
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        fn = libc.sync_file_range
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = (ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint)
+    fn.restype = ctypes.c_int
+    return fn
+
+
+_SYNC_RANGE = _writeback_fn()
+
+
+def _start_writeback(fd: int, offset: int, nbytes: int) -> None:
+    if _SYNC_RANGE is not None:
+        _SYNC_RANGE(fd, offset, nbytes, _SYNC_FILE_RANGE_WRITE)
+
+
+# ----------------------------------------------------------------------------- run names, recovery
+def _utc_stamp() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+
+
+def new_run_path(directory: str | os.PathLike, prefix: str = "run") -> Path:
+    """A fresh ``<directory>/<prefix>-<UTC time to the microsecond>.npz`` (no file, final or
+    partial, of that name exists)."""
+    d = Path(directory)
+    while True:
+        p = d / f"{prefix}-{_utc_stamp()}.npz"
+        if not p.exists() and not partial_dir_for(p).exists():
+            return p
+
+
+def point_latest(latest: str | os.PathLike, target: str | os.PathLike) -> Path:
+    """Make ``latest`` a relative symlink to ``target`` (atomically). A regular file already at
+    ``latest`` (a record of an older layout) is kept: renamed to a run name first."""
+    latest, target = Path(latest), Path(target)
+    latest.parent.mkdir(parents=True, exist_ok=True)
+    if latest.exists() and not latest.is_symlink():
+        os.replace(latest, new_run_path(latest.parent, "kept"))
+    tmp = latest.with_name(f".{latest.name}.{os.getpid()}.tmp")
+    if tmp.is_symlink() or tmp.exists():
+        tmp.unlink()
+    os.symlink(os.path.relpath(target, latest.parent), tmp)
+    os.replace(tmp, latest)
+    return latest
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def crashed_partials(directory: str | os.PathLike) -> list[Path]:
+    """Run directories (``*.partial`` with ``telemetry.npy``) in ``directory`` whose writer is
+    gone: the pid in their ``meta.json`` is neither alive nor this process's."""
+    d = Path(directory)
+    if not d.is_dir():
+        return []
+    out = []
+    for run_dir in sorted(d.glob("*.partial")):
+        if not (run_dir / "telemetry.npy").exists():
+            continue
+        try:
+            pid = int(json.loads((run_dir / "meta.json").read_text()).get("pid", 0))
+        except (OSError, ValueError, TypeError):
+            pid = 0
+        if pid == os.getpid() or _pid_alive(pid):
+            continue                          # a run that is still going
+        out.append(run_dir)
+    return out
+
+
+def recover_partial(run_dir: str | os.PathLike) -> Path:
+    """Turn a run directory into a complete ``.npz`` (every valid row, the metadata known at
+    start, ``meta["recovered"]``); the directory is removed only once the file is in place.
+
+    Returns the ``.npz`` written: the run's own final name, or ``<stem>.recovered-<UTC>.npz``
+    when a file of that name exists.
+    """
+    run_dir = Path(run_dir)
+    rec = _load_partial(run_dir)
+    stem = run_dir.name[:-len(".partial")] if run_dir.name.endswith(".partial") else run_dir.name
+    dest = run_dir.with_name(stem + ".npz")
+    if dest.exists() or dest.is_symlink():
+        dest = run_dir.with_name(f"{stem}.recovered-{_utc_stamp()}.npz")
+    meta = dict(rec.meta)
+    meta["recovered"] = {"utc": _utc_stamp(), "from": str(run_dir), "rows": len(rec),
+                         "note": "the run did not finalise (killed or crashed); every valid "
+                                 "row it wrote is kept"}
+    tmp = dest.with_name(dest.name + ".tmp.npz")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, data=np.ascontiguousarray(rec.data),
+                            columns=np.array(rec.columns), meta=np.array(json.dumps(
+                                jsonable(meta))))
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, dest)
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return dest
+
+
+def recover_crashed(directory: str | os.PathLike) -> list[Path]:
+    """:func:`recover_partial` for every :func:`crashed_partials` of ``directory``."""
+    return [recover_partial(d) for d in crashed_partials(directory)]
+
+
 def load_record(path: str | os.PathLike) -> Record:
     """Read a run record: a final ``.npz`` or a partial run directory (``*.partial``).
 
@@ -420,6 +590,8 @@ def load_record(path: str | os.PathLike) -> Record:
         If the file is not a run record.
     """
     p = Path(path)
+    if p.is_symlink():                    # runs/latest.npz -> run-<time>.npz
+        p = p.parent / os.readlink(p)
     partial = partial_dir_for(p)
     if p.suffix == ".npz" and partial.is_dir() and (partial / "telemetry.npy").exists():
         return _load_partial(partial)     # a newer run is going (or died) on this path

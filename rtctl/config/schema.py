@@ -288,7 +288,11 @@ HAL = Section("Hardware backends.", {
 
 # ----------------------------------------------------------------------------- telemetry, gain check
 TELEMETRY = Section("Recording of the per-cycle signals.", {
-    "path": Key("path", "runs/latest.npz", nullable=True, doc="output .npz; null = no recording"),
+    "path": Key("path", "runs/latest.npz", nullable=True,
+                doc="output .npz; null = no recording; with per_run, a symlink to the latest run"),
+    "per_run": Key(bool, True,
+                   doc="each run writes its own <dir of path>/run-<UTC time>.npz and path "
+                       "links to it (an explicit --record PATH is written as given)"),
     "csv": Key(bool, False, doc="also write a CSV next to the .npz"),
     "block_cycles": Key(int, 4096, lo=16, hi=1 << 22, doc="ring-buffer block length in cycles"),
 })
