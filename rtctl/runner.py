@@ -462,6 +462,10 @@ def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, 
                  delay_cycles=delay, period_s=period_s)
         stage("configure")
         core.warm_up()
+        try:      # load the hold-force kernels now, not between the start pose and the enable
+            hold_forces(core.params, core.opts, np.zeros(3))
+        except ValueError:
+            pass
         stage("compile")
         loop.warm_up()
         log.info("compiled", core_warm_up_s=round(core.warm_up_s or 0.0, 3))

@@ -32,7 +32,7 @@ from rtctl.config.loader import load_default
 from rtctl.supervisor import RAMPING, RUNNING, STOPPED
 from sim_hal.backend import SimFaults, SimHardware
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
-                          assert_signal_stop, events, run_captured)
+                          assert_signal_stop, events, run_captured, wait_until)
 
 DURATION_S = 0.6          # 1200 cycles at the default 2 kHz, fast mode
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
@@ -426,7 +426,8 @@ SUB_SIM = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajector
            "--set", "loop.overrun.max_in_window=2000", "--set", "hal.sim.pacing=lockstep"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT,
+                                 signal.SIGTSTP])
 def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
     """``rtctl run --realtime``, signalled at seeded random delays after the loop started."""
     from rtctl.telemetry import load_record
@@ -437,6 +438,10 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
         run = SubprocessRun([*SUB_SIM, "--record", str(rec_path)], tmp_path, f"sig{rep}")
         try:
             assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
+            # (loop_start is logged before the start pose and the enable: wait for cycles, so
+            # that the signal lands in the loop and not at a start-up stage)
+            assert wait_until(lambda: run.proc.poll() is not None or len(load_record(rec_path)),
+                              60.0), run.stderr()[-2000:]
             threading.Event().wait(float(rng.uniform(0.2, 0.6)))
             assert run.proc.poll() is None, run.stderr()[-2000:]
             partial = load_record(rec_path)                  # the run is visible while it runs

@@ -18,7 +18,7 @@ from rtctl import layout as L
 from rtctl import telemetry as T
 from rtctl.config.loader import load_default
 from rtctl.runner import run
-from tests.faults import SubprocessRun, assert_record_intact
+from tests.faults import SubprocessRun, assert_record_intact, wait_until
 
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
 
@@ -157,8 +157,10 @@ def test_sigkill_of_a_cli_run_keeps_every_cycle_and_the_next_run_recovers_it(tmp
     rng = np.random.default_rng(40 + rep)
     try:
         assert killed.wait_event("loop_start", 120.0), killed.stderr()[-2000:]
-        threading.Event().wait(float(rng.uniform(0.2, 0.6)))
         latest = tmp_path / "runs" / "latest.npz"
+        assert wait_until(lambda: killed.proc.poll() is not None or len(T.load_record(latest)),
+                          60.0), killed.stderr()[-2000:]
+        threading.Event().wait(float(rng.uniform(0.2, 0.6)))
         seen = T.load_record(latest)                    # rows visible before the kill
         assert killed.proc.poll() is None and len(seen) > 0, killed.stderr()[-2000:]
         target = tmp_path / "runs" / os.readlink(latest)
