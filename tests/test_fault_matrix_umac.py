@@ -318,7 +318,9 @@ def test_emulator_killed_mid_run_trips_io_error_and_reports_the_unconfirmed_stop
         handle.stop()
     assert_safe_stop(out, source="hal", names=["io_error"],
                      detected_at=int(out.record["cycle"][AT]))
-    assert_fault_exit(out)
+    # the card is gone: the kill cannot be confirmed, which has its own exit code (3)
+    assert out.error is None and out.result.exit_code == 3 and out.record.complete
+    assert out.result.stop_confirmed is False and out.record.meta["stop"]["confirmed"] is False
     assert events(out.logs, "umac_stop_unconfirmed"), "the stop could not be confirmed: say so"
 
 
