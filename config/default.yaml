@@ -134,9 +134,11 @@ loop:
     cpu: -1   # CPU to pin the loop to; -1 = none; >= -1
     mlockall: false   # lock all memory (MCL_CURRENT | MCL_FUTURE)
     timer_slack_ns: 1   # [ns] PR_SET_TIMERSLACK; 0 = leave as is; >= 0
-    # garbage collector after start-up: freeze (collect, freeze, disable), disable, none; one of:
-    # freeze, disable, none
-    gc: freeze
+    # cyclic garbage collector from the real-time set-up to the end of the run (restored on
+    # every exit path): disable = gc.collect(), gc.freeze(), gc.disable(): no collection runs
+    # in the loop; freeze = gc.collect(), gc.freeze() only: the collector stays enabled and
+    # collects objects made after the freeze; none = left alone; one of: disable, freeze, none
+    gc: disable
   status_interval_s: 0.5   # [s] period of the live status line; > 0
 
 # --- Limits and safe stop.
@@ -157,7 +159,13 @@ supervisor:
   stop:
     mode: zero   # zero at once, or ramp to zero; one of: zero, ramp
     ramp_time_s: 0.02   # [s] ramp length for mode ramp (assumption); >= 0
-  ignore: []   # status names that do not trip (rtctl.layout.STATUS_NAMES)
+  # status names that do not trip (rtctl.layout.STATUS_NAMES); the trips that guard against
+  # corrupt state (nonfinite, encoder_fault, not_converged, singular, bad_input) only with
+  # unsafe_ignore
+  ignore: []
+  # acknowledge that ignore switches off a trip that guards against corrupt state (set by
+  # rtctl run --unsafe-ignore; logged and recorded)
+  unsafe_ignore: false
   hal_stale_max_cycles: 3   # consecutive stale reads tolerated (assumption); >= 0
 
 # --- The simulated machine (its own model may differ from the controller's).
@@ -198,6 +206,9 @@ hal:
   # The simulated backend.
   sim:
     delay_cycles: 0   # measurement/command delay in cycles; in [0, 10]
+    # periods the plant runs on the enable's forces (the hold forces) before the first write,
+    # as a card does between the enable and the first command landing; in [0, 1000]
+    enable_latency_cycles: 0
     pacing: null   # lockstep or realtime; null follows loop.mode; one of: lockstep, realtime
   # The UMAC backend: its keys and defaults are declared in hal/umac/settings.py; the
   # deployment file config/umac.yaml sets them for the real card.
@@ -206,6 +217,9 @@ hal:
 # --- Recording of the per-cycle signals.
 telemetry:
   path: runs/latest.npz   # output .npz; null = no recording
+  # each run writes its own <dir of path>/run-<UTC time>.npz and path links to it (an explicit
+  # --record PATH is written as given)
+  per_run: true
   csv: false   # also write a CSV next to the .npz
   block_cycles: 4096   # ring-buffer block length in cycles; in [16, 4194304]
 

@@ -2,17 +2,26 @@
 
 Order of events (each step is logged before the loop starts; nothing is logged in it)::
 
-    overrides -> arrays -> backend object -> gain check -> signal handlers -> configure()
-    -> core warm-up (compile) -> telemetry + loop warm-up -> real-time set-up
-    -> read the start pose (FK) -> core.activate(p0) (plans the lead-in) -> backend activate()
-    -> loop -> safe stop (final zero, deactivate) -> close -> restore -> finalise the record
+    signal handlers -> overrides -> arrays -> backend object -> gain check [gain_check]
+    -> configure() [configure] -> core warm-up (compile) [compile] -> telemetry + loop
+    warm-up -> real-time set-up [warm_up] -> read the start pose (FK) -> core.activate(p0)
+    (plans the lead-in) -> hold forces at p0 (:func:`rtctl.hold.hold_forces`: J^T F = G)
+    [activation] -> backend activate(hold forces) -> loop -> safe stop (final zero,
+    deactivate) -> close -> restore -> finalise the record
+
+The stop-signal handlers (SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGTSTP: :class:`rtctl.loop.
+SignalStop`) are installed first. At each ``[stage]`` boundary a pending stop raises
+:class:`rtctl.loop.StopRequested`: the run ends there, before any amplifier is enabled
+(128 + signal number, stop reason ``signal NAME during start-up (stopped after STAGE, ...)``);
+a signal during or after ``activate()`` reaches the loop, which stops through the safe stop at
+its first cycle boundary.
 
 Nothing is logged between the start-pose reading and the end of the loop, so that the pose
 the lead-in starts from is as fresh as possible when the first cycle runs.
 
 The safe stop, the close, the restore and the finalisation sit in ``finally``: they run at the
-normal end, after a trip, on an exception, on Ctrl-C (SIGINT) and SIGTERM (whose handlers only
-ask the loop to stop).
+normal end, after a trip, on an exception and on every stop signal (whose handlers only ask
+the loop to stop).
 
 Process model
 -------------
@@ -30,6 +39,7 @@ it by reading the partial record (:func:`rtctl.telemetry.load_record` on ``<reco
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -38,18 +48,24 @@ from typing import IO, Any, Callable
 
 import numpy as np
 
-from hal.interface import HAL_FAULT_MASK, HalError, hal_status_names
+from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK, HalError, hal_status_names
 from rtctl import layout as L
+from rtctl.config.schema import CORRUPT_STATE_NAMES
+from rtctl.hold import hold_forces
 from rtctl.logs import get_logger
-from rtctl.loop import Loop, LoopStats
+from rtctl.loop import Loop, LoopStats, SignalStop, StopRequested
 from rtctl.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.supervisor import Fault, Supervisor
-from rtctl.telemetry import Record, Telemetry, versions
+from rtctl.telemetry import (Record, Telemetry, new_run_path, point_latest, recover_crashed,
+                             versions)
 
-__all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S"]
+__all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S",
+           "EXIT_STOP_UNCONFIRMED", "gain_check_delays"]
 
 #: tracking statistics skip the lead-in and this much more [s]
 TRANSIENT_S = 0.5
+#: exit code of a run whose safe stop the backend did not confirm (rtctl.cli.EXIT_STOP_UNCONFIRMED)
+EXIT_STOP_UNCONFIRMED = 3
 
 
 @dataclass
@@ -59,7 +75,10 @@ class RunResult:
     Attributes
     ----------
     exit_code : int
-        0 = ended normally or on an operator stop, 1 = a fault tripped or the stop had problems.
+        0 = ended normally; 128 + signal number = an operator stop by a signal; 1 = a fault
+        tripped or the stop had problems; 3 (:data:`EXIT_STOP_UNCONFIRMED`) = the safe stop's
+        kill was not confirmed by the backend (whatever else happened: it wins over 1 and
+        128 + n, since the amplifiers may still be enabled).
     fault : Fault or None
     stop_reason : str
     record_path : Path or None
@@ -73,6 +92,9 @@ class RunResult:
         Real-time set-up steps ``{name, ok, applied, message}``.
     lead_time_s : float
     stop_problems : list of str
+    stop_confirmed : bool
+        True when the backend confirmed the kill (acknowledged, amplifiers read back off).
+    stop_unconfirmed_reason : str or None
     """
 
     exit_code: int
@@ -85,6 +107,8 @@ class RunResult:
     realtime: list = field(default_factory=list)
     lead_time_s: float = 0.0
     stop_problems: list = field(default_factory=list)
+    stop_confirmed: bool = False
+    stop_unconfirmed_reason: str | None = None
 
     def table(self) -> str:
         """The end-of-run summary table (tracking, timing, faults) as text."""
@@ -133,7 +157,15 @@ def _make_backend(hal: str, cfg, arrays, faults):
     return UmacHardware.from_config(cfg, arrays.model, arrays.dt)
 
 
-def _run_gain_check(cfg, delay_cycles: int, log) -> str:
+def gain_check_delays(backend) -> list[int]:
+    """The delays [cycles] the gain check must cover for ``backend``: its measurement delay
+    and every delay 1..``max_delay_cycles`` its link accepts before reporting a timeout."""
+    delay = int(getattr(backend, "measurement_delay_cycles", 0))
+    top = int(getattr(backend, "max_delay_cycles", 0))
+    return sorted({delay, *range(1, top + 1)})
+
+
+def _run_gain_check(cfg, delays: list[int], log) -> str:
     try:
         from rtctl.control import gaincheck
     except ImportError:
@@ -142,13 +174,21 @@ def _run_gain_check(cfg, delay_cycles: int, log) -> str:
     if not cfg["gain_check"]["enabled"]:
         log.info("gain_check", result="disabled in the configuration")
         return "disabled"
-    report = gaincheck.enforce_gain_check(cfg, delay_cycles)   # raises GainCheckError
-    if report is None:
-        return "disabled"
-    radius = getattr(report, "radius", None)
-    log.info("gain_check", result="passed", delay_cycles=delay_cycles,
-             fast_mode_radius=None if radius is None else round(float(radius), 6))
-    return report.table() if hasattr(report, "table") else str(report)
+    tables = []
+    for d in delays:
+        try:
+            report = gaincheck.enforce_gain_check(cfg, d)
+        except gaincheck.GainCheckError as exc:
+            raise gaincheck.GainCheckError(
+                f"{exc} (the link accepts delays up to {max(delays)} cycle(s): every delay in "
+                f"{delays} is checked)") from None
+        if report is None:
+            return "disabled"
+        radius = getattr(report, "radius", None)
+        log.info("gain_check", result="passed", delay_cycles=d,
+                 fast_mode_radius=None if radius is None else round(float(radius), 6))
+        tables.append(report.table() if hasattr(report, "table") else str(report))
+    return "\n".join(tables)
 
 
 def _status_printer(tel: Telemetry, stream: IO[str], period_s: float) -> Callable:
@@ -194,6 +234,8 @@ def summarize(rec: Record, lead_time_s: float, period_s: float,
         x = rec[col] * 1e-3
         timing[col] = {"p50_us": _pct(x, 50), "p99_us": _pct(x, 99),
                        "max_us": float(np.max(x)), "mean_us": float(np.mean(x))}
+    out["clipped_cycles"] = int(np.count_nonzero(rec["hal_write_status"].astype(np.int64)
+                                                 & HAL_CLIPPED))
     timing["overruns"] = int(rec["overruns_total"][-1])
     timing["missed"] = int(rec["missed_total"][-1])
     timing["period_us"] = period_s * 1e6
@@ -231,13 +273,21 @@ def format_summary(s: dict) -> str:
             lines.append(f"  {col[:-3]:<12}{d['p50_us']:10.1f}{d['p99_us']:10.1f}"
                          f"{d['max_us']:10.1f}{d['mean_us']:10.1f}")
     if "forces" in s:
-        lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"]))
+        lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"])
+                     + f"   clipped by the backend in {s.get('clipped_cycles', 0)} cycles")
     st = s.get("stream")
     if st:
         lines.append(f"stream {st['url']}: {st['sent']} sent, {st['dropped']} dropped "
                      f"(every {st['decimation']} cycles, {st['effective_hz']:g} Hz)")
+    if s.get("unsafe_ignore"):
+        lines.append("UNSAFE: corrupt-state trips ignored: " + ", ".join(s["unsafe_ignore"]))
     fault = s.get("fault")
     lines.append(f"fault: {fault['message'] if fault else 'none'}")
+    stop = s.get("stop")
+    if stop:
+        lines.append("safe stop: confirmed (kill acknowledged, amplifiers off)"
+                     if stop.get("confirmed") else
+                     f"safe stop: UNCONFIRMED: {stop.get('unconfirmed_reason')}")
     for p in s.get("stop_problems", []):
         lines.append(f"safe-stop problem: {p}")
     lines.append("-" * 72)
@@ -250,8 +300,8 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         mode: str | None = None, *, faults=None, clock: Callable[[], int] | None = None,
         sleeper: Callable[[float], None] | None = None, status: bool | None = None,
         status_stream: IO[str] | None = None, signals: bool = True,
-        csv: bool | None = None, stream: str | None = None,
-        stream_hz: float = 50.0) -> RunResult:
+        csv: bool | None = None, stage_hook: Callable[[str], None] | None = None,
+        stream: str | None = None, stream_hz: float = 50.0) -> RunResult:
     """Run the controller once and return its result (the record is always finalised).
 
     Parameters
@@ -273,12 +323,18 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     status : bool, optional
         Live status line on stderr in real-time mode (default: when stderr is a TTY).
     signals : bool
-        Install SIGINT / SIGTERM handlers (main thread only).
+        Install the stop-signal handlers (SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGTSTP; main
+        thread only) first, before anything slow: a signal during start-up ends the run at the
+        next stage boundary, before any amplifier is enabled (exit code 128 + signal number).
     csv : bool, optional
         Also write a CSV (default ``telemetry.csv``).
     stream : str, optional
         ``udp://HOST:PORT``: send a live stream of the run at ``stream_hz`` [Hz] of run time
         (:mod:`rtctl.stream`); its counts go into the summary and the record (``stream``).
+    stage_hook : callable (stage name) -> None, optional
+        Called at each start-up stage boundary (``gain_check``, ``configure``, ``compile``,
+        ``warm_up``, ``activation``: the stage that just ended, or for ``activation`` the one
+        about to begin), right before the pending-stop check (tests inject signals with it).
 
     Raises
     ------
@@ -293,6 +349,43 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     """
     if hal not in ("sim", "umac"):
         raise ValueError(f"hal = {hal!r}: must be one of sim, umac")
+    stop = SignalStop()
+    restore_signals = stop.install() if signals else (lambda: None)
+    try:
+        return _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults,
+                    clock, sleeper, status, status_stream, csv, stop, stage_hook,
+                    stream, stream_hz)
+    except StopRequested as exc:      # before the backend was configured: nothing to stop
+        return _stopped_before_start(exc)
+    finally:
+        restore_signals()
+
+
+def _stopped_before_start(exc: StopRequested) -> RunResult:
+    from rtctl.telemetry import COLUMNS, NCOL
+    reason = _start_stop_reason(exc)
+    get_logger("rtctl.run").info("safe_stop", reason=reason, cycles=0, fault=None,
+                                 stop_confirmed=True, record=None)
+    summary = {"cycles": 0, "fault": None, "stop_reason": reason, "stop_problems": [],
+               "stop": {"confirmed": True, "unconfirmed_reason": None, "stopped_cleanly": True},
+               "record_path": None}
+    return RunResult(128 + exc.signum, None, reason, None, LoopStats(stop_reason=reason),
+                     summary, Record(np.zeros((0, NCOL)), COLUMNS, {}), [], 0.0, [], True, None)
+
+
+def _start_stop_reason(exc: StopRequested) -> str:
+    return (f"signal {signal.Signals(exc.signum).name} during start-up (stopped after "
+            f"{exc.stage}, before any amplifier was enabled)")
+
+
+def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, clock, sleeper,
+         status, status_stream, csv, stop: SignalStop, stage_hook, stream=None,
+         stream_hz=50.0) -> RunResult:
+    def stage(name: str) -> None:
+        if stage_hook is not None:
+            stage_hook(name)
+        stop.check(name)
+
     overrides = []
     if controller is not None:
         overrides.append(f"controller.type={controller}")
@@ -313,8 +406,12 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     duration = float(lc["duration_s"])
     if not math.isfinite(duration):
         raise ValueError(f"loop.duration_s = {duration}: must be finite for a recorded run")
+    latest = None
     if record_path is None and tc["path"] is not None:
         record_path = tc["path"]
+        if tc["per_run"]:
+            latest = Path(record_path)
+            record_path = new_run_path(latest.parent)
     csv = bool(tc["csv"]) if csv is None else bool(csv)
     log = get_logger("rtctl.run", backend=hal, mode=mode)
 
@@ -322,9 +419,16 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     period_s = arrays.dt
     n_cycles = max(1, int(math.ceil(duration * arrays.rate_hz - 1e-9)))
     ramp_cycles = int(math.ceil(float(sc["stop"]["ramp_time_s"]) / period_s)) + 2
+    unsafe = sorted(set(sc["ignore"]) & set(CORRUPT_STATE_NAMES)) if sc["unsafe_ignore"] else []
+    if unsafe:
+        log.warning("unsafe_ignore", ignored=unsafe,
+                    message="trips that guard against corrupt state are switched off "
+                            "(--unsafe-ignore)")
     backend = _make_backend(hal, cfg, arrays, faults)
     delay = int(getattr(backend, "measurement_delay_cycles", 0))
-    gain_check = _run_gain_check(cfg, delay, log)
+    delays = gain_check_delays(backend)
+    gain_check = _run_gain_check(cfg, delays, log)
+    stage("gain_check")
 
     core = Core(arrays, LeadIn.from_config(cfg))
     sup = Supervisor.from_config(cfg, arrays.trip_mask, period_s)
@@ -334,13 +438,26 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         "hal": hal, "mode": mode, "rate_hz": arrays.rate_hz, "dt_s": period_s,
         "duration_s": duration, "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "gain_check": gain_check, "measurement_delay_cycles": delay,
+        "gain_check_delays": delays,
+        "unsafe_ignore": unsafe,
     }
     if stream is not None:            # a bad URL or rate fails before any file is created
         from rtctl.stream import check_stream_hz, parse_stream_url
         parse_stream_url(stream, "stream")
         check_stream_hz(stream_hz, arrays.rate_hz, "stream_hz")
+    if record_path is not None:
+        # the records of runs that crashed in this folder: recovered, never deleted
+        for p in recover_crashed(Path(record_path).parent):
+            log.warning("record_recovered", record=str(p),
+                        message="a run that did not finalise; its rows are kept")
     tel = Telemetry(record_path, n_cycles + ramp_cycles, block_cycles=int(tc["block_cycles"]),
                     meta=meta)
+    for p in tel.recovered:
+        log.warning("record_recovered", record=str(p),
+                    message="a run that did not finalise; its rows are kept")
+    if latest is not None:
+        point_latest(latest, record_path)
+        meta["latest"] = str(latest)
     streamer = None
     if stream is not None:
         from rtctl.stream import TelemetryStream
@@ -353,7 +470,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
                 overrun_window=int(lc["overrun"]["window_cycles"]),
                 status_fn=_status_printer(tel, stream, period_s) if show_status else None,
                 status_interval_s=float(lc["status_interval_s"]))
-    restore_signals = loop.install_signal_handlers() if signals else (lambda: None)
+    stop.bind(loop)
     rt = RtApplied()
     lead = 0.0
     problems: list[str] = []
@@ -364,7 +481,13 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         info = _safe_info(backend)
         log.info("configured", backend_class=info.get("backend"), pacing=info.get("pacing"),
                  delay_cycles=delay, period_s=period_s)
+        stage("configure")
         core.warm_up()
+        try:      # load the hold-force kernels now, not between the start pose and the enable
+            hold_forces(core.params, core.opts, np.zeros(3))
+        except ValueError:
+            pass
+        stage("compile")
         loop.warm_up()
         log.info("compiled", core_warm_up_s=round(core.warm_up_s or 0.0, 3))
         log.info("loop_start", cycles=n_cycles, rate_hz=arrays.rate_hz, duration_s=duration)
@@ -376,6 +499,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         for step in rt.steps:
             (log.info if step.ok else log.warning)("realtime", step=step.name, ok=step.ok,
                                                     message=step.message)
+        stage("warm_up")
         zs = np.zeros(4)
         st = backend.read(0, zs)
         if st & HAL_FAULT_MASK:
@@ -385,13 +509,19 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
         # the reading of cycle t is measurement_delay_cycles old: start the reference that much
         # later, so the error compares pose and reference at the same (measurement) time
         lead = core.activate(p0, backend.measurement_delay_cycles * core.dt)
+        # the enable carries the forces that hold the measured pose (J^T F = G at p0)
+        hold, hold_res = hold_forces(core.params, core.opts, p0)
         start_info = {"pose": [float(v) for v in p0], "zs_m": [float(v) for v in zs],
-                      "fk_residual_m": res, "lead_in_s": lead}
-        backend.activate()
-        loop.prime(zs)
+                      "fk_residual_m": res, "lead_in_s": lead,
+                      "hold_forces_n": [float(v) for v in hold], "hold_residual": hold_res}
+        stage("activation")
+        backend.activate(hold)
+        loop.prime(zs, hold)
         loop.run(n_cycles)
         log.info("loop_end", cycles=loop.stats.cycles, overruns=loop.stats.overruns,
                  missed=loop.stats.missed)
+    except StopRequested as exc:  # a signal during start-up: no amplifier was enabled
+        sup.request_stop(_start_stop_reason(exc), float("nan"))
     except BaseException as exc:  # noqa: BLE001 - recorded, then re-raised after the stop
         failure = exc
         g = loop.stats.last_grid
@@ -404,7 +534,6 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
             problems.append(f"close raised {type(exc).__name__}: {exc}")
         rt.restore()
         stream_stats = None if streamer is None else streamer.stop()
-        restore_signals()
         if show_status:
             stream.write("\n")
         stats = loop.stats
@@ -412,37 +541,52 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
             stats.stop_reason = sup.stop_reason or "exception"
         summary = summarize(tel.record(), lead, period_s)
         summary.update(fault=None if sup.fault is None else sup.fault.to_dict(),
-                       stop_reason=stats.stop_reason, stop_problems=problems)
+                       stop_reason=stats.stop_reason, stop_problems=problems,
+                       unsafe_ignore=unsafe,
+                       stop={"confirmed": bool(sup.stop_confirmed),
+                             "unconfirmed_reason": sup.stop_unconfirmed_reason,
+                             "stopped_cleanly": sup.stopped_cleanly})
         if stream_stats is not None:
             summary["stream"] = stream_stats
         if start_info:
             log.info("start_pose", pose=[round(v, 6) for v in start_info["pose"]],
                      fk_residual_m=start_info["fk_residual_m"],
+                     hold_forces_n=[round(v, 3) for v in start_info["hold_forces_n"]],
                      lead_in_s=round(start_info["lead_in_s"], 4))
         final_meta = {"loop": stats.to_dict(), "start": start_info, "supervisor": sup.summary(),
                       "realtime": rt.to_list(), "hal_info": _safe_info(backend),
                       "lead_in_s": lead, "summary": summary, "stop_problems": problems,
-                      "fault": summary["fault"], "stream": stream_stats}
+                      "stop": summary["stop"], "fault": summary["fault"], "stream": stream_stats}
         path = tel.finalize(final_meta, csv=csv)
         summary["record_path"] = None if path is None else str(path)
-        log.info("safe_stop", reason=stats.stop_reason, cycles=stats.cycles,
-                 fault=None if sup.fault is None else sup.fault.message,
-                 hal_error=backend.error, problems=problems or None,
-                 record=summary["record_path"])
+        (log.info if sup.stop_confirmed else log.error)(
+            "safe_stop", reason=stats.stop_reason, cycles=stats.cycles,
+            fault=None if sup.fault is None else sup.fault.message,
+            hal_error=backend.error, problems=problems or None,
+            stop_confirmed=bool(sup.stop_confirmed),
+            stop_unconfirmed_reason=sup.stop_unconfirmed_reason, record=summary["record_path"])
     if failure is not None:
+        # the CLI reads this to exit EXIT_STOP_UNCONFIRMED rather than 1
+        try:
+            failure.rtctl_stop_confirmed = bool(sup.stop_confirmed)
+        except AttributeError:
+            pass
         raise failure
     rec = tel.record()
     rec.meta.update(final_meta)
     # a fault or an unclean stop: 1; an operator stop by SIGINT / SIGTERM: 128 + signal number
     # (the shell convention, 130 / 143), so a script can tell a complete run from an interrupted one
-    if sup.fault is not None or problems:
+    if not sup.stop_confirmed:
+        code = EXIT_STOP_UNCONFIRMED
+    elif sup.fault is not None or problems:
         code = 1
     elif loop.stop_signal and stats.stop_reason.startswith("signal"):
         code = 128 + loop.stop_signal
     else:
         code = 0
     return RunResult(code, sup.fault, stats.stop_reason, path, stats, summary, rec,
-                     rt.to_list(), lead, problems)
+                     rt.to_list(), lead, problems, bool(sup.stop_confirmed),
+                     sup.stop_unconfirmed_reason)
 
 
 def _safe_info(backend) -> dict:

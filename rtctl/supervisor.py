@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hal.interface import HAL_FAULT_MASK, HAL_STALE, HalState, hal_status_names
+from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK, HAL_STALE, HalState, hal_status_names
 from rtctl import layout as L
 
 __all__ = ["Fault", "Supervisor", "RUNNING", "RAMPING", "STOPPED"]
@@ -119,11 +119,18 @@ class Supervisor:
         self.stop_reason: str | None = None
         self.state = RUNNING
         self.trips_after_latch = 0
+        self.clipped_cycles = 0     # writes the backend reported as clipped (HAL_CLIPPED)
         self.stopped_cleanly = False
+        # how the safe stop went (set by safe_stop): True = the backend confirmed the kill
+        # (acknowledged, amplifiers read back off); False = unconfirmed, reason below
+        self.stop_confirmed: bool | None = None
+        self.stop_unconfirmed_reason: str | None = None
         self._stale = 0
         self._hal_mask = HAL_FAULT_MASK | HAL_STALE
         self._ramp_t0 = 0.0
         self._ramp_f0 = np.zeros(4)
+        self._ramp_held = False     # _ramp_f0 set for this stop (hold_forces or stop_output)
+        self._ramp_started = False  # _ramp_t0 set by the first stop_output of the ramp
         self._zero = np.zeros(4)
 
     @classmethod
@@ -166,7 +173,12 @@ class Supervisor:
             self.trip("core", core_bits, cycle, t_s)
 
     def check_write(self, cycle: int, t_s: float, hal_status: int) -> int:
-        """Check a write's status (after the write: zero output from the next cycle)."""
+        """Check a write's status (after the write: zero output from the next cycle).
+
+        A clipped write (``HAL_CLIPPED``) does not trip; it is counted in ``clipped_cycles``.
+        """
+        if hal_status & HAL_CLIPPED:
+            self.clipped_cycles += 1
         bits = hal_status & HAL_FAULT_MASK
         if bits:
             self.trip("hal", bits, cycle, t_s, detail="on write")
@@ -209,23 +221,38 @@ class Supervisor:
             return
         if ramp_ok and self.stop_mode == "ramp" and self.ramp_time_s > 0:
             self._ramp_t0 = t_s
+            self._ramp_held = False
+            self._ramp_started = False
             self.state = RAMPING
         else:
             self.state = STOPPED
 
     def hold_forces(self, last_written: np.ndarray) -> None:
-        """Remember the forces the ramp starts from (non-finite values ramp from zero)."""
+        """Remember the forces the ramp starts from (non-finite values ramp from zero).
+
+        Optional: without it, the first :meth:`stop_output` of a ramp takes the forces from
+        its ``out`` argument (the loop passes the forces it wrote last).
+        """
         for i in range(4):
             v = float(last_written[i])
             self._ramp_f0[i] = v if np.isfinite(v) else 0.0
+        self._ramp_held = True
 
     def stop_output(self, t_s: float, out: np.ndarray) -> int:
         """Fill ``out`` (4,) with the output while stopping; returns the stop state.
 
-        RAMPING: ``F0 * (1 - (t - t_stop) / ramp_time)`` until that reaches zero (then STOPPED);
-        STOPPED: zero.
+        RAMPING: ``F0 * (1 - (t - t0) / ramp_time)`` until that reaches zero (then STOPPED),
+        where ``t0`` is the time of the ramp's first call (whose output is ``F0`` itself) and
+        ``F0`` the forces given to :meth:`hold_forces` or, when none were, the values ``out``
+        holds at that first call (the last forces written: whatever the stop reason, the ramp
+        starts from them); STOPPED: zero.
         """
         if self.state == RAMPING:
+            if not self._ramp_started:
+                if not self._ramp_held:
+                    self.hold_forces(out)
+                self._ramp_t0 = t_s
+                self._ramp_started = True
             frac = 1.0 - (t_s - self._ramp_t0) / self.ramp_time_s
             if frac <= 1e-9:                  # (rounding of t: the ramp's last step is zero)
                 self.state = STOPPED
@@ -247,7 +274,13 @@ class Supervisor:
     def safe_stop(self, hal, t_ns: int) -> list[str]:
         """Final zero command, then ``deactivate()``. Never raises; idempotent.
 
-        Returns the list of problems met (empty when the stop was clean).
+        Reads the backend's ``stop_confirmed`` / ``stop_unconfirmed_reason`` afterwards: the
+        stop is confirmed only when the backend says so (a backend that says nothing, or a
+        ``deactivate`` that raised, is an unconfirmed stop). Sets :attr:`stop_confirmed`,
+        :attr:`stop_unconfirmed_reason` and :attr:`stopped_cleanly` (no problem and confirmed).
+
+        Returns the list of problems met (empty when the stop was clean; an unconfirmed stop is
+        one, ``stop unconfirmed: <reason>``).
         """
         problems: list[str] = []
         self.state = STOPPED
@@ -260,16 +293,32 @@ class Supervisor:
                     problems.append(f"final zero write returned {', '.join(hal_status_names(st))}")
         except Exception as exc:  # noqa: BLE001 - the stop must go on to deactivate
             problems.append(f"final zero write raised {type(exc).__name__}: {exc}")
+        raised = None
         try:
             hal.deactivate()
         except Exception as exc:  # noqa: BLE001
-            problems.append(f"deactivate raised {type(exc).__name__}: {exc}")
-        self.stopped_cleanly = not problems
+            raised = f"deactivate raised {type(exc).__name__}: {exc}"
+            problems.append(raised)
+        confirmed = getattr(hal, "stop_confirmed", None)
+        if raised is not None:
+            self.stop_confirmed, self.stop_unconfirmed_reason = False, raised
+        elif confirmed is True:
+            self.stop_confirmed, self.stop_unconfirmed_reason = True, None
+        else:
+            reason = (getattr(hal, "stop_unconfirmed_reason", None) if confirmed is False
+                      else None) or ("the backend did not report whether the kill was confirmed"
+                                     if confirmed is None else "no reason given by the backend")
+            self.stop_confirmed, self.stop_unconfirmed_reason = False, str(reason)
+            problems.append(f"stop unconfirmed: {reason}")
+        self.stopped_cleanly = not problems and bool(self.stop_confirmed)
         return problems
 
     def summary(self) -> dict:
         """Metadata for the record: fault (or None), stop reason, extra trips."""
         return {"fault": None if self.fault is None else self.fault.to_dict(),
                 "stop_reason": self.stop_reason, "trips_after_latch": self.trips_after_latch,
+                "clipped_cycles": self.clipped_cycles,
                 "stop_mode": self.stop_mode, "ramp_time_s": self.ramp_time_s,
+                "stopped_cleanly": self.stopped_cleanly, "stop_confirmed": self.stop_confirmed,
+                "stop_unconfirmed_reason": self.stop_unconfirmed_reason,
                 "trip_mask": self.trip_mask, "trip_names": L.status_names(self.trip_mask)}

@@ -6,10 +6,12 @@ substeps; this backend wraps it in the :class:`hal.interface.Hardware` contract:
 * ``configure()`` copies the initial plant state, seeds the encoder-noise generator, compiles
   the plant kernels (on scratch copies, so the run itself starts from the seeded state) and
   fills the measurement pipeline with the first reading. Reads work, writes are refused.
-* ``activate()`` enables the (simulated) amplifiers with zero output.
+* ``activate(hold_forces)`` enables the (simulated) amplifiers with the hold forces applied
+  (zero when None); ``enable_latency_cycles`` periods pass on them before the first write.
 * ``read(t_ns, out_zs)`` returns the encoder reading as of the plant's time, delayed by
   ``delay_cycles`` cycles (a ring of past readings; 0 = the current one).
-* ``write(t_ns, forces)`` holds ``forces`` (saturated to ``plant.force_saturation``) and
+* ``write(t_ns, forces)`` holds ``forces`` (saturated to ``plant.force_saturation``; a
+  clipped force returns ``HAL_CLIPPED``, not a fault) and
   integrates the plant from its time to the next cycle's time, then takes the next reading.
   With ``pacing="lockstep"`` (fast mode) every write advances exactly one period; with
   ``pacing="realtime"`` the plant advances to ``(t_ns - t_first) + period`` after the first
@@ -34,7 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hal.interface import (HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_FAULT_MASK, HAL_IO_ERROR,
+from hal.interface import (HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR, HAL_FAULT_MASK,
+                           HAL_IO_ERROR,
                            HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, Hardware, HalError, HalState,
                            hal_status_names)
 from rtctl import layout as L
@@ -48,6 +51,7 @@ __all__ = ["SimHardware", "SimFaults", "saturate_forces", "sim_write"]
 _UNCONFIGURED, _INACTIVE, _ACTIVE = HalState.UNCONFIGURED, HalState.INACTIVE, HalState.ACTIVE
 _ERROR, _FINALIZED = HalState.ERROR, HalState.FINALIZED
 _ST_NONFINITE = L.ST_NONFINITE
+_ST_SATURATED = L.ST_FORCE_SATURATED
 
 
 @dataclass(frozen=True)
@@ -191,7 +195,7 @@ class SimHardware(Hardware):
 
     def __init__(self, model, plant, pstate0, seed: int, *, period_s: float,
                  delay_cycles: int = 0, pacing: str = "lockstep",
-                 faults: SimFaults | None = None) -> None:
+                 faults: SimFaults | None = None, enable_latency_cycles: int = 0) -> None:
         super().__init__()
         model = np.asarray(model, dtype=np.float64)
         plant = np.asarray(plant, dtype=np.float64)
@@ -206,12 +210,18 @@ class SimHardware(Hardware):
             raise ValueError(f"delay_cycles = {delay_cycles!r}: must be an integer in 0..10")
         if pacing not in ("lockstep", "realtime"):
             raise ValueError(f"pacing = {pacing!r}: must be one of lockstep, realtime")
+        if not (isinstance(enable_latency_cycles, (int, np.integer))
+                and 0 <= enable_latency_cycles <= 1000):
+            raise ValueError(f"enable_latency_cycles = {enable_latency_cycles!r}: must be an "
+                             "integer in 0..1000")
+        self.enable_latency_cycles = int(enable_latency_cycles)
         self.model, self.plant, self._pstate0 = model, plant, pstate0.copy()
         self.seed = int(seed)
         self.period_s = float(period_s)
         self.period_ns = max(1, int(round(period_s * 1e9)))
         self.delay_cycles = int(delay_cycles)
         self.measurement_delay_cycles = int(delay_cycles)
+        self.max_delay_cycles = int(delay_cycles)     # the simulated link never runs late
         self.pacing = pacing
         self.faults = faults if faults is not None else NO_FAULTS   # (property: see below)
         self.pstate = self._pstate0.copy()
@@ -248,7 +258,8 @@ class SimHardware(Hardware):
         if period_s is None:
             period_s = 1.0 / float(cfg["loop"]["rate_hz"])
         return cls(pa.model, pa.plant, pa.pstate0, pa.seed, period_s=period_s,
-                   delay_cycles=int(sim["delay_cycles"]), pacing=pacing, faults=faults)
+                   delay_cycles=int(sim["delay_cycles"]), pacing=pacing, faults=faults,
+                   enable_latency_cycles=int(sim["enable_latency_cycles"]))
 
     @property
     def faults(self) -> SimFaults:
@@ -289,11 +300,25 @@ class SimHardware(Hardware):
         self.state = HalState.INACTIVE
 
     def activate(self, hold_forces: np.ndarray | None = None) -> None:
-        """Enable with zero output; the cycle counter and the time origin restart."""
+        """Enable with ``hold_forces`` (4,) [N] applied (saturated; zero when None); the cycle
+        counter and the time origin restart.
+
+        With ``enable_latency_cycles`` > 0 the plant first runs that many periods on these
+        forces (the enable-to-first-command latency of a card) and takes a fresh reading.
+        """
         if self.state != HalState.INACTIVE:
             raise HalError(f"activate() in state {self.state.name}: configure() first "
                            "(or deactivate() after a fault)")
-        self.applied[:] = 0.0
+        hold = np.zeros(4)
+        if hold_forces is not None:
+            hold = np.asarray(hold_forces, dtype=np.float64)
+            if hold.shape != (4,) or not np.all(np.isfinite(hold)):
+                raise HalError(f"activate(hold_forces = {hold_forces!r}): must be 4 finite "
+                               "forces [N]")
+        saturate_forces(self.plant, hold, self.applied)
+        if self.enable_latency_cycles:
+            self._advance(float(self.pstate[L.PS_T]) + self.enable_latency_cycles
+                          * self.period_s)
         self.cycle = -1
         self._origin_ns = -1
         self._t_base = float(self.pstate[L.PS_T])
@@ -380,6 +405,8 @@ class SimHardware(Hardware):
         status = HAL_OK
         if r & _ST_NONFINITE and mode > 0:
             status = self._latch(HAL_BAD_VALUE, "non-finite force commanded")
+        elif r & _ST_SATURATED and mode > 0:
+            status = HAL_CLIPPED          # reported, not latched: the clipped force was applied
         st = r >> 16
         if st and self.state == _ACTIVE:  # the clock went on; the pose stays the last good
             status = self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
@@ -387,10 +414,14 @@ class SimHardware(Hardware):
         return status
 
     def deactivate(self) -> None:
-        """Zero the outputs and disable; callable in any state, idempotent, never raises."""
+        """Zero the outputs and disable; callable in any state, idempotent, never raises.
+
+        The simulated amplifiers are off once this returns: the stop is always confirmed.
+        """
         self.applied[:] = 0.0
         if self.state in (_ACTIVE, _ERROR):
             self.state = _INACTIVE
+        self.stop_confirmed, self.stop_unconfirmed_reason = True, None
 
     def close(self) -> None:
         """Finalise; idempotent, never raises."""
@@ -411,6 +442,7 @@ class SimHardware(Hardware):
     def info(self) -> dict:
         d = super().info()
         d.update(pacing=self.pacing, delay_cycles=self.delay_cycles, period_s=self.period_s,
+                 enable_latency_cycles=self.enable_latency_cycles,
                  seed=self.seed, writes=self.writes, plant_time_s=self.plant_time,
                  faults={k: v for k, v in self.faults.__dict__.items()},
                  error=self.error, error_status=hal_status_names(self.error_status))

@@ -32,7 +32,7 @@ from rtctl.config.loader import load_default
 from rtctl.supervisor import RAMPING, RUNNING, STOPPED
 from sim_hal.backend import SimFaults, SimHardware
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
-                          assert_signal_stop, events, run_captured)
+                          assert_signal_stop, events, run_captured, wait_until)
 
 DURATION_S = 0.6          # 1200 cycles at the default 2 kHz, fast mode
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
@@ -191,7 +191,10 @@ def test_stale_reads_within_the_allowed_count_do_not_trip(tmp_path):
 # ----------------------------------------------------------------------------- limits
 LIMITS = {
     # name: (overrides, trip names, twin condition)
-    "force": (["supervisor.force_trip=[400.0, 400.0, 400.0, 400.0]"], ["force_limit"],
+    # (the bounded allocation keeps |F| <= allocation.force_max <= supervisor.force_trip: the
+    # force trip guards the unbounded one, and its twin runs that allocation too)
+    "force": (["supervisor.force_trip=[400.0, 400.0, 400.0, 400.0]", "allocation.kind=min_norm"],
+              ["force_limit"],
               lambda r: np.max(np.abs(r.cols("F", "_ctrl_n")), axis=1) > 400.0),
     "velocity": (["supervisor.velocity_max=[0.2, 0.2, 5.0]"], ["velocity_limit"],
                  lambda r: np.maximum(np.abs(r["qdot_y_m_s"]), np.abs(r["qdot_z_m_s"])) > 0.2),
@@ -201,6 +204,9 @@ LIMITS = {
 @pytest.mark.parametrize("name", sorted(LIMITS))
 def test_limit_trips_in_the_first_cycle_beyond_it(tmp_path, backends, twin, name):
     overrides, names, crosses = LIMITS[name]
+    if "allocation.kind=min_norm" in overrides:
+        twin = run_captured(cfg_with("allocation.kind=min_norm"), tmp_path / "twin.npz",
+                            duration=DURATION_S).record
     shows = first_row(crosses(twin))
     assert 10 < shows < len(twin) - 10, f"the twin crosses the {name} limit at row {shows}"
     out = run_captured(cfg_with(*overrides), tmp_path / "r.npz", duration=DURATION_S)
@@ -402,10 +408,17 @@ def test_signal_with_ramp_mode_ramps_the_output_to_zero(tmp_path, backends):
     state = rec["stop_state"]
     assert out.result.stop_reason == "signal SIGINT" and out.result.exit_code == 128 + signal.SIGINT
     ramp = np.nonzero(state == RAMPING)[0]
-    assert ramp.size >= 15 and np.all(state[: ramp[0]] == RUNNING)
-    f = np.abs(rec.cols("F", "_cmd_n"))
-    assert np.all(np.diff(f[ramp], axis=0) <= 1e-9)
-    assert state[-1] == STOPPED and np.all(f[-1] == 0.0)
+    assert np.all(state[: ramp[0]] == RUNNING)
+    # 0.01 s at 2 kHz: 20 ramp samples, the 21st cycle writes zero and stops
+    assert ramp.size == 20 and np.array_equal(ramp, np.arange(ramp[0], ramp[0] + 20))
+    fs = rec.cols("F", "_cmd_n")
+    held = fs[ramp[0] - 1]
+    assert np.all(np.abs(held) > 1.0), held                 # the plant is held: not vacuous
+    np.testing.assert_array_equal(fs[ramp[0]], held)        # the ramp starts from the held force
+    f = np.abs(fs)
+    assert np.all(np.diff(f[ramp[0]:], axis=0) <= 1e-9)     # monotone down to the zero
+    np.testing.assert_allclose(fs[ramp], held * (1 - np.arange(20)[:, None] / 20), rtol=1e-9)
+    assert state[-1] == STOPPED and np.all(f[-1] == 0.0) and len(rec) == ramp[-1] + 2
     backends.assert_stopped()
 
 
@@ -413,7 +426,8 @@ SUB_SIM = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajector
            "--set", "loop.overrun.max_in_window=2000", "--set", "hal.sim.pacing=lockstep"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT,
+                                 signal.SIGTSTP])
 def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
     """``rtctl run --realtime``, signalled at seeded random delays after the loop started."""
     from rtctl.telemetry import load_record
@@ -424,6 +438,10 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
         run = SubprocessRun([*SUB_SIM, "--record", str(rec_path)], tmp_path, f"sig{rep}")
         try:
             assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
+            # (loop_start is logged before the start pose and the enable: wait for cycles, so
+            # that the signal lands in the loop and not at a start-up stage)
+            assert wait_until(lambda: run.proc.poll() is not None or len(load_record(rec_path)),
+                              60.0), run.stderr()[-2000:]
             threading.Event().wait(float(rng.uniform(0.2, 0.6)))
             assert run.proc.poll() is None, run.stderr()[-2000:]
             partial = load_record(rec_path)                  # the run is visible while it runs

@@ -259,7 +259,8 @@ def test_encoder_jump_on_the_card_trips_the_consistency_check(tmp_path, card):
 def test_force_limit_trip_zeroes_and_kills_on_the_card(tmp_path, card):
     trip = 330.0
     out, _ = umac_run(tmp_path, card.port,
-                      f"supervisor.force_trip=[{trip}, {trip}, {trip}, {trip}]")
+                      f"supervisor.force_trip=[{trip}, {trip}, {trip}, {trip}]",
+                      "allocation.kind=min_norm")
     rec = out.record
     beyond = np.nonzero(np.max(np.abs(rec.cols("F", "_ctrl_n")), axis=1) > trip)[0]
     assert beyond.size, "the forces never exceed the trip level"
@@ -317,7 +318,9 @@ def test_emulator_killed_mid_run_trips_io_error_and_reports_the_unconfirmed_stop
         handle.stop()
     assert_safe_stop(out, source="hal", names=["io_error"],
                      detected_at=int(out.record["cycle"][AT]))
-    assert_fault_exit(out)
+    # the card is gone: the kill cannot be confirmed, which has its own exit code (3)
+    assert out.error is None and out.result.exit_code == 3 and out.record.complete
+    assert out.result.stop_confirmed is False and out.record.meta["stop"]["confirmed"] is False
     assert events(out.logs, "umac_stop_unconfirmed"), "the stop could not be confirmed: say so"
 
 

@@ -17,6 +17,10 @@ import importlib
 from rtctl.config.spec import ConfigError, Key, Section
 from rtctl.layout import STATUS_NAMES
 
+#: trips that guard against corrupt state: ignoring one needs ``supervisor.unsafe_ignore``
+#: (``rtctl run --unsafe-ignore``), which the run logs and records
+CORRUPT_STATE_NAMES = ("nonfinite", "encoder_fault", "not_converged", "singular", "bad_input")
+
 __all__ = ["SCHEMA", "check_consistency", "UMAC_SECTION"]
 
 _P5 = "paper Sec. 5"
@@ -170,9 +174,12 @@ LOOP = Section("The fixed-rate control loop.", {
         "cpu": Key(int, -1, lo=-1, doc="CPU to pin the loop to; -1 = none"),
         "mlockall": Key(bool, False, doc="lock all memory (MCL_CURRENT | MCL_FUTURE)"),
         "timer_slack_ns": Key(int, 1, unit="ns", lo=0, doc="PR_SET_TIMERSLACK; 0 = leave as is"),
-        "gc": Key(str, "freeze", choices=("freeze", "disable", "none"),
-                  doc="garbage collector after start-up: freeze (collect, freeze, disable), "
-                      "disable, none"),
+        "gc": Key(str, "disable", choices=("disable", "freeze", "none"),
+                  doc="cyclic garbage collector from the real-time set-up to the end of the run "
+                      "(restored on every exit path): disable = gc.collect(), gc.freeze(), "
+                      "gc.disable(): no collection runs in the loop; freeze = gc.collect(), "
+                      "gc.freeze() only: the collector stays enabled and collects objects made "
+                      "after the freeze; none = left alone"),
     }),
     "status_interval_s": Key(float, 0.5, unit="s", lo=0, lo_open=True,
                              doc="period of the live status line"),
@@ -201,7 +208,13 @@ SUPERVISOR = Section("Limits and safe stop.", {
             doc=f"ramp length for mode ramp ({_ASSUME})"),
     }),
     "ignore": Key(str, [], shape=(None,), choices=tuple(STATUS_NAMES.values()),
-                  doc="status names that do not trip (rtctl.layout.STATUS_NAMES)"),
+                  doc="status names that do not trip (rtctl.layout.STATUS_NAMES); the trips "
+                      "that guard against corrupt state (" + ", ".join(CORRUPT_STATE_NAMES)
+                      + ") only with unsafe_ignore"),
+    "unsafe_ignore": Key(bool, False,
+                         doc="acknowledge that supervisor.ignore switches off a trip that guards "
+                             "against corrupt state (set by rtctl run --unsafe-ignore; logged "
+                             "and recorded)"),
     "hal_stale_max_cycles": Key(int, 3, lo=0, doc=f"consecutive stale reads tolerated ({_ASSUME})"),
 })
 
@@ -263,6 +276,10 @@ UMAC_SECTION = _umac_section()
 HAL = Section("Hardware backends.", {
     "sim": Section("The simulated backend.", {
         "delay_cycles": Key(int, 0, lo=0, hi=10, doc="measurement/command delay in cycles"),
+        "enable_latency_cycles": Key(int, 0, lo=0, hi=1000,
+                                     doc="periods the plant runs on the enable's forces (the hold "
+                                         "forces) before the first write, as a card does "
+                                         "between the enable and the first command landing"),
         "pacing": Key(str, None, nullable=True, choices=("lockstep", "realtime"),
                       doc="lockstep or realtime; null follows loop.mode"),
     }),
@@ -271,7 +288,11 @@ HAL = Section("Hardware backends.", {
 
 # ----------------------------------------------------------------------------- telemetry, gain check
 TELEMETRY = Section("Recording of the per-cycle signals.", {
-    "path": Key("path", "runs/latest.npz", nullable=True, doc="output .npz; null = no recording"),
+    "path": Key("path", "runs/latest.npz", nullable=True,
+                doc="output .npz; null = no recording; with per_run, a symlink to the latest run"),
+    "per_run": Key(bool, True,
+                   doc="each run writes its own <dir of path>/run-<UTC time>.npz and path "
+                       "links to it (an explicit --record PATH is written as given)"),
     "csv": Key(bool, False, doc="also write a CSV next to the .npz"),
     "block_cycles": Key(int, 4096, lo=16, hi=1 << 22, doc="ring-buffer block length in cycles"),
 })
@@ -345,6 +366,23 @@ def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:
                 errors.append(ConfigError(
                     source, "trajectory.radius", f"the circle spans {axis} in [{c - r:g}, {c + r:g}]"
                     f", outside the supervisor position limits [{qmin[i]:g}, {qmax[i]:g}] (unit m)", r))
+    for i, name in enumerate(sup["ignore"]):
+        if name in CORRUPT_STATE_NAMES and not sup["unsafe_ignore"]:
+            errors.append(ConfigError(
+                source, f"supervisor.ignore[{i}]", "guards against corrupt state ("
+                + ", ".join(CORRUPT_STATE_NAMES) + "); ignoring it needs the explicit "
+                "rtctl run --unsafe-ignore (supervisor.unsafe_ignore: true)", name))
+    if alloc["kind"] == "bounded":
+        for i, (lo, hi, trip) in enumerate(zip(alloc["force_min"], alloc["force_max"],
+                                               sup["force_trip"])):
+            if hi > trip:
+                errors.append(ConfigError(source, f"allocation.force_max[{i}]", "must be <= "
+                                          f"supervisor.force_trip[{i}] = {trip:g} (unit N): "
+                                          "the allocation would command forces that trip", hi))
+            if lo < -trip:
+                errors.append(ConfigError(source, f"allocation.force_min[{i}]", "must be >= "
+                                          f"-supervisor.force_trip[{i}] = {-trip:g} (unit N): "
+                                          "the allocation would command forces that trip", lo))
     if sup["stop"]["mode"] == "ramp" and sup["stop"]["ramp_time_s"] <= 0:
         errors.append(ConfigError(source, "supervisor.stop.ramp_time_s", "must be > 0 when "
                                   "supervisor.stop.mode is ramp (unit s)", sup["stop"]["ramp_time_s"]))
