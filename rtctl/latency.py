@@ -174,7 +174,12 @@ class _LatenessRecorder:
         self.n = 0
         self._missed = 0
 
+    flush_due = False           # nothing is written to disk: no writeback to start
+
     def warm_up(self) -> None:
+        pass
+
+    def flush_blocks(self) -> None:
         pass
 
     def append(self, cyc, zs, f_cmd, core_out) -> int:  # noqa: ARG002 - the telemetry interface

@@ -48,8 +48,11 @@ def test_force_max_above_the_card_clip_is_a_config_error_naming_both():
     cfg = load_default()
     from hal.umac.scaling import build_scale
     clip = force_clip_newtons(build_scale(cfg.hal.umac))
-    _hw(load_default([f"allocation.force_max=[{clip[0] - 1:.1f}, 3000, 3000, 3000]"]))
-    bad = load_default([f"allocation.force_max=[3000, 3000, {clip[2] + 1:.1f}, 3000]"])
+    # the force trip sits above both, so that only the card's clip decides (force_max above
+    # supervisor.force_trip is a config error of its own)
+    trip = "supervisor.force_trip=[" + ", ".join([f"{max(clip) + 100:.0f}"] * 4) + "]"
+    _hw(load_default([trip, f"allocation.force_max=[{clip[0] - 1:.1f}, 3000, 3000, 3000]"]))
+    bad = load_default([trip, f"allocation.force_max=[3000, 3000, {clip[2] + 1:.1f}, 3000]"])
     with pytest.raises(ValueError) as err:
         _hw(bad)
     text = str(err.value)
