@@ -35,14 +35,31 @@ Faults that act on "the next" reply skip empty command lines (the link's sync pr
 Control commands (a GETRESPONSE line starting with ``EMU``, any connection): ``EMU STATE``
 (one JSON line: servo cycle, outputs, amplifiers, heartbeat kill, ...), ``EMU INJECT spec``,
 ``EMU CLEAR`` (clear faults, stalls and the heartbeat-kill record; restart the service-time
-statistics), ``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
+statistics), ``EMU RESET [LOCKSTEP period_us]``, ``EMU ADVANCE n``, ``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
 (receive to reply ready: ``service_median_us``, ``service_p99_us``, ``service_max_us``).
+
+``EMU RESET`` returns the card to its power-on state: a new card built from the configuration
+(plant at ``plant.initial_pose``, variables, motors killed, servo counter 0, the PLC file
+downloaded again), no pending or timed faults, no stall, the jitter RNG reseeded, the
+statistics restarted. Connections stay open.
+
+Servo clock. By default it follows the wall clock (as the card does). ``EMU RESET LOCKSTEP p``
+(or ``lockstep_s`` at start) makes it a virtual clock that stands still except that every
+cycle line (a line that begins by assigning ``hal.umac.heartbeat.variable``, as the backend's
+per-cycle line does) first advances it by exactly ``p`` microseconds, and ``EMU ADVANCE n``
+advances it by ``n`` servo cycles (a silent host), with a PLC scan every ``tick_hz`` period
+of virtual time (the PLCs also scan on the wall clock's tick, so the host's alive check of
+the PLC passes; the watchdog's verdict still depends only on the servo counter). The card's
+response to a run then depends only on the lines it receives,
+not on how the host, the link or the machine's scheduler timed them: what the tests need.
+``EMU RESET`` alone returns to the wall clock.
 """
 
 from __future__ import annotations
 
 import ipaddress
 import json
+import math
 import os
 import socket
 import threading
@@ -132,7 +149,7 @@ class Emulator:
     """
 
     def __init__(self, cfg, *, host: str | None = None, port: int | None = None,
-                 inject=(), clock=time.monotonic_ns) -> None:
+                 inject=(), clock=time.monotonic_ns, lockstep_s: float | None = None) -> None:
         u = cfg["hal"]["umac"]
         emu = u["emulator"]
         self.host = emu["bind"] if host is None else host
@@ -144,12 +161,10 @@ class Emulator:
             raise ValueError(f"emulator bind = {self.host!r}: only loopback addresses are allowed "
                              "(set hal.umac.emulator.allow_non_loopback: true to override)")
         self.requested_port = int(u["port"] if port is None else port)
-        self.clock = clock
-        self.card = Card(cfg, clock)
-        self.card.scan_on_advance = False     # scans: after replies and on the tick (below)
-        if emu["run_plc"]:
-            plc = Path(emu["plc_file"]) if emu["plc_file"] else DEFAULT_PLC_FILE
-            self.card.download(plc.read_text(encoding="ascii"))
+        self.cfg, self.clock = cfg, clock
+        self._cycle_prefix = str(u["heartbeat"]["variable"]).upper() + "="
+        self.lockstep_ns, self._virtual_ns = 0, 0
+        self.card = self._power_on(lockstep_s)
         self.byteorder = emu["wvalue_byteorder"]
         self.error_ack = bool(emu["error_reply_ends_with_ack"])
         self.latency_s, self.jitter_s = emu["latency_us"] * 1e-6, emu["jitter_us"] * 1e-6
@@ -168,6 +183,53 @@ class Emulator:
         self.requests = self.protocol_errors = self.connections = 0
         self.service_ns = np.zeros(SERVICE_RING, dtype=np.int64)   # receive -> reply ready
         self.n_served = 0
+
+    # ------------------------------------------------------------------ the servo clock
+    def _now(self) -> int:
+        """The card's clock [ns]: the wall clock, or the virtual one in lockstep."""
+        return self._virtual_ns if self.lockstep_ns else self.clock()
+
+    def _power_on(self, lockstep_s: float | None) -> Card:
+        """A card in its power-on state on the wall clock or (``lockstep_s``) a virtual one."""
+        if lockstep_s is not None and not 0 < lockstep_s <= 10.0:
+            raise ValueError(f"lockstep period = {lockstep_s!r} s: must be in (0, 10]")
+        self.lockstep_ns = 0 if lockstep_s is None else int(round(lockstep_s * 1e9))
+        self._virtual_ns = 0
+        emu = self.cfg["hal"]["umac"]["emulator"]
+        card = Card(self.cfg, self._now)
+        card.scan_on_advance = False          # scans: after replies and on the tick (below)
+        if emu["run_plc"]:
+            plc = Path(emu["plc_file"]) if emu["plc_file"] else DEFAULT_PLC_FILE
+            card.download(plc.read_text(encoding="ascii"))
+        return card
+
+    def reset(self, lockstep_s: float | None = None) -> None:
+        """``EMU RESET``: the card in its power-on state (see the module docstring)."""
+        with self._lock:
+            self._next = dict.fromkeys(self._next, 0)
+            self._timed = []
+        self._stall_until = 0.0
+        old = self.card
+        with old.lock:
+            self.card = self._power_on(lockstep_s)
+        self._rng = np.random.default_rng(int(self.cfg["hal"]["umac"]["emulator"]["seed"]))
+        self.n_served = 0
+        log.info("emulator_reset", lockstep_us=self.lockstep_ns * 1e-3 or None)
+
+    def advance(self, servo_cycles: int) -> None:
+        """``EMU ADVANCE n`` (lockstep only): ``n`` servo cycles pass without a command line,
+        the PLCs scanning every tick of virtual time."""
+        if not self.lockstep_ns:
+            raise ValueError("EMU ADVANCE: the servo clock is not in lockstep")
+        if not 0 < servo_cycles <= 100_000_000:
+            raise ValueError(f"EMU ADVANCE {servo_cycles}: must be in 1..100000000")
+        card = self.card
+        with card.lock:
+            card.scan_plcs()           # the scan that sees the last cycle line, at its time
+            end = self._virtual_ns + int(math.ceil(servo_cycles * card.servo_period_s * 1e9))
+            while self._virtual_ns < end:
+                self._virtual_ns = min(end, self._virtual_ns + self.tick_ns)
+                card.scan_plcs()
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> int:
@@ -234,11 +296,15 @@ class Emulator:
     # ------------------------------------------------------------------ threads
     def _tick_loop(self) -> None:
         """Every tick: scan the PLCs unless a client did within the tick; apply timed faults."""
-        card, tick = self.card, self.tick_ns
+        tick = self.tick_ns
         while not self._stop.wait(tick * 1e-9):
             if self._timed:
                 self._apply_due()
-            if self.clock() - card.last_scan_ns >= tick:
+            card = self.card
+            # in lockstep the PLCs scan on the wall clock's tick (a background task on the
+            # card): the scan counter shows the PLC alive, and while the host sends cycle
+            # lines the watchdog's verdict depends only on the servo counter they advance
+            if self.lockstep_ns or self._now() - card.last_scan_ns >= tick:
                 card.scan_plcs()
 
     def _apply_due(self) -> None:
@@ -272,7 +338,7 @@ class Emulator:
         # drop fault shut the socket down, which ends the receive
         c.sock.settimeout(None)
         recv, send, feed, handle = c.sock.recv, c.sock.sendall, c.parser.feed, self._handle
-        clock, ring, card = time.perf_counter_ns, self.service_ns, self.card
+        clock, ring = time.perf_counter_ns, self.service_ns
         try:
             while not self._stop.is_set():
                 data = recv(65536)
@@ -291,7 +357,8 @@ class Emulator:
                 self.n_served += 1
                 # the PLC scan that is due runs now, in the gap after a reply, rather than on
                 # the tick thread, where it could hold up the next request
-                if self.clock() - card.last_scan_ns >= self.tick_ns:
+                card = self.card
+                if self._now() - card.last_scan_ns >= self.tick_ns:
                     card.scan_plcs()
         except OSError:
             pass
@@ -363,7 +430,13 @@ class Emulator:
         if err:
             lines = []
         else:
-            lines, err = self.card.execute(line, c.port)
+            card = self.card
+            if self.lockstep_ns and line.lstrip().upper().startswith(self._cycle_prefix):
+                with card.lock:                  # no PLC scan between the step and the line
+                    self._virtual_ns += self.lockstep_ns      # one host period per cycle line
+                    lines, err = card.execute(line, c.port)
+            else:
+                lines, err = card.execute(line, c.port)
         delta = self._take("count_mismatch") if live else 0
         if delta < 0:
             lines = lines[:delta]
@@ -393,6 +466,20 @@ class Emulator:
             return proto.format_text_reply([])
         if verb == "CLEAR":
             self.clear_faults()
+            return proto.format_text_reply([])
+        if verb == "RESET" or verb == "ADVANCE":
+            args = words[2].split() if len(words) == 3 else []
+            try:
+                if verb == "ADVANCE" and len(args) == 1:
+                    self.advance(int(args[0]))
+                elif verb == "RESET" and not args:
+                    self.reset()
+                elif verb == "RESET" and len(args) == 2 and args[0].upper() == "LOCKSTEP":
+                    self.reset(float(args[1]) * 1e-6)
+                else:
+                    return proto.format_error_reply(3)
+            except ValueError:
+                return proto.format_error_reply(3)
             return proto.format_text_reply([])
         if verb == "SHUTDOWN":
             threading.Timer(0.05, self.stop).start()
@@ -437,7 +524,8 @@ class Emulator:
         out = self.card.snapshot()
         out.update(port=self.port, requests=self.requests, protocol_errors=self.protocol_errors,
                    connections=self.connections, clients=len(self._clients),
-                   stalled=time.monotonic() < self._stall_until, pid=os.getpid())
+                   stalled=time.monotonic() < self._stall_until, pid=os.getpid(),
+                   lockstep_us=self.lockstep_ns * 1e-3 if self.lockstep_ns else None)
         out.update(self.service_stats())
         return out
 

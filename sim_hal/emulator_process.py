@@ -41,11 +41,12 @@ def control_command(host: str, port: int, text: str, timeout_s: float = 5.0) -> 
     return list(replies[-1].lines)
 
 
-def _child_main(cfg_dict, source, host, port, inject, conn) -> None:
+def _child_main(cfg_dict, source, host, port, inject, conn, lockstep_s=None) -> None:
     try:
         from rtctl.config.loader import config_from_dict
         from sim_hal.emulator import Emulator
-        emu = Emulator(config_from_dict(cfg_dict, source), host=host, port=port, inject=inject)
+        emu = Emulator(config_from_dict(cfg_dict, source), host=host, port=port, inject=inject,
+                       lockstep_s=lockstep_s)
         bound = emu.start()
     except Exception as exc:  # reported to the parent, which raises
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -88,7 +89,20 @@ class EmulatorHandle:
         self.command(f"EMU INJECT {spec}")
 
     def clear(self) -> None:
+        """``EMU CLEAR``: faults, stalls and the heartbeat-kill record (the plant stays)."""
         self.command("EMU CLEAR")
+
+    def reset(self, lockstep_s: float | None = None) -> None:
+        """``EMU RESET``: the card in its power-on state, plant pose included; with
+        ``lockstep_s`` its servo clock advances by exactly that per cycle line."""
+        if lockstep_s is None:
+            self.command("EMU RESET")
+        else:
+            self.command(f"EMU RESET LOCKSTEP {lockstep_s * 1e6:.3f}")
+
+    def advance(self, servo_cycles: int) -> None:
+        """``EMU ADVANCE n`` (lockstep): n servo cycles pass with the host silent."""
+        self.command(f"EMU ADVANCE {int(servo_cycles)}")
 
     def stop(self, timeout_s: float = 5.0) -> int | None:
         """Shut down cleanly (terminate, then kill, if it does not); the exit code."""
@@ -118,7 +132,8 @@ class EmulatorHandle:
 
 
 def start_emulator_process(cfg, port: int = 0, *, host: str | None = None, inject=(),
-                           ready_timeout_s: float = 120.0) -> EmulatorHandle:
+                           ready_timeout_s: float = 120.0,
+                           lockstep_s: float | None = None) -> EmulatorHandle:
     """Start the emulator in its own process and wait until it listens.
 
     Parameters
@@ -133,6 +148,9 @@ def start_emulator_process(cfg, port: int = 0, *, host: str | None = None, injec
         Fault specs (see :mod:`sim_hal.emulator`).
     ready_timeout_s : float
         Bound on start-up (the child imports numba and loads the plant kernels).
+    lockstep_s : float, optional
+        Start with the servo clock in lockstep, ``lockstep_s`` per cycle line (see
+        :mod:`sim_hal.emulator`); default the wall clock.
 
     Returns
     -------
@@ -144,7 +162,7 @@ def start_emulator_process(cfg, port: int = 0, *, host: str | None = None, injec
     ctx = multiprocessing.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child_main, name="umac-emulator", daemon=True,
-                       args=(cfg.to_dict(), cfg.source, host, port, list(inject), child))
+                       args=(cfg.to_dict(), cfg.source, host, port, list(inject), child, lockstep_s))
     proc.start()
     child.close()
     if not parent.poll(ready_timeout_s):

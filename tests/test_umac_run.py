@@ -2,39 +2,36 @@
 ``rtctl run --hal sim`` on the same configuration (config/umac.yaml: 250 Hz, reaching-law gains
 that pass the gain check with one cycle of delay, ``hal.sim.delay_cycles = 1``).
 
-Both runs are subprocesses of the command line; the UMAC run is in real time (as the card
-requires), the sim run in fast mode (lockstep, deterministic). What is checked:
+The default run is deterministic: the emulated card's servo clock is in lockstep (every cycle
+line advances it by exactly one host period, ``EMU RESET LOCKSTEP``) and both runs are in fast
+mode, so neither the machine's load nor the link's timing can change a figure. The reply
+deadline is 50 periods (200 ms) and the heartbeat timeout 1500 servo cycles (0.66 s of card
+time) so that a loaded machine cannot trip them either; in lockstep the card's time passes
+only with the host's cycle lines, so the watchdog still never fires in a healthy run. What is
+checked:
 
 * both runs end normally (exit code 0, every cycle recorded, no fault);
 * the emulated card is left with zero outputs and every amplifier killed, by the host's stop
   (not by the heartbeat PLC), and its plant never left the workspace;
-* tracking after the transient (lead-in + ``rtctl.runner.TRANSIENT_S``): the sim's maxima
-  within |e_y| < 0.5 mm, |e_z| < 0.8 mm; the UMAC run within the same figures on 95 % of its
-  cycles, its RMS errors within a factor of 3 of the sim's, and its maxima within what a late
-  reading can show (below).
+* tracking after the transient (lead-in + ``rtctl.runner.TRANSIENT_S``) within |e_y| < 0.5 mm,
+  |e_z| < 0.8 mm for both; the UMAC maxima within what the card's servo clock adds (below);
+* the card returns to its power-on state on ``EMU RESET``: a second run on the same emulator
+  (in this process, through ``rtctl.runner.run``) records the very same cycles as the first.
 
-Why the UMAC maxima are bounded rather than compared: a UMAC reading is taken when the request
-reaches the card (quantised to its 0.44 ms servo cycle) while the reference is evaluated on the
-loop's grid, so a cycle whose reading is late by dt reads the platform ``v dt`` further along
-the circle (v = 0.31 m/s: 0.31 mm per ms), at most ``v`` times the reply deadline. On the
-shared 2-core development VM single cycles started up to 3 ms late or waited that long for
-their reply; the largest UMAC errors (0.26 to 1.6 mm in 20 runs, 2 to 12 times the sim's) sat
-on those cycles, while the 95th percentile stayed within the sim's figures and the RMS within
-2.5x.
+Why the UMAC maxima may exceed the sim's: the card runs the plant in servo cycles of
+``I10 / 8388608`` ms (0.443 ms) and takes its reading at the first servo cycle boundary at or
+before the host's grid time, so a reading is older than the sim's by up to one servo period
+and the platform is up to ``v T_servo`` (v = 0.31 m/s: 0.14 mm) away from where the sim reads
+it; the output's DAC (1/26214 of full scale) and the 76 nm encoder counts add far less.
 
-The VM also stalls a process now and then for 5 to 30 ms (a bare loopback echo sees it too).
-A stall of the link trips the run, rightly: a late reply beyond the deadline is a timeout, a
-shorter one makes the reading jump ahead by ``v`` times the stall, which the velocity estimate
-sees as a speed above ``supervisor.velocity_max``. Such a run is repeated once when its record
-shows the stall (a read or a late start of more than two periods in the last cycles before the
-fault); any other fault, or a second stall, fails the test.
+The real-time version (wall-clock card, real-time host; its figures depend on the machine's
+load) is ``-m slow``.
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,14 +42,12 @@ from rtctl.runner import TRANSIENT_S
 from rtctl.telemetry import load_record
 from sim_hal.emulator import start_emulator_process
 
-pytestmark = pytest.mark.realtime
-
 ROOT = Path(__file__).resolve().parents[1]
 UMAC_YAML = ROOT / "config" / "umac.yaml"
 DURATION_S = 3.0
 COMMON = ["--config", str(UMAC_YAML), "--duration", str(DURATION_S)]
+LOCKSTEP = ["hal.umac.exchange_timeout_fraction=50", "hal.umac.heartbeat.timeout_servo_cycles=1500"]
 TIMEOUT_S = 300.0           # generous: a fresh numba cache compiles for about a minute
-STALL_PERIODS = 2.0         # a read or a late start this long (in periods) is a stall of the VM
 
 
 def _command(hal: str, record: Path, *extra: str) -> list[str]:
@@ -60,18 +55,8 @@ def _command(hal: str, record: Path, *extra: str) -> list[str]:
             *COMMON, *extra]
 
 
-def _run(command: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run(command, capture_output=True, text=True, timeout=TIMEOUT_S)
-
-
-def _stall_before_fault(path: Path) -> float:
-    """The longest read or late start [periods] in the last 3 cycles of a record (0 if none)."""
-    rec = load_record(path)
-    if len(rec) == 0:
-        return 0.0
-    tail = slice(max(0, len(rec) - 3), len(rec))
-    worst = max(rec["read_ns"][tail].max(), rec["lateness_ns"][tail].max())
-    return float(worst * 1e-9 / float(rec.meta["dt_s"]))
+def _sets(overrides) -> list[str]:
+    return [a for s in overrides for a in ("--set", s)]
 
 
 def _tracking(path: Path) -> dict:
@@ -80,7 +65,7 @@ def _tracking(path: Path) -> dict:
     rec = load_record(path)
     after = rec["t_s"] >= float(rec.meta["lead_in_s"]) + TRANSIENT_S
     out = {"rows": len(rec), "samples": int(after.sum()), "fault": rec.meta.get("fault"),
-           "dt_s": float(rec.meta["dt_s"]),
+           "dt_s": float(rec.meta["dt_s"]), "lead_in_s": float(rec.meta["lead_in_s"]),
            "v_max": float(np.max(np.hypot(rec["qd_dot_y_m_s"], rec["qd_dot_z_m_s"]))),
            "link": (rec.meta.get("hal_info") or {}).get("link", {})}
     for axis in ("y", "z"):
@@ -92,36 +77,42 @@ def _tracking(path: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """The sim run (started first, it overlaps the emulator's start-up), then the UMAC run
-    (repeated once after a stall of the VM, see the module docstring)."""
+    """The sim run (started first, it overlaps the emulator's start-up), the lockstep UMAC run
+    on a card just reset, and the card's state after it, after ``EMU RESET`` and after an
+    in-process repeat of the UMAC run."""
+    from rtctl.runner import run
     tmp = tmp_path_factory.mktemp("umac_run")
-    t0 = time.monotonic()
+    cfg = load_config(UMAC_YAML)
+    dt = 1.0 / float(cfg.loop.rate_hz)
     sim = subprocess.Popen(_command("sim", tmp / "sim.npz", "--fast"), stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
-        card = start_emulator_process(load_config(UMAC_YAML), port=0)
+        card = start_emulator_process(cfg, port=0, lockstep_s=dt)
     except BaseException:
         sim.kill()
         raise
-    stalls = []
     try:
         out, err = sim.communicate(timeout=TIMEOUT_S)
         assert sim.returncode == 0, f"rtctl run --hal sim: exit {sim.returncode}\n{out}\n{err}"
-        for attempt in range(2):
-            card.clear()
-            done = _run(_command("umac", tmp / "umac.npz", "--set", f"hal.umac.port={card.port}"))
-            stall = _stall_before_fault(tmp / "umac.npz") if done.returncode == 1 else 0.0
-            if stall < STALL_PERIODS:
-                break
-            stalls.append(round(stall, 1))
+        card.reset(lockstep_s=dt)
+        power_on = card.state()
+        port = f"hal.umac.port={card.port}"
+        done = subprocess.run(_command("umac", tmp / "umac.npz", "--fast",
+                                       *_sets([*LOCKSTEP, port])),
+                              capture_output=True, text=True, timeout=TIMEOUT_S)
         state = card.state()
+        card.reset(lockstep_s=dt)
+        again = card.state()
+        repeat = run(load_config(UMAC_YAML, [*LOCKSTEP, port]), hal="umac", duration=DURATION_S,
+                     mode="fast", record_path=tmp / "repeat.npz", signals=False, status=False)
     finally:
         card.stop()
-    assert done.returncode == 0, (f"rtctl run --hal umac: exit {done.returncode} (stalls of "
-                                  f"{stalls} periods before)\n{done.stdout}\n{done.stderr[-4000:]}")
+    assert done.returncode == 0, (f"rtctl run --hal umac: exit {done.returncode}\n"
+                                  f"{done.stdout}\n{done.stderr[-4000:]}")
     return {"sim": _tracking(tmp / "sim.npz"), "umac": _tracking(tmp / "umac.npz"),
-            "card": state, "summary": done.stdout, "stalls": stalls,
-            "wall_s": time.monotonic() - t0}
+            "card": state, "power_on": power_on, "after_reset": again,
+            "summary": done.stdout, "repeat": repeat,
+            "records": (load_record(tmp / "umac.npz"), load_record(tmp / "repeat.npz"))}
 
 
 def test_both_runs_end_normally_with_every_cycle(runs):
@@ -136,6 +127,8 @@ def test_the_card_is_left_stopped_by_the_host(runs):
     assert card["outputs_pct"] == [0.0] * 4 and card["dac"] == [0] * 4
     assert not any(card["amp_enabled"]) and not any(card["amp_fault"])
     assert not card["killed_by_heartbeat"] and not card["plant_fault"]
+    # lockstep: the card's clock moved by exactly the cycle lines the host sent
+    assert card["servo_cycle"] > runs["umac"]["rows"] * 9
 
 
 def test_umac_tracks_the_circle_like_sim(runs, record_property):
@@ -143,18 +136,57 @@ def test_umac_tracks_the_circle_like_sim(runs, record_property):
     for key in ("max_y", "max_z", "p95_y", "p95_z", "rms_y", "rms_z"):
         record_property(f"sim_{key}_mm", sim[key])
         record_property(f"umac_{key}_mm", umac[key])
-    link = umac["link"]
-    figures = [f"{name}: max |e_y| {r['max_y']:.3f}, |e_z| {r['max_z']:.3f}; p95 {r['p95_y']:.3f}, "
-               f"{r['p95_z']:.3f}; rms {r['rms_y']:.3f}, {r['rms_z']:.3f}"
-               for name, r in (("sim", sim), ("umac", umac))]
-    sys.stderr.write(f"\ntracking after the transient [mm]: {'; '.join(figures)}; UMAC round "
-                     f"trip median {link.get('rtt_median_us', float('nan')):.0f} us, p99 "
-                     f"{link.get('rtt_p99_us', float('nan')):.0f} us; runs repeated after a "
-                     f"stall: {len(runs['stalls'])} (wall {runs['wall_s']:.1f} s)\n")
-    assert umac["samples"] > 0.6 * umac["rows"]
-    deadline_s = load_config(UMAC_YAML).hal.umac.exchange_timeout_fraction * umac["dt_s"]
-    late_mm = umac["v_max"] * deadline_s * 1e3                 # see the module docstring
+    figures = [f"{name}: max |e_y| {r['max_y']:.3f}, |e_z| {r['max_z']:.3f}; rms {r['rms_y']:.3f}, "
+               f"{r['rms_z']:.3f}" for name, r in (("sim", sim), ("umac", umac))]
+    sys.stderr.write(f"\ntracking after the transient [mm], lockstep: {'; '.join(figures)}\n")
+    # both start at the power-on pose (the circle's centre): the same lead-in, the same samples
+    assert umac["lead_in_s"] == pytest.approx(sim["lead_in_s"], abs=umac["dt_s"])
+    assert umac["samples"] == sim["samples"]
+    servo_s = float(load_config(UMAC_YAML).hal.umac.emulator.i10) / 8388608.0 * 1e-3
+    servo_mm = umac["v_max"] * servo_s * 1e3                 # see the module docstring
     for axis, bound in (("y", 0.5), ("z", 0.8)):
-        assert sim[f"max_{axis}"] < bound and umac[f"p95_{axis}"] < bound, (axis, sim, umac)
-        assert umac[f"rms_{axis}"] < 3.0 * sim[f"rms_{axis}"], (axis, sim, umac)
-        assert umac[f"max_{axis}"] < late_mm + sim[f"max_{axis}"], (axis, late_mm, umac)
+        assert sim[f"max_{axis}"] < bound and umac[f"max_{axis}"] < bound, (axis, sim, umac)
+        assert umac[f"max_{axis}"] < sim[f"max_{axis}"] + servo_mm, (axis, servo_mm, sim, umac)
+        assert umac[f"rms_{axis}"] < sim[f"rms_{axis}"] + servo_mm, (axis, servo_mm, sim, umac)
+
+
+def test_reset_returns_the_card_to_its_power_on_state(runs):
+    """After a whole run (the platform moved, the servo clock ran, the amplifiers were used),
+    ``EMU RESET`` gives the card it had at power-on, and a repeat of the run is the run."""
+    pose0 = list(load_config(UMAC_YAML).plant.initial_pose)
+    keys = ("servo_cycle", "pose", "counts", "outputs_pct", "amp_enabled", "heartbeat_cycle",
+            "killed_by_heartbeat", "plc_kill_cycle")
+    assert runs["card"]["pose"] != pytest.approx(pose0, abs=1e-3)     # the run moved it
+    for key in keys:
+        assert runs["after_reset"][key] == runs["power_on"][key], key
+    assert runs["power_on"]["pose"] == pytest.approx(pose0, abs=1e-9)
+    first, repeat = runs["records"]
+    assert runs["repeat"].exit_code == 0 and len(repeat) == len(first)
+    for name in ("e_y_m", "e_z_m", "e_b_rad", "F1_cmd_n", "F2_cmd_n", "F3_cmd_n", "F4_cmd_n"):
+        np.testing.assert_array_equal(repeat[name], first[name], err_msg=name)
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_umac_in_real_time_ends_normally_and_tracks(tmp_path):
+    """The wall-clock version: real-time host, wall-clock card. Its figures depend on the
+    machine (a reading late by dt reads the platform ``v dt`` further along the circle; a stall
+    of the machine longer than the reply deadline is a timeout), so it is not in the default
+    run. Printed with ``-s``."""
+    cfg = load_config(UMAC_YAML)
+    card = start_emulator_process(cfg, port=0)
+    try:
+        done = subprocess.run(_command("umac", tmp_path / "umac.npz",
+                                       "--set", f"hal.umac.port={card.port}"),
+                              capture_output=True, text=True, timeout=TIMEOUT_S)
+        state = card.state()
+    finally:
+        card.stop()
+    assert done.returncode == 0, f"{done.stdout}\n{done.stderr[-4000:]}"
+    umac = _tracking(tmp_path / "umac.npz")
+    sys.stderr.write(f"\nreal-time UMAC run [mm]: {umac}\n")
+    assert not any(state["amp_enabled"]) and not state["killed_by_heartbeat"]
+    deadline_s = cfg.hal.umac.exchange_timeout_fraction * umac["dt_s"]
+    for axis, bound in (("y", 0.5), ("z", 0.8)):
+        assert umac[f"p95_{axis}"] < bound, (axis, umac)
+        assert umac[f"max_{axis}"] < bound + umac["v_max"] * deadline_s * 1e3, (axis, umac)
