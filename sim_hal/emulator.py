@@ -226,7 +226,9 @@ class Emulator:
         card = self.card
         with card.lock:
             card.scan_plcs()           # the scan that sees the last cycle line, at its time
-            end = self._virtual_ns + int(math.ceil(servo_cycles * card.servo_period_s * 1e9))
+            # the first instant of servo cycle (now + n): the counter moves by exactly n
+            end = int(math.ceil((card.servo_cycle + servo_cycles) * card.servo_period_s * 1e9)) + 1
+            end += card.t0
             while self._virtual_ns < end:
                 self._virtual_ns = min(end, self._virtual_ns + self.tick_ns)
                 card.scan_plcs()

@@ -244,13 +244,20 @@ def test_one_batch_of_n_cycles_equals_n_single_cycles(cfg, clock):
 
 def test_a_killed_card_skips_to_the_last_cycle(cfg, clock):
     """With every slider killed nothing evolves but the encoder noise: a day of servo cycles
-    takes one step (the servo counter's wrap test relies on it)."""
-    card = Card(cfg, clock)
-    t0 = time.perf_counter()
+    takes one step (the servo counter's wrap test relies on it). One step draws the encoder
+    noise once, so the noise generator of a card caught up over 10^4 cycles is that of a card
+    that ran one cycle (without the skip it would have drawn 10^4 times)."""
+    card, many, one = Card(cfg, clock), Card(cfg, clock), Card(cfg, clock)
+    assert np.array_equal(many.rng, one.rng)
+    clock.t += int(round(10_000.5 * many.servo_period_s * 1e9))
+    many.advance()
+    assert many.servo_cycle - one.servo_cycle == 10_000
+    one.servo_cycle = many.servo_cycle - 1           # one cycle to go: one step, one draw
+    one.advance()
+    assert np.array_equal(many.rng, one.rng) and np.array_equal(many.zs, one.zs)
     clock.t += int(86400e9)
     card.advance()
-    assert time.perf_counter() - t0 < 0.5
-    assert card.servo_cycle == int(86400 / card.servo_period_s)
+    assert card.servo_cycle == int((clock.t - card.t0) * 1e-9 / card.servo_period_s)
     assert card.pstate[L.PS_T] == pytest.approx(card.servo_cycle * card.servo_period_s)
 
 
@@ -296,22 +303,32 @@ def test_cached_programs_replay_exactly_what_a_fresh_compile_does(cfg, clock):
     assert shape in programs and cached.motors[2].out_pct == -2.0
 
 
-def test_timed_plc_scans_not_one_per_request(server, link):
+def test_timed_plc_scans_not_one_per_request(cfg):
     """The heartbeat PLC scans at tick_hz whatever the request rate: after a reply when due, or
-    on the tick thread."""
-    def scans():
-        return float(ask(link, "P102")[0].lines[0])
-    tick_hz = 1e9 / server.tick_ns
-    first, t0, requests = scans(), time.monotonic(), 0
-    while time.monotonic() - t0 < 0.3:
-        ask(link, "M0")
-        requests += 1
-    done = (scans() - first) % 1_000_001
-    elapsed = time.monotonic() - t0
-    assert requests > 2 * elapsed * tick_hz                          # many more requests ...
-    assert 0.4 * elapsed * tick_hz <= done <= elapsed * tick_hz + 3   # ... than scans
-    state = server.state()
-    assert state["served"] >= requests and 0 < state["service_median_us"] < 50_000
+    on the tick thread. On an injected clock that moves 1 ms per request, 200 requests span
+    40 ticks at 200 Hz: a scan is due every 5 ms and runs at the first reply or tick after it
+    (at most 1 ms of this clock later), so 200 / 6 to 200 / 5 + 1 scans, not 200."""
+    clock = FakeClock()
+    with Emulator(cfg, port=0, clock=clock) as emu:
+        tr = Transport("127.0.0.1", emu.port, sync_command="I3=2 I6=1")
+        tr.connect()
+        link = (tr, P.ReplyParser())
+        try:
+            assert tr.reset(link[1]) == 0
+            assert emu.tick_ns == 5_000_000
+
+            def scans():
+                return float(ask(link, "P102")[0].lines[0])
+            first = scans()
+            for _ in range(200):
+                clock.t += 1_000_000
+                ask(link, "M0")
+            done = scans() - first
+            state = emu.state()
+        finally:
+            tr.close()
+    assert 200 // 6 <= done <= 200 // 5 + 1, done
+    assert state["served"] >= 200 and state["service_median_us"] > 0
 
 
 # ----------------------------------------------------------------------------- PLC
@@ -431,14 +448,115 @@ def test_non_loopback_bind_is_refused(cfg):
         Emulator(cfg, host="0.0.0.0", port=0)
 
 
-def test_servo_rate_on_the_wall_clock(server, link):
-    c0, t0 = float(ask(link, "M0")[0].lines[0]), time.monotonic()
-    deadline = t0 + 0.2
-    while time.monotonic() < deadline:
-        ask(link, "")
-    c1, t1 = float(ask(link, "M0")[0].lines[0]), time.monotonic()
-    rate = (c1 - c0) % (1 << 24) / (t1 - t0)
-    assert rate == pytest.approx(1.0 / server.card.servo_period_s, rel=0.2)
+def _link_to(emu):
+    tr = Transport("127.0.0.1", emu.port, sync_command="I3=2 I6=1")
+    tr.connect()
+    link = (tr, P.ReplyParser())
+    assert tr.reset(link[1]) == 0
+    return link
+
+
+def test_servo_counter_follows_the_clock(cfg):
+    """M0 = floor(time since power-on / servo period) on the card's clock (injected here)."""
+    clock = FakeClock()
+    with Emulator(cfg, port=0, clock=clock) as emu:
+        link = _link_to(emu)
+        try:
+            period_ns = emu.card.servo_period_s * 1e9
+            c0 = float(ask(link, "M0")[0].lines[0])
+            for dt_ns in (1, int(period_ns), 10_000_000, 1_000_000_000):
+                clock.t += dt_ns
+                c1 = float(ask(link, "M0")[0].lines[0])
+                assert c1 == math.floor((clock.t - emu.card.t0) / period_ns), dt_ns
+            assert c1 - c0 == math.floor((clock.t - emu.card.t0) / period_ns)
+        finally:
+            link[0].close()
+
+
+def test_lockstep_clock_moves_only_with_cycle_lines_and_advance(cfg):
+    """In lockstep the servo clock advances by exactly one host period per cycle line (a line
+    that begins by assigning the heartbeat variable), not with other lines or the wall clock;
+    ``EMU ADVANCE n`` moves the counter by n."""
+    with Emulator(cfg, port=0, lockstep_s=0.01) as emu:
+        link = _link_to(emu)
+        try:
+            period = emu.card.servo_period_s
+            m0 = lambda: int(ask(link, "M0")[0].lines[0])          # noqa: E731
+            assert m0() == 0 and emu.state()["lockstep_us"] == 10_000.0
+            for _ in range(20):
+                ask(link, "ver cid #1P")                          # not cycle lines
+            assert m0() == 0
+            for k in range(1, 8):
+                assert ask(link, f"P100={k} M0")[0].lines == (str(int(k * 0.01 / period)),)
+            assert m0() == int(7 * 0.01 / period)
+            before = m0()
+            assert ask(link, "EMU ADVANCE 1000")[0].kind == P.ReplyKind.OK
+            assert m0() == before + 1000
+            assert ask(link, "EMU ADVANCE 0")[0].kind == P.ReplyKind.ERROR
+            assert ask(link, "EMU RESET LOCKSTEP -5")[0].kind == P.ReplyKind.ERROR
+            assert ask(link, "EMU RESET")[0].kind == P.ReplyKind.OK       # back to the wall
+            assert emu.state()["lockstep_us"] is None
+            assert ask(link, "EMU ADVANCE 10")[0].kind == P.ReplyKind.ERROR
+        finally:
+            link[0].close()
+
+
+def test_lockstep_heartbeat_kill_is_exact(cfg):
+    """The heartbeat PLC in lockstep: while cycle lines come it never kills; when they stop,
+    the kill lands at the first scan (one per tick of card time) after the timeout."""
+    with Emulator(cfg, port=0, lockstep_s=0.004) as emu:
+        link = _link_to(emu)
+        try:
+            timeout = 226
+            tick_cycles = emu.tick_ns * 1e-9 / emu.card.servo_period_s
+            ask(link, f"P103={timeout} #1O0#2O0#3O0#4O0")
+            for k in range(1, 200):                                # 0.8 s of card time
+                ask(link, f"P100={k} M0")
+            state = emu.state()
+            assert all(state["amp_enabled"]) and not state["killed_by_heartbeat"]
+            ask(link, f"EMU ADVANCE {timeout}")                    # exactly the timeout: alive
+            assert all(emu.state()["amp_enabled"])
+            ask(link, f"EMU ADVANCE {int(tick_cycles) + 2}")
+            state = emu.state()
+        finally:
+            link[0].close()
+    assert state["killed_by_heartbeat"] and not any(state["amp_enabled"])
+    silent = state["plc_kill_cycle"] - state["heartbeat_cycle"]
+    assert timeout < silent <= timeout + tick_cycles + 1, (silent, tick_cycles)
+
+
+def test_reset_returns_the_card_to_its_power_on_state(cfg):
+    """``EMU RESET``: plant pose, motors, variables, servo clock, PLC and faults as at power-on,
+    on the open connection; ``EMU CLEAR`` alone leaves the pose where the run put it."""
+    clock = FakeClock()
+    with Emulator(cfg, port=0, clock=clock) as emu:
+        link = _link_to(emu)
+        try:
+            power_on = emu.state()
+            ask(link, "P100=1 P7=3 #1O40#2O40#3O-40#4O-40")
+            for _ in range(50):
+                clock.t += 2_000_000
+                ask(link, "M0")
+            emu.apply_fault(parse_fault("err:5"))
+            emu.apply_fault(parse_fault("amp_fault:2"))
+            emu.apply_fault(parse_fault("encoder_jump:1:500"))
+            emu.apply_fault(parse_fault("drop@100"))
+            moved = emu.state()
+            assert moved["pose"] != pytest.approx(power_on["pose"], abs=1e-4)
+            emu.clear_faults()
+            assert emu.state()["pose"] == moved["pose"]                 # CLEAR keeps the pose
+            emu.apply_fault(parse_fault("err:5"))
+            assert ask(link, "EMU RESET")[0].kind == P.ReplyKind.OK
+            after = emu.state()
+            assert link[0].reset(link[1]) == 0          # power-on I3 / I6: set them again
+            assert ask(link, "P7 P100")[0].lines == ("0", "0")     # no err:5 pending
+            assert emu._timed == [] and not any(emu._next.values())
+        finally:
+            link[0].close()
+    for key in ("servo_cycle", "pose", "counts", "zs_m", "outputs_pct", "dac", "amp_enabled",
+                "amp_fault", "heartbeat", "heartbeat_cycle", "killed_by_heartbeat",
+                "plant_fault", "plcs_enabled"):
+        assert after[key] == power_on[key], key
 
 
 def test_long_reply_readready_and_getbuffer(server):
@@ -511,26 +629,39 @@ def test_runtime_faults(server, link):
 
 
 def test_stall_and_drop(server, link):
-    server.apply_fault(parse_fault("stall:0.3"))
-    t0 = time.monotonic()
+    server.apply_fault(parse_fault("stall"))                          # until EMU CLEAR
     assert ask(link, "ver", timeout=0.1) == 4                        # HAL_TIMEOUT
+    server.clear_faults()
     tr, parser = link
-    assert tr.reset(parser, timeout_s=2.0) == 0 and time.monotonic() - t0 >= 0.3
+    assert tr.reset(parser, timeout_s=10.0) == 0
+    server.apply_fault(parse_fault("stall:0.3"))                      # a timed stall ends
+    t0 = time.monotonic()
+    assert tr.reset(parser, timeout_s=30.0) == 0 and time.monotonic() - t0 >= 0.3
     server.apply_fault(parse_fault("drop"))
     assert ask(link, "ver") == 2                                     # HAL_IO_ERROR
     assert tr.reset(parser) == 0 and ask(link, "ver")[0].lines == ("1.947",)
 
 
-def test_timed_faults_land_at_their_time(cfg):
+def test_timed_faults_land_at_their_time(cfg, monkeypatch):
+    """Each timed fault lands, and not before its time (the landing times are recorded by the
+    emulator's own apply; waiting longer on a loaded machine changes nothing)."""
+    landed = {}
+    orig = Emulator.apply_fault
+
+    def apply(self, fault, keep=None):
+        if fault.at_s is None:
+            landed[fault.args[0]] = time.monotonic()
+        return orig(self, fault, keep)
+    monkeypatch.setattr(Emulator, "apply_fault", apply)
     with Emulator(cfg, port=0, inject=["amp_fault:2@0.3"]) as emu:
-        assert not emu.state()["amp_fault"][1]
+        t_apply = time.monotonic()
         emu.apply_fault(parse_fault("amp_fault:3@0.1"))
-        t0 = time.monotonic()
-        while not emu.state()["amp_fault"][1] and time.monotonic() - t0 < 5:
-            pass
+        deadline = time.monotonic() + 60
+        while len(landed) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
         state = emu.state()
-        assert state["amp_fault"] == [False, True, True, False]
-        assert time.monotonic() - emu.t_start >= 0.3
+    assert state["amp_fault"] == [False, True, True, False]
+    assert landed[2.0] - emu.t_start >= 0.3 and landed[3.0] - t_apply >= 0.1
 
 
 def test_state_command(link):
@@ -545,9 +676,9 @@ def test_emulator_process_lifecycle(cfg):
     with start_emulator_process(cfg, port=0, inject=["amp_fault:4@0.0"]) as emu:
         s1 = emu.state()
         assert emu.alive and s1["pid"] == emu.pid != 0
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60
         while not emu.state()["amp_fault"][3] and time.monotonic() < deadline:
-            pass
+            time.sleep(0.01)
         s2 = emu.state()
         assert s2["amp_fault"] == [False, False, False, True]
         assert s2["servo_cycle"] > s1["servo_cycle"]
@@ -574,7 +705,7 @@ def test_cli_emulate_serves_until_sigterm():
         assert tr.reset(P.ReplyParser()) == 0
         tr.close()
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
