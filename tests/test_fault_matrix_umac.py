@@ -13,9 +13,18 @@ loop's sleeper (overrun storm), a limit, a signal, or by killing a process. Each
 * the record read back from disk holds every cycle up to the fault, the log names the cause,
   and the exit code is 1 (0 for SIGINT / SIGTERM, operator stops).
 
-The machine runs at 100 Hz (a TCP round trip to the emulator takes about 1 ms; the reply
-deadline is 90 % of the period), holding a fixed pose under gravity with PD + gravity
-compensation; gains that pass the gain check at that rate with one cycle of delay.
+The machine runs at 100 Hz, holding a fixed pose under gravity with PD + gravity compensation;
+gains that pass the gain check at that rate with one cycle of delay.
+
+No outcome depends on the machine's load. The emulated card's servo clock is in lockstep
+(``EMU RESET LOCKSTEP``: every cycle line advances it by one host period, nothing else does),
+and the host runs in fast mode, or in real time with an injected clock, or (the command-line
+runs that a signal or SIGKILL ends) in real time with overruns tolerated, so the card sees the
+same cycles whatever the scheduler does. The reply deadline is 20 periods (200 ms) and the
+heartbeat timeout 1000 servo cycles (0.44 s of card time, which passes only with cycle lines
+or ``EMU ADVANCE``), so a loaded machine trips neither; the faults that must miss the deadline
+miss it by far (a 0.6 s stall, a reply held 1 s). Each test starts on a card reset to its
+power-on state (``EMU RESET``): none depends on the one before.
 """
 
 from __future__ import annotations
@@ -34,15 +43,18 @@ from tests.faults import (FaultProxy, SubprocessRun, WriteHook, assert_record_in
                           skip_unless_selected_slow, wait_until)
 
 RATE_HZ = 100
-BASE = [f"loop.rate_hz={RATE_HZ}", "loop.mode=realtime", "controller.type=pd_gravity",
+PERIOD_S = 1.0 / RATE_HZ
+HEARTBEAT_CYCLES = 1000     # servo cycles of card time: > 2 reply deadlines (the backend's check)
+BASE = [f"loop.rate_hz={RATE_HZ}", "loop.mode=fast", "controller.type=pd_gravity",
         "trajectory.kind=circle", "trajectory.radius=0.0", "trajectory.frequency=0.0",
         "controller.gains.kp=[20000.0, 20000.0, 200.0]",
         "controller.gains.kd=[800.0, 800.0, 8.0]",
         # the platform sags ~1 cm before the first force lands at 100 Hz (see docs/safety.md)
         "supervisor.following_error_max=[0.03, 0.03, 0.2]", "telemetry.csv=false",
-        # a 9 ms reply deadline: a loaded test machine delays the emulator's replies by up to
-        # ~6 ms, and a spurious timeout before the injection would void the test
-        "hal.umac.exchange_timeout_fraction=0.9",
+        # a 200 ms reply deadline: a loaded test machine delays the emulator's replies by a
+        # few ms (up to ~30 ms seen), and a spurious timeout would void the test
+        "hal.umac.exchange_timeout_fraction=20",
+        f"hal.umac.heartbeat.timeout_servo_cycles={HEARTBEAT_CYCLES}",
         # these gains pass the sampled-data check at 100 Hz (spectral radius 0.976); the check
         # is off so that a change to it cannot void this matrix (it has its own tests)
         "gain_check.enabled=false"]
@@ -54,37 +66,30 @@ def cfg_for(port: int, *extra):
     return load_default([*BASE, f"hal.umac.port={port}", *extra])
 
 
+def lockstep_card(cfg, period_s: float = PERIOD_S):
+    """An emulator process whose servo clock advances ``period_s`` per cycle line."""
+    return start_emulator_process(cfg, port=0, lockstep_s=period_s)
+
+
 @pytest.fixture(scope="module")
 def emu():
-    handle = start_emulator_process(load_default(BASE), port=0)
+    handle = lockstep_card(load_default(BASE))
     yield handle
     handle.stop()
 
 
 @pytest.fixture
 def card(emu):
-    """The shared emulator, cleared before and checked after each test."""
-    emu.clear()
-    yield emu
-    emu.clear()
-    assert wait_until(lambda: not emu.state()["stalled"], 5.0)
+    """The shared emulator, reset to its power-on state (lockstep) before each test."""
+    emu.reset(lockstep_s=PERIOD_S)
+    return emu
 
 
 def umac_run(tmp_path, port, *extra, inject=None, at=AT, duration=DURATION_S, **kw):
-    """One run with ``inject(n)`` called before write ``at``; returns (outcome, hook).
-
-    A run that timed out *before* the injection (a stall of the shared test machine longer
-    than the reply deadline: nothing injected yet, so not the fault under test) is run once
-    more; any other outcome, and any second early timeout, is kept and judged by the test.
-    """
+    """One run with ``inject(n)`` called before write ``at``; returns (outcome, hook)."""
     cfg = cfg_for(port, *extra)
-    for attempt in range(2):
-        with WriteHook(UmacHardware, at, inject or (lambda n: None)) as hook:
-            out = run_captured(cfg, tmp_path / "r.npz", hal="umac", duration=duration, **kw)
-        early_stall = (inject is not None and out.error is None and out.fault is not None
-                       and len(out.record) <= at and tuple(out.fault.names) == ("timeout",))
-        if not early_stall:
-            break
+    with WriteHook(UmacHardware, at, inject or (lambda n: None)) as hook:
+        out = run_captured(cfg, tmp_path / "r.npz", hal="umac", duration=duration, **kw)
     if inject is not None:          # the run got as far as the injection
         assert out.error is None and len(out.record) > at, (out.error, out.fault)
     return out, hook
@@ -118,7 +123,7 @@ def assert_fault_exit(out) -> None:
 # ----------------------------------------------------------------------------- link faults
 @pytest.mark.parametrize("spec, names, cause", [
     ("drop", ["io_error"], "closed"),
-    ("stall:0.05", ["timeout"], "deadline"),
+    ("stall:0.6", ["timeout"], "deadline"),       # 3 deadlines
     ("garbage:5", ["protocol"], "garbage"),
     ("err:3", ["device_error"], "ERR003"),
     ("count_mismatch:-1", ["protocol"], "reply lines"),
@@ -137,16 +142,18 @@ def test_link_fault_injected_by_the_card_trips_and_stops(tmp_path, card, spec, n
     assert_cause_logged(out, cause)
 
 
-#: the relay's threads share the controller's process: 50 Hz (18 ms reply deadline) and no
-#: gravity (no sag at the lower rate) keep a loaded machine from tripping before the injection
-RELAYED = ["loop.rate_hz=50", "plant.gravity=0.0", "machine.gravity=0.0",
-           "controller.gains.kp=[8000.0, 8000.0, 80.0]", "controller.gains.kd=[400.0, 400.0, 4.0]"]
+#: 50 Hz through the relay (its threads share the controller's process), no gravity (no sag
+#: at the lower rate); the reply deadline is 20 periods (0.4 s), a slow reply is held 1.5 s
+RELAYED_HZ = 50
+RELAYED = [f"loop.rate_hz={RELAYED_HZ}", "plant.gravity=0.0", "machine.gravity=0.0",
+           "controller.gains.kp=[8000.0, 8000.0, 80.0]", "controller.gains.kd=[400.0, 400.0, 4.0]",
+           "hal.umac.heartbeat.timeout_servo_cycles=2000"]        # > 2 deadlines at 50 Hz
 RELAYED_AT = 15
 
 
 @pytest.fixture(scope="module")
 def quiet_card():
-    handle = start_emulator_process(load_default([*BASE, *RELAYED]), port=0)
+    handle = lockstep_card(load_default([*BASE, *RELAYED]), 1.0 / RELAYED_HZ)
     yield handle
     handle.stop()
 
@@ -158,10 +165,10 @@ def quiet_card():
     ("slow", ["timeout"], "deadline"),
 ])
 def test_damaged_reply_trips_and_stops(tmp_path, quiet_card, kind, names, cause):
-    quiet_card.clear()
+    quiet_card.reset(lockstep_s=1.0 / RELAYED_HZ)
     with FaultProxy(("127.0.0.1", quiet_card.port)) as relay:
         out, hook = umac_run(tmp_path, relay.port, *RELAYED, at=RELAYED_AT, duration=1.0,
-                             inject=lambda n: relay.arm(kind, delay_s=0.05))
+                             inject=lambda n: relay.arm(kind, delay_s=1.5))
         assert relay.replies_damaged == 1, (out.error, out.fault)
     assert_safe_stop(out, source="hal", names=names,
                      detected_at=int(out.record["cycle"][RELAYED_AT]))
@@ -171,7 +178,7 @@ def test_damaged_reply_trips_and_stops(tmp_path, quiet_card, kind, names, cause)
 
 
 def test_replies_split_into_single_bytes_are_not_a_fault(tmp_path, quiet_card):
-    quiet_card.clear()
+    quiet_card.reset(lockstep_s=1.0 / RELAYED_HZ)
     with FaultProxy(("127.0.0.1", quiet_card.port)) as relay:
         out, _ = umac_run(tmp_path, relay.port, *RELAYED, at=5, duration=1.0,
                           inject=lambda n: relay.arm("split"))
@@ -182,14 +189,14 @@ def test_replies_split_into_single_bytes_are_not_a_fault(tmp_path, quiet_card):
 
 
 SLOW_CARD = ["loop.rate_hz=50", "hal.umac.emulator.latency_us=9000", "plant.gravity=0.0",
-             "machine.gravity=0.0"]
+             "machine.gravity=0.0", "hal.umac.heartbeat.timeout_servo_cycles=2000"]
 
 
 @pytest.fixture(scope="module")
 def slow_card():
-    """A card that answers every request 9 ms late: inside the 16 ms reply deadline at 50 Hz,
-    but slower than the transport's 5 ms quiet window of its resynchronisation."""
-    handle = start_emulator_process(load_default([*BASE, *SLOW_CARD]), port=0)
+    """A card that answers every request 9 ms late (far inside the 0.4 s reply deadline at
+    50 Hz): the stop's zero + kill must wait for its replies rather than give up."""
+    handle = lockstep_card(load_default([*BASE, *SLOW_CARD]), 1.0 / 50)
     yield handle
     handle.stop()
 
@@ -198,7 +205,7 @@ def slow_card():
 def test_slow_card_the_host_confirms_its_own_stop(tmp_path, slow_card, spec):
     """The safe stop after a link fault must get zero + kill through to a slow card and confirm
     it, without relying on the heartbeat PLC (which only acts 100 ms later)."""
-    slow_card.clear()
+    slow_card.reset(lockstep_s=1.0 / 50)
     out, _ = umac_run(tmp_path, slow_card.port, *SLOW_CARD, at=15, duration=1.0,
                       inject=lambda n: slow_card.inject(spec))
     assert out.fault is not None and out.fault.source == "hal"
@@ -227,7 +234,7 @@ def test_the_last_motor_command_of_a_stop_is_a_kill(tmp_path, monkeypatch, laten
 
     monkeypatch.setattr(emulator_card.Card, "execute", execute)
     extra = [*SLOW_CARD[:1], f"hal.umac.emulator.latency_us={latency_us}", *SLOW_CARD[2:]]
-    emu = Emulator(load_default([*BASE, *extra]), port=0)
+    emu = Emulator(load_default([*BASE, *extra]), port=0, lockstep_s=1.0 / 50)
     port = emu.start()
     try:
         out, _ = umac_run(tmp_path, port, *extra, at=15, duration=1.0,
@@ -245,11 +252,7 @@ def test_the_last_motor_command_of_a_stop_is_a_kill(tmp_path, monkeypatch, laten
 
 # ----------------------------------------------------------------------------- host-side faults
 def test_encoder_jump_on_the_card_trips_the_consistency_check(tmp_path, card):
-    try:
-        out, _ = umac_run(tmp_path, card.port,
-                          inject=lambda n: card.inject("encoder_jump:1:100000"))
-    finally:
-        card.inject("encoder_jump:1:-100000")                # EMU CLEAR keeps encoder offsets
+    out, _ = umac_run(tmp_path, card.port, inject=lambda n: card.inject("encoder_jump:1:100000"))
     assert_safe_stop(out, source="core", names=["encoder_fault"],
                      detected_at=int(out.record["cycle"][AT]))
     assert_fault_exit(out)
@@ -269,16 +272,26 @@ def test_force_limit_trip_zeroes_and_kills_on_the_card(tmp_path, card):
     assert_card_stopped(card)
 
 
+class _LateClock:
+    """The loop's clock [ns]: 1 us per read, a sleep adds its time, and once ``late`` is set
+    every sleep wakes two periods late (the OS delaying the loop)."""
+
+    def __init__(self) -> None:
+        self.t, self.late = 10**12, threading.Event()
+
+    def clock(self) -> int:
+        self.t += 1000
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += int(s * 1e9) + (int(2 * PERIOD_S * 1e9) if self.late.is_set() else 0)
+
+
 def test_overrun_storm_on_the_link_trips_and_stops(tmp_path, card):
-    period = 1.0 / RATE_HZ
-    late = threading.Event()
-
-    def sleeper(s):
-        threading.Event().wait(s + (2.0 * period if late.is_set() else 0.0))
-
-    out, _ = umac_run(tmp_path, card.port, "loop.overrun.max_in_window=5",
-                      "loop.overrun.window_cycles=100", inject=lambda n: late.set(),
-                      sleeper=sleeper)
+    clk = _LateClock()
+    out, _ = umac_run(tmp_path, card.port, "loop.mode=realtime", "loop.overrun.max_in_window=5",
+                      "loop.overrun.window_cycles=100", inject=lambda n: clk.late.set(),
+                      clock=clk.clock, sleeper=clk.sleep)
     rec = out.record
     assert rec["overruns_total"][AT - 1] == 0
     shows = int(np.nonzero(rec["overruns_total"] >= 5)[0][0])
@@ -310,7 +323,7 @@ def test_connection_refused_cli_exits_1_naming_the_address(tmp_path):
 
 
 def test_emulator_killed_mid_run_trips_io_error_and_reports_the_unconfirmed_stop(tmp_path):
-    handle = start_emulator_process(load_default(BASE), port=0)
+    handle = lockstep_card(load_default(BASE))
     try:
         out, _ = umac_run(tmp_path, handle.port, inject=lambda n: handle.kill())
     finally:
@@ -321,9 +334,16 @@ def test_emulator_killed_mid_run_trips_io_error_and_reports_the_unconfirmed_stop
     assert events(out.logs, "umac_stop_unconfirmed"), "the stop could not be confirmed: say so"
 
 
+#: the command-line runs that a signal or SIGKILL ends run in real time (they must last until
+#: then); a loaded machine may make their cycles late, which must not end them first
+CLI_REALTIME = ["loop.mode=realtime", "loop.overrun.window_cycles=1000",
+                "loop.overrun.max_in_window=1000"]
+
+
 def _cli_args(port: int, rec, *extra):
     return ["run", "--hal", "umac", "--duration", "60", "--record", str(rec),
-            *sum((["--set", s] for s in BASE), []), "--set", f"hal.umac.port={port}", *extra]
+            *sum((["--set", s] for s in [*BASE, *CLI_REALTIME]), []),
+            "--set", f"hal.umac.port={port}", *extra]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -334,7 +354,7 @@ def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, s
     run = SubprocessRun(_cli_args(card.port, rec_path), tmp_path)
     try:
         assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
-        assert wait_until(lambda: any(card.state()["outputs_pct"]), 10.0)
+        assert wait_until(lambda: any(card.state()["outputs_pct"]), 60.0)
         threading.Event().wait(float(rng.uniform(0.1, 0.4)))
         assert all(card.state()["amp_enabled"]), "the run stopped before the signal"
         run.signal(sig)
@@ -356,20 +376,27 @@ def test_controller_killed_the_heartbeat_plc_kills_and_the_record_survives(tmp_p
                         tmp_path)
     try:
         assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
-        assert wait_until(lambda: any(card.state()["outputs_pct"]), 10.0)
+        assert wait_until(lambda: any(card.state()["outputs_pct"]), 60.0)
         threading.Event().wait(0.3)
         before = card.state()
         assert run.proc.poll() is None, run.stderr()[-3000:]
         assert all(before["amp_enabled"]) and not before["killed_by_heartbeat"], before
         run.kill()                                           # SIGKILL: no safe stop runs
-        assert wait_until(lambda: card.state()["killed_by_heartbeat"], 5.0)
+        run.proc.wait(60.0)
     finally:
         run.kill()
+    # in lockstep the card's time stands still with the host gone: let the timeout pass
+    silent_state = card.state()
+    assert all(silent_state["amp_enabled"]) and not silent_state["killed_by_heartbeat"]
+    servo_s = float(load_default(BASE).hal.umac.emulator.i10) / 8388608.0 * 1e-3
+    tick_cycles = 1.0 / float(load_default(BASE).hal.umac.emulator.tick_hz) / servo_s
+    card.advance(HEARTBEAT_CYCLES)                           # exactly the timeout: alive
+    assert all(card.state()["amp_enabled"])
+    card.advance(int(tick_cycles) + 2)
     state = assert_card_stopped(card, by_heartbeat=True)
-    timeout = load_default().hal.umac.heartbeat.timeout_servo_cycles
     silent = state["plc_kill_cycle"] - state["heartbeat_cycle"]
-    # not before the timeout; after it by at most the PLC's scan delay on a loaded machine
-    assert timeout < silent <= timeout + 120, (silent, state)
+    # after the timeout, at the PLC's next scan (one per tick of card time), never before
+    assert HEARTBEAT_CYCLES < silent <= HEARTBEAT_CYCLES + tick_cycles + 1, (silent, state)
     rec = load_record(rec_path)                              # the partial run directory
     assert not rec.complete and len(rec) >= 10
     assert_record_intact(rec)
@@ -377,11 +404,14 @@ def test_controller_killed_the_heartbeat_plc_kills_and_the_record_survives(tmp_p
 
 
 # ----------------------------------------------------------------------------- the soak command
-#: 50 Hz (16 ms reply deadline, robust on a loaded machine), gains that pass the gain check,
-#: no gravity (no sag before the first force lands)
+#: 50 Hz, gains that pass the gain check, no gravity (no sag before the first force lands);
+#: the soak is a real-time run on a wall-clock card, so its smoke gets a 0.4 s reply deadline,
+#: a 0.89 s heartbeat and tolerates overruns: a loaded machine cannot fail it
 SOAK_50HZ = ["--set", "loop.rate_hz=50", "--set", "controller.gains.kp=[8000.0, 8000.0, 80.0]",
              "--set", "controller.gains.kd=[400.0, 400.0, 4.0]", "--set", "plant.gravity=0.0",
-             "--set", "machine.gravity=0.0"]
+             "--set", "machine.gravity=0.0", "--set", "hal.umac.exchange_timeout_fraction=20",
+             "--set", "hal.umac.heartbeat.timeout_servo_cycles=2000",
+             "--set", "loop.overrun.window_cycles=1000", "--set", "loop.overrun.max_in_window=1000"]
 
 
 def _soak_cli(tmp_path, *args, name="soak"):
