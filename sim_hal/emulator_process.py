@@ -74,7 +74,12 @@ class EmulatorHandle:
         return self.process.is_alive()
 
     def command(self, text: str) -> list[str]:
-        """One command line (PMAC or ``EMU ...``) on a fresh connection; the data lines."""
+        """One command line (PMAC or ``EMU ...``) on a fresh connection; the data lines.
+
+        A PMAC line is sent after ``I3=2 I6=1`` (in the same line), the reply framing the
+        codec reads, so it works on a card just reset to its power-on I3 / I6."""
+        if not text.lstrip().upper().startswith("EMU"):
+            text = "I3=2 I6=1 " + text
         return control_command(self.host, self.port, text)
 
     def state(self) -> dict:

@@ -3,6 +3,13 @@ lifecycle, refusals, provoked faults, the heartbeat kill when the host dies, and
 
 The emulated plant has no gravity and no disturbance; the test forces lie in the null space of
 J^T (an internal preload the redundant actuation allows), so the platform stays where it is.
+
+Nothing here depends on the machine's load: each test starts on a card reset to its power-on
+state with its servo clock in lockstep (one period of ``PERIOD_S`` per cycle line, see
+``sim_hal.emulator``), the reply deadline is 200 ms (4 periods) and the heartbeat timeout 1000
+servo cycles of card time (which passes only with cycle lines or ``EMU ADVANCE``). A stall is
+injected until cleared, far beyond the deadline. The round trip's timing budget is in
+``benchmarks/`` (``emulator_round_trip``).
 """
 
 from __future__ import annotations
@@ -34,13 +41,15 @@ from sim_hal.emulator import start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET_PLANT = {"gravity": 0.0, "disturbance": {"amplitude": [0.0, 0.0, 0.0]}}
-PERIOD_S = 0.05             # a generous deadline (0.8 x 50 ms): the test machine is shared
-HEARTBEAT_CYCLES = 680      # 0.3 s at 2.2588 kHz: longer than 3 loop periods
+PERIOD_S = 0.05
+DEADLINE_FRACTION = 4.0     # 200 ms: far beyond what a loaded machine delays a reply
+HEARTBEAT_CYCLES = 1000     # 0.44 s at 2.2588 kHz: longer than 3 loop periods and 2 deadlines
 
 
 def _cfg(umac=None):
     umac = dict(umac or {})
     umac.setdefault("heartbeat", {"timeout_servo_cycles": HEARTBEAT_CYCLES})
+    umac.setdefault("exchange_timeout_fraction", DEADLINE_FRACTION)
     return config_from_dict({"plant": QUIET_PLANT, "hal": {"umac": umac}})
 
 
@@ -146,6 +155,7 @@ def _umac(emu, **extra):
 
 @pytest.fixture
 def make_hw(emu):
+    emu.reset(lockstep_s=PERIOD_S)          # power-on state: no test depends on the one before
     made = []
 
     def make(**extra):
@@ -221,6 +231,7 @@ def test_write_holds_and_the_next_read_sends(emu, make_hw):
     assert hw.write(0, forces) == 0
     assert emu.state()["outputs_pct"] == [0.0] * 4           # nothing sent by write
     assert hw.read(0, zs) & HAL_FAULT_MASK == 0
+    emu.advance(1)                               # lockstep: a servo cycle applies the output
     assert abs(emu.state()["forces_n"][0] - forces[0]) <= 1.0
     assert hw.write(0, np.array([np.nan, 0.0, 0.0, 0.0])) & HAL_BAD_VALUE
     assert hw.state == HalState.ERROR
@@ -293,7 +304,7 @@ def test_identity_refusals(make_hw, umac, match):
 @pytest.mark.parametrize("spec, bit", [
     ("amp_fault:2", HAL_AMP_FAULT), ("err:3", HAL_DEVICE_ERROR),
     ("count_mismatch", HAL_PROTOCOL), ("count_mismatch:1", HAL_PROTOCOL),
-    ("garbage:4", HAL_PROTOCOL), ("stall:0.3", HAL_TIMEOUT), ("drop", HAL_IO_ERROR),
+    ("garbage:4", HAL_PROTOCOL), ("stall", HAL_TIMEOUT), ("drop", HAL_IO_ERROR),
 ])
 def test_fault_latches_stops_and_recovers(emu, make_hw, spec, bit):
     hw = make_hw()
@@ -311,12 +322,15 @@ def test_fault_latches_stops_and_recovers(emu, make_hw, spec, bit):
             break
     assert status & bit, f"{spec}: status {status:#x}, error {hw.error}"
     assert hw.state == HalState.ERROR and hw.error
-    deadline = time.monotonic() + 5
-    while bit != HAL_TIMEOUT and any(emu.state()["amp_enabled"]) and time.monotonic() < deadline:
-        pass                                                  # the emergency stop lands
+    deadline = time.monotonic() + 60
+    while (bit not in (HAL_TIMEOUT, HAL_IO_ERROR) and any(emu.state()["amp_enabled"])
+           and time.monotonic() < deadline):
+        time.sleep(0.005)                                     # the emergency stop lands
     sent = emu.state()["requests"]
     assert hw.write(0, forces) & HAL_NOT_ACTIVE and hw.read(0, zs) == hw.error_status
     assert emu.state()["requests"] == sent + 1                 # nothing sent while latched
+    if bit == HAL_TIMEOUT:
+        emu.clear()                                           # the stall ends
     hw.deactivate()                                           # resync, zero, kill
     state = emu.state()
     assert hw.state == HalState.INACTIVE and not any(state["amp_enabled"])
@@ -339,9 +353,9 @@ def test_emergency_stop_is_immediate(emu, make_hw):
     for _ in range(3):
         if max(_cycle(hw, forces, zs)) & HAL_PROTOCOL:
             break
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 60
     while any(emu.state()["amp_enabled"]) and time.monotonic() < deadline:
-        pass
+        time.sleep(0.005)
     state = emu.state()
     assert hw.state == HalState.ERROR and not any(state["amp_enabled"])
     assert not state["killed_by_heartbeat"]                   # the host's kill, not the PLC's
@@ -354,10 +368,11 @@ HOST = textwrap.dedent("""
     from rtctl.config.build import build_core_arrays
     from hal.umac.backend import UmacHardware
     cfg = config_from_dict({"plant": {"gravity": 0.0}, "hal": {"umac": {
-        "port": int(sys.argv[1]), "heartbeat": {"timeout_servo_cycles": int(sys.argv[2])}}}})
+        "port": int(sys.argv[1]), "heartbeat": {"timeout_servo_cycles": int(sys.argv[2])},
+        "exchange_timeout_fraction": float(sys.argv[3])}}})
     hw = UmacHardware.from_config(cfg, build_core_arrays(cfg).model, 0.05)
     hw.configure(); hw.activate()
-    forces, zs = np.array([float(x) for x in sys.argv[3:7]]), np.zeros(4)
+    forces, zs = np.array([float(x) for x in sys.argv[4:8]]), np.zeros(4)
     print("ACTIVE", flush=True)
     while True:
         hw.read(0, zs); hw.write(0, forces); time.sleep(0.005)
@@ -365,32 +380,39 @@ HOST = textwrap.dedent("""
 
 
 def test_killing_the_host_lets_the_heartbeat_plc_kill_the_motors(emu):
+    """In lockstep the card's time stands still once the host is gone; ``EMU ADVANCE`` lets it
+    pass: the PLC kills after exactly its timeout, at its next scan (one per tick)."""
+    emu.reset(lockstep_s=PERIOD_S)
     forces = _null_force(emu, 200.0)
-    host = subprocess.Popen([sys.executable, "-c", HOST, str(emu.port), str(HEARTBEAT_CYCLES)]
-                            + [repr(float(f)) for f in forces],
+    host = subprocess.Popen([sys.executable, "-c", HOST, str(emu.port), str(HEARTBEAT_CYCLES),
+                             str(DEADLINE_FRACTION)] + [repr(float(f)) for f in forces],
                             stdout=subprocess.PIPE, text=True)
     try:
         assert any(line.strip() == "ACTIVE" for line in host.stdout)   # (logs come first)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60
         while not any(emu.state()["outputs_pct"]) and time.monotonic() < deadline:
-            pass
+            time.sleep(0.005)
         before = emu.state()
         assert all(before["amp_enabled"]) and any(before["outputs_pct"])
         host.kill()
-        host.wait(10)
-        deadline = time.monotonic() + 10
-        while not emu.state()["killed_by_heartbeat"] and time.monotonic() < deadline:
-            pass
-        after = emu.state()
+        host.wait(60)
     finally:
         if host.poll() is None:
             host.kill()
         host.stdout.close()
-    timeout = _cfg().hal.umac.heartbeat.timeout_servo_cycles
+    silent_state = emu.state()
+    assert all(silent_state["amp_enabled"]) and not silent_state["killed_by_heartbeat"]
+    cfg = _cfg()
+    timeout = cfg.hal.umac.heartbeat.timeout_servo_cycles
+    tick_cycles = 1.0 / cfg.hal.umac.emulator.tick_hz / (cfg.hal.umac.emulator.i10 / 8388608e3)
+    emu.advance(timeout)                                      # exactly the timeout: alive
+    assert all(emu.state()["amp_enabled"])
+    emu.advance(int(tick_cycles) + 2)
+    after = emu.state()
     assert after["killed_by_heartbeat"] and not any(after["amp_enabled"])
     assert after["outputs_pct"] == [0.0] * 4 and not after["plant_fault"]
     silent = after["plc_kill_cycle"] - after["heartbeat_cycle"]
-    assert timeout < silent <= timeout + 50, silent          # the PLC's timeout, not sooner
+    assert timeout < silent <= timeout + tick_cycles + 1, silent   # the PLC's timeout
 
 
 # ----------------------------------------------------------------------------- reply parser
@@ -429,11 +451,14 @@ def test_one_step_reply_parsing_equals_the_bytewise_parser():
 
 
 # ----------------------------------------------------------------------------- round trip
-@pytest.mark.parametrize("pace_s", [0.0, pytest.param(0.002, marks=pytest.mark.realtime)],
+@pytest.mark.parametrize("pace_s", [0.0, pytest.param(0.002, marks=[pytest.mark.realtime,
+                                                                      pytest.mark.slow])],
                          ids=["back_to_back", "paced_500hz"])
 def test_round_trip_per_cycle(emu, make_hw, record_property, pace_s):
-    """One cycle's exchange, 1000 times: back to back, and paced at 500 Hz as the loop paces
-    it (sleep, then spin the last 0.3 ms, as ``loop.spin_window_us``). Printed with ``-s``."""
+    """One cycle's exchange, 1000 times: back to back, and (``-m slow``) paced at 500 Hz as the
+    loop paces it (sleep, then spin the last 0.3 ms, as ``loop.spin_window_us``). Every
+    exchange is answered in full and fresh (lockstep: the servo counter moves every line).
+    The figures are printed with ``-s``; their budget is the benchmark's."""
     hw = make_hw()
     hw.configure()
     hw.activate()
@@ -453,7 +478,7 @@ def test_round_trip_per_cycle(emu, make_hw, record_property, pace_s):
         r = hw.read(0, zs)                        # one exchange: outputs, heartbeat, reads
         if k >= 0:
             samples[k] = time.perf_counter_ns() - t0
-        assert (r | w) & ~HAL_STALE == 0
+        assert (r | w) == 0
     served = emu.state()
     assert served["served"] >= len(samples)
     us = samples / 1e3
@@ -467,4 +492,3 @@ def test_round_trip_per_cycle(emu, make_hw, record_property, pace_s):
                      f"max {us.max():.0f} us ({len(us)} cycles); the emulator's service time "
                      f"(receive to reply ready): median {served['service_median_us']:.0f} us, "
                      f"p99 {served['service_p99_us']:.0f} us\n")
-    assert median < 0.8 * PERIOD_S * 1e6
