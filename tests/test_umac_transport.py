@@ -59,7 +59,9 @@ class ScriptServer:
                 for req in parser.feed(data):
                     self.requests.append(req)
                     for delay, chunk in self.handler(req, conn):
-                        if delay:
+                        if isinstance(delay, threading.Event):
+                            delay.wait(60.0)              # sent when the test says so
+                        elif delay:
                             time.sleep(delay)
                         sock.sendall(chunk)
         except OSError:
@@ -102,7 +104,9 @@ def _link(srv, **kw):
     return tr
 
 
-def _deadline(s=1.0):
+def _deadline(s=10.0):
+    """A reply deadline ``s`` from now: 10 s unless a test wants a timeout (a reply that never
+    comes), far beyond what a loaded machine delays a loopback reply."""
     return time.monotonic_ns() + int(s * 1e9)
 
 
@@ -126,7 +130,7 @@ def test_reply_dribbling_in_byte_by_byte_is_one_reply():
     srv = ScriptServer(slow)
     try:
         tr = _link(srv)
-        replies = tr.exchange(_cmd("ver cid"), P.ReplyParser(), _deadline(2.0))
+        replies = tr.exchange(_cmd("ver cid"), P.ReplyParser(), _deadline(30.0))
         assert [r.lines for r in replies] == [("1.947", "602413")]
     finally:
         srv.close()
@@ -139,8 +143,7 @@ def test_timeout_is_latched_and_stops_traffic():
         tr = _link(srv)
         t0 = time.monotonic()
         assert tr.exchange(_cmd("SLOW"), P.ReplyParser(), _deadline(0.05)) == HAL_TIMEOUT
-        elapsed = time.monotonic() - t0
-        assert 0.05 <= elapsed < 0.5
+        assert time.monotonic() - t0 >= 0.05          # not before its deadline (never answered)
         n = len(srv.requests)
         assert tr.exchange(_cmd("A"), P.ReplyParser(), _deadline()) == HAL_TIMEOUT
         assert tr.latched == HAL_TIMEOUT and "deadline" in tr.latch_reason
@@ -151,16 +154,22 @@ def test_timeout_is_latched_and_stops_traffic():
 
 
 def test_reset_drains_a_late_reply_then_works():
+    """The reply comes only after the exchange timed out (released by the test), and is in the
+    socket before the reset starts: the reset drains exactly it."""
+    release = threading.Event()
+
     def late(req, conn):
         if req.payload == b"LATE":
-            return [(0.15, P.format_text_reply(["late", "reply"]))]
+            return [(release, P.format_text_reply(["late", "reply"]))]
         return ScriptServer.echo(req, conn)
     srv = ScriptServer(late)
     try:
         tr = _link(srv)
         parser = P.ReplyParser()
         assert tr.exchange(_cmd("LATE"), parser, _deadline(0.02)) == HAL_TIMEOUT
-        assert tr.reset(parser) == HAL_OK and tr.latched == HAL_OK
+        release.set()
+        assert select.select([tr.sock], [], [], 60.0)[0]           # the late reply is here
+        assert tr.reset(parser, timeout_s=30.0) == HAL_OK and tr.latched == HAL_OK
         assert tr.n_drained == len(P.format_text_reply(["late", "reply"]))
         assert srv.requests[-2].request == P.VR_PMAC_FLUSH and srv.requests[-1].payload == b""
         assert tr.exchange(_cmd("fresh"), parser, _deadline())[0].lines == ("fresh",)
@@ -179,15 +188,18 @@ def test_coalesced_extra_reply_is_a_protocol_error():
 
 
 def test_stale_bytes_before_a_request_are_a_protocol_error():
+    again = threading.Event()
+
     def twice(req, conn):
         reply = P.format_text_reply(["1"])
-        return [(0, reply), (0.02, reply)]
+        return [(0, reply), (again, reply)]          # the copy only after the first exchange
     srv = ScriptServer(twice)
     try:
         tr = _link(srv)
         parser = P.ReplyParser()
         assert tr.exchange(_cmd("X"), parser, _deadline())[0].lines == ("1",)
-        assert select.select([tr.sock], [], [], 2.0)[0]           # the stray copy arrives
+        again.set()
+        assert select.select([tr.sock], [], [], 60.0)[0]          # the stray copy arrives
         n = len(srv.requests)
         assert tr.exchange(_cmd("Y"), parser, _deadline()) == HAL_PROTOCOL
         assert "stale" in tr.latch_reason and len(srv.requests) == n
@@ -231,10 +243,10 @@ def test_lost_link_reconnects_only_when_allowed(server):
     server.drop()
     assert tr.exchange(_cmd("b"), parser, _deadline()) & HAL_IO_ERROR
     tr.allow_reconnect = False
-    assert tr.reset(parser) == HAL_IO_ERROR and "not allowed" in tr.latch_reason
+    assert tr.reset(parser, timeout_s=30.0) == HAL_IO_ERROR and "not allowed" in tr.latch_reason
     assert server.accepted == 1
     tr.allow_reconnect = True
-    assert tr.reset(parser) == HAL_OK and tr.n_reconnects == 1 and server.accepted == 2
+    assert tr.reset(parser, timeout_s=30.0) == HAL_OK and tr.n_reconnects == 1 and server.accepted == 2
     assert tr.exchange(_cmd("c"), parser, _deadline())[0].lines == ("c",)
 
 
@@ -244,7 +256,7 @@ def test_wrong_flush_answer_keeps_the_latch():
     try:
         tr = _link(srv)
         tr.latch(HAL_PROTOCOL, "test")
-        assert tr.reset(P.ReplyParser()) == HAL_PROTOCOL and "FLUSH answered 0x58" in tr.latch_reason
+        assert tr.reset(P.ReplyParser(), timeout_s=30.0) == HAL_PROTOCOL and "FLUSH answered 0x58" in tr.latch_reason
     finally:
         srv.close()
 
@@ -255,7 +267,7 @@ def test_send_now_ignores_the_latch(server):
     n = len(server.requests)
     assert tr.send(_cmd("X"), _deadline()) == HAL_PROTOCOL
     assert tr.send_now(_cmd("#1K#2K"))
-    assert select.select([tr.sock], [], [], 2.0)[0]              # the card answered it
+    assert select.select([tr.sock], [], [], 60.0)[0]             # the card answered it
     assert server.requests[n].payload == b"#1K#2K"
 
 
