@@ -589,16 +589,17 @@ def test_config_integer_beyond_float_range_is_a_config_error(default_dict, digit
     assert any(e.path == "loop.rate_hz" for e in info.value.errors)
 
 
-def test_every_overrun_budget_the_schema_accepts_is_accepted_by_the_loop(tmp_path):
+def test_every_overrun_budget_the_schema_accepts_is_accepted_by_the_loop():
     """A value of ``loop.overrun.max_in_window`` the loader accepts must be accepted by the run
-    too; the schema refuses 0, naming the key."""
+    too, and a fast run (no waiting, so no overrun) with it ends normally (exit 0, no fault);
+    the schema refuses 0, naming the key."""
     from rtctl.config.loader import load_default
     from rtctl.config.spec import ConfigErrors
     from rtctl.runner import run
-    try:
-        cfg = load_default(["loop.overrun.max_in_window=0", "telemetry.path=null"])
-    except ConfigErrors as exc:
-        assert "loop.overrun.max_in_window" in str(exc)
-        return
-    result = run(cfg, hal="sim", duration=0.01, signals=False)
-    assert result.exit_code in (0, 1)
+    with pytest.raises(ConfigErrors, match="loop.overrun.max_in_window"):
+        load_default(["loop.overrun.max_in_window=0"])
+    for budget in (1, 2, 50):
+        cfg = load_default([f"loop.overrun.max_in_window={budget}", "telemetry.path=null",
+                            "loop.mode=fast"])
+        result = run(cfg, hal="sim", duration=0.01, signals=False)
+        assert result.exit_code == 0 and result.fault is None, (budget, result.fault)

@@ -80,9 +80,10 @@ def test_plot_writes_the_paper_figures_and_the_timing_histogram(fast_run, tmp_pa
 def test_realtime_run_records_finite_lateness_statistics(tmp_path):
     out = tmp_path / "rt.npz"
     proc = rtctl("run", "--hal", "sim", "--realtime", "--duration", "2", "--record", str(out))
-    # not a timing budget: on a shared non-RT machine the run may even trip (then exit 1)
-    assert proc.returncode in (0, 1), proc.stderr[-3000:]
+    # not a timing budget: on a shared non-RT machine the run may even trip; the exit code
+    # must then say so (1 exactly when the record holds a fault, else 0)
     rec = load_record(out)
+    assert proc.returncode == (0 if rec.fault is None else 1), proc.stderr[-3000:]
     assert rec.complete and len(rec) > 0 and rec.meta["mode"] == "realtime"
     late = rec["lateness_ns"]
     assert np.all(np.isfinite(late)) and np.all(late >= 0)
