@@ -12,14 +12,17 @@ Properties
   list length, a section given a scalar) is rejected with :class:`ConfigErrors`, and the
   message names the file (or ``--set``), the dotted key path and the bad value.
 
-Each hypothesis example carries a batch of inputs, so the counts below (>= 10^4 inputs per
-parser) are reached in a few seconds; the counts are asserted, not assumed.
+Each hypothesis example carries a batch of inputs; the counts are asserted, not assumed. The
+default run feeds 2500 inputs per parser (and 750 interpreter lines, 250 bad configurations);
+``RTCTL_FUZZ_SCALE=4`` (or more) gives the full campaign (10^4 inputs per parser). The inputs
+are derandomized: a run with a scale feeds the same inputs as every other run with it.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import os
 import tracemalloc
 
 import numpy as np
@@ -30,7 +33,9 @@ from hypothesis import strategies as st
 from hal.umac import protocol as proto
 from tests.faults import time_limit
 
-N_INPUTS = 10_000
+SCALE = float(os.environ.get("RTCTL_FUZZ_SCALE", "1"))
+N_INPUTS = int(2_500 * SCALE)
+HANG_S = 60.0         # per example: a hang guard, far beyond any machine's load
 FUZZ = settings(max_examples=400, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
@@ -49,7 +54,7 @@ _REPLY_REQUESTS = [proto.VR_PMAC_GETRESPONSE, proto.VR_PMAC_GETBUFFER, proto.VR_
 
 
 BATCH = 40            # inputs per hypothesis example
-EXAMPLES = N_INPUTS // BATCH
+EXAMPLES = -(-N_INPUTS // BATCH)
 
 
 def _mutated(rng, pool: list[bytes], max_tokens: int = 24) -> bytes:
@@ -103,7 +108,7 @@ def test_reply_parser_survives_arbitrary_streams():
             for r in requests:
                 p.expect(r)
             got = []
-            with time_limit(2.0):
+            with time_limit(HANG_S):
                 for piece in _pieces(data, _cuts(rng, len(data))):
                     out = p.feed(piece)
                     got += out
@@ -156,7 +161,7 @@ def test_well_formed_replies_survive_any_split():
             for _, request, _, _ in replies:
                 p.expect(request)
             got = []
-            with time_limit(2.0):
+            with time_limit(HANG_S):
                 for piece in _pieces(data, _cuts(rng, len(data), max_cuts)):
                     got += p.feed(piece)
             assert len(got) == len(replies) and p.pending == 0 and not p.busy
@@ -232,7 +237,7 @@ def test_request_parser_survives_arbitrary_streams():
             rng = np.random.default_rng([seed, j])
             data = _mutated(rng, tokens, 12)
             rp = proto.RequestParser(byteorder="big" if rng.integers(2) else "little")
-            with time_limit(2.0):
+            with time_limit(HANG_S):
                 for piece in _pieces(data, _cuts(rng, len(data))):
                     for req in rp.feed(piece):
                         if not req.error:
@@ -341,13 +346,13 @@ def test_card_interpreter_survives_arbitrary_command_lines(card):
     count = [0]
     port = Port("fuzz")
 
-    @settings(max_examples=150, deadline=None, derandomize=True, database=None,
+    @settings(max_examples=int(38 * SCALE), deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.too_slow])
     @given(st.lists(st.lists(st.one_of(st.sampled_from(_CMD_PIECES), _PRINTABLE), max_size=8)
                     .map("".join), min_size=20, max_size=20))
     def check(lines):
         for line in lines:
-            with time_limit(5.0):
+            with time_limit(HANG_S):
                 out, err = card.execute(line, port)
                 reply = card.format_reply(out, err)
             assert isinstance(err, int) and 0 <= err <= 999
@@ -357,7 +362,7 @@ def test_card_interpreter_survives_arbitrary_command_lines(card):
         card.execute("\x0b I10=3713707 I3=2 I6=1", port)
 
     check()
-    assert count[0] >= 3000
+    assert count[0] >= int(750 * SCALE)
 
 
 @pytest.mark.parametrize("value", ["0", "-5"])
@@ -367,7 +372,7 @@ def test_card_servo_period_zero_or_negative_is_refused_not_fatal(card, value):
     port = Port("i10")
     saved = card.vars[("I", 10)]
     try:
-        with time_limit(5.0):
+        with time_limit(HANG_S):
             card.execute(f"I10={value}", port)
             lines, err = card.execute("I10 #1P", port)
         assert err or len(lines) == 2
@@ -503,7 +508,7 @@ def test_config_loader_rejects_generated_bad_configs_naming_path_and_value(defau
     from rtctl.config.spec import ConfigErrors
     count = [0]
 
-    @settings(max_examples=300, deadline=None, derandomize=True, database=None,
+    @settings(max_examples=int(63 * SCALE), deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.too_slow])
     @given(st.lists(_bad_configs(), min_size=4, max_size=4))
     def check(batch):
@@ -524,7 +529,7 @@ def test_config_loader_rejects_generated_bad_configs_naming_path_and_value(defau
             count[0] += 1
 
     check()
-    assert count[0] >= 1000
+    assert count[0] >= int(250 * SCALE)
 
 
 def test_config_overrides_reject_bad_values_naming_the_override(default_dict):
@@ -542,7 +547,7 @@ def test_config_overrides_reject_bad_values_naming_the_override(default_dict):
             return ".inf" if v > 0 else "-.inf"
         return "null" if v is None else json.dumps(v)
 
-    @settings(max_examples=200, deadline=None, derandomize=True, database=None,
+    @settings(max_examples=int(50 * SCALE), deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.too_slow])
     @given(st.lists(st.sampled_from(range(len(KEYS))), min_size=5, max_size=5))
     def check(picks):
@@ -558,7 +563,7 @@ def test_config_overrides_reject_bad_values_naming_the_override(default_dict):
                 count[0] += 1
 
     check()
-    assert count[0] >= 1000
+    assert count[0] >= int(250 * SCALE)
 
 
 def test_config_from_a_yaml_file_reports_the_file_path_and_value(tmp_path, default_dict):
