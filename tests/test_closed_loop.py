@@ -67,13 +67,37 @@ def test_adaptive_smc_with_mass_error_disturbance_and_friction(disturbed, law):
     _assert_tracks(res, f"disturbed, {law} law")
     # tau_hat estimates tau_d (M qdd + C qd + G = tau - tau_d): on Z, the extra weight of the
     # +20 % masses. With (35) it adapts in ~0.2 s; with the reaching form, whose stiff loop
-    # leaves little s to adapt on, it moves the same way but slowly (~ M k / (gamma A^2))
+    # leaves little s to adapt on, it moves the same way but slowly (derivation below)
     extra_weight = 0.2 * 9.81 * (8.103 + 11.815 * 2 + 16.401 + 10.875 * 2 + 8.525)
-    mean_z = np.mean(res.out[res.t > DURATION - 1.0, L.SIG_TAUHAT + 1])
+    last = res.t > DURATION - 1.0
+    mean_z = np.mean(res.out[last, L.SIG_TAUHAT + 1])
     if law == "printed":
         assert mean_z == pytest.approx(extra_weight, rel=0.1)
     else:
-        assert 0.05 * extra_weight < mean_z < extra_weight
+        assert mean_z == pytest.approx(_reaching_adaptation(cfg, extra_weight, res.t[last]),
+                                       rel=0.15)
+
+
+def _reaching_adaptation(cfg, weight, t):
+    """The mean of tau_hat_z over the times ``t`` predicted for the reaching form.
+
+    On Z the reaching form leaves ``M_zz A_zz^-1 (s_dot + k s) = weight - tau_hat_z`` (the
+    controller's nominal model; the circle's accelerations and the 1 Hz disturbance average
+    out over the 1 s window of whole revolutions). Its reaching rate k = 400 1/s settles ``s``
+    within ms, so ``s_z = A_zz (weight - tau_hat_z) / (M_zz k)`` and the adaptation
+    ``tau_hat_dot = gamma A_zz s_z`` is a first-order lag,
+    ``tau_hat_z = weight (1 - exp(-lambda t))`` with ``lambda = gamma <A_zz^2> / (M_zz k)``.
+    ``A_zz = 1 + Gamma_z cos^2(alpha)`` on the circle, whose mean square over a revolution is
+    ``1 + Gamma + 3/8 Gamma^2``; tau_hat starts at 0 at t = 0 (it adapts during the lead-in).
+    The switching term, neglected, lowers s a little: the simulation gives 0.95 of this.
+    Dropping A_zz from the adaptation (0.83) or doubling its rate (1.9) leaves the 15 % band.
+    """
+    from rtctl.dynamics import mass_matrix_checked
+    g = cfg.controller.gains
+    m_zz = mass_matrix_checked(build_core_arrays(cfg).model, np.zeros(3))[1, 1]
+    gam = float(g.Gamma[1])
+    lam = float(g.gamma[1]) * (1.0 + gam + 0.375 * gam * gam) / (m_zz * float(g.k[1]))
+    return float(np.mean(weight * (1.0 - np.exp(-lam * t))))
 
 
 def test_forces_stay_within_limits_with_the_lead_in(disturbed):
