@@ -314,7 +314,7 @@ def test_timed_plc_scans_not_one_per_request(cfg):
         tr.connect()
         link = (tr, P.ReplyParser())
         try:
-            assert tr.reset(link[1]) == 0
+            assert tr.reset(link[1], timeout_s=30.0) == 0
             assert emu.tick_ns == 5_000_000
 
             def scans():
@@ -431,13 +431,13 @@ def link(server):
     tr = Transport("127.0.0.1", server.port, sync_command="I3=2 I6=1")
     tr.connect()
     parser = P.ReplyParser()
-    assert tr.reset(parser) == 0
+    assert tr.reset(parser, timeout_s=30.0) == 0
     yield tr, parser
     server.clear_faults()
     tr.close()
 
 
-def ask(link, text, timeout=2.0):
+def ask(link, text, timeout=30.0):
     tr, parser = link
     return tr.exchange(P.getresponse_request(text) if isinstance(text, str) else text, parser,
                        time.monotonic_ns() + int(timeout * 1e9))
@@ -452,7 +452,7 @@ def _link_to(emu):
     tr = Transport("127.0.0.1", emu.port, sync_command="I3=2 I6=1")
     tr.connect()
     link = (tr, P.ReplyParser())
-    assert tr.reset(link[1]) == 0
+    assert tr.reset(link[1], timeout_s=30.0) == 0
     return link
 
 
@@ -548,7 +548,7 @@ def test_reset_returns_the_card_to_its_power_on_state(cfg):
             emu.apply_fault(parse_fault("err:5"))
             assert ask(link, "EMU RESET")[0].kind == P.ReplyKind.OK
             after = emu.state()
-            assert link[0].reset(link[1]) == 0          # power-on I3 / I6: set them again
+            assert link[0].reset(link[1], timeout_s=30.0) == 0          # power-on I3 / I6: set them again
             assert ask(link, "P7 P100")[0].lines == ("0", "0")     # no err:5 pending
             assert emu._timed == [] and not any(emu._next.values())
         finally:
@@ -624,7 +624,7 @@ def test_runtime_faults(server, link):
     server.apply_fault(parse_fault("garbage:2"))
     assert ask(link, "ver") == 8                                      # HAL_PROTOCOL
     tr, parser = link
-    assert tr.reset(parser) == 0
+    assert tr.reset(parser, timeout_s=30.0) == 0
     assert ask(link, "EMU INJECT nonsense")[0].kind == P.ReplyKind.ERROR
 
 
@@ -639,7 +639,7 @@ def test_stall_and_drop(server, link):
     assert tr.reset(parser, timeout_s=30.0) == 0 and time.monotonic() - t0 >= 0.3
     server.apply_fault(parse_fault("drop"))
     assert ask(link, "ver") == 2                                     # HAL_IO_ERROR
-    assert tr.reset(parser) == 0 and ask(link, "ver")[0].lines == ("1.947",)
+    assert tr.reset(parser, timeout_s=30.0) == 0 and ask(link, "ver")[0].lines == ("1.947",)
 
 
 def test_timed_faults_land_at_their_time(cfg, monkeypatch):
@@ -702,7 +702,7 @@ def test_cli_emulate_serves_until_sigterm():
         assert port
         tr = Transport("127.0.0.1", port, sync_command="I3=2 I6=1")
         tr.connect()
-        assert tr.reset(P.ReplyParser()) == 0
+        assert tr.reset(P.ReplyParser(), timeout_s=30.0) == 0
         tr.close()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=60) == 0

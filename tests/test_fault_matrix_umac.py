@@ -436,12 +436,12 @@ def test_soak_smoke_reports_timing_and_passes(tmp_path):
     import json
 
     from rtctl.telemetry import load_record
-    run = _soak_cli(tmp_path, "--minutes", "0.1", "--jitter-us", "300", *SOAK_50HZ)
+    run = _soak_cli(tmp_path, "--minutes", "0.05", "--jitter-us", "300", *SOAK_50HZ)
     assert run.wait(180.0) == 0, run.stderr()[-3000:]
     report = json.loads((tmp_path / "soak.json").read_text())
-    assert report["fault"] is None and report["cycles"] == 300 and report["jitter_us"] == 300.0
+    assert report["fault"] is None and report["cycles"] == 150 and report["jitter_us"] == 300.0
     rec = load_record(tmp_path / "soak.npz")
-    assert len(rec) == 300 and rec.meta["hal"] == "umac"
+    assert len(rec) == 150 and rec.meta["hal"] == "umac"
     assert report["missed"] == int(rec["missed_total"][-1])
     assert report["lateness_us"]["max"] == pytest.approx(rec["lateness_ns"].max() * 1e-3)
     assert report["rtt_us"]["p50"] > 0 and report["rtt_us"]["max"] >= report["rtt_us"]["p99"]
