@@ -32,7 +32,7 @@ from rtctl.config.loader import load_default
 from rtctl.supervisor import RAMPING, RUNNING, STOPPED
 from sim_hal.backend import SimFaults, SimHardware
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
-                          assert_signal_stop, events, run_captured)
+                          assert_signal_stop, events, run_captured, wait_until)
 
 DURATION_S = 0.6          # 1200 cycles at the default 2 kHz, fast mode
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
@@ -413,6 +413,15 @@ SUB_SIM = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajector
            "--set", "loop.overrun.max_in_window=2000", "--set", "hal.sim.pacing=lockstep"]
 
 
+def _rows(path) -> int:
+    """Rows of a (possibly running) record, 0 while it cannot be read yet."""
+    from rtctl.telemetry import load_record
+    try:
+        return len(load_record(path))
+    except (FileNotFoundError, ValueError, OSError):
+        return 0
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
     """``rtctl run --realtime``, signalled at seeded random delays after the loop started."""
@@ -424,6 +433,9 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
         run = SubprocessRun([*SUB_SIM, "--record", str(rec_path)], tmp_path, f"sig{rep}")
         try:
             assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
+            # the random point lies after the first recorded cycle (a loaded machine may take
+            # long from the loop's start to its first row)
+            assert wait_until(lambda: _rows(rec_path) > 0, 120.0), run.stderr()[-2000:]
             threading.Event().wait(float(rng.uniform(0.2, 0.6)))
             assert run.proc.poll() is None, run.stderr()[-2000:]
             partial = load_record(rec_path)                  # the run is visible while it runs

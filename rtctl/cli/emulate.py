@@ -54,11 +54,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         write_err(f"rtctl emulate: {exc}")
         return EXIT_USAGE
+    # the handlers go in before the port is announced: a SIGTERM right after it stops cleanly
+    previous = {sig: signal.signal(sig, lambda *a: emu.stop())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     emu.start()
     gc.collect()
     gc.freeze()          # start-up objects (numba, numpy) are never scanned again
-    previous = {sig: signal.signal(sig, lambda *a: emu.stop())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         emu.serve_forever()
     finally:
