@@ -426,6 +426,15 @@ SUB_SIM = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajector
            "--set", "loop.overrun.max_in_window=2000", "--set", "hal.sim.pacing=lockstep"]
 
 
+def _rows(path) -> int:
+    """Rows of a (possibly running) record, 0 while it cannot be read yet."""
+    from rtctl.telemetry import load_record
+    try:
+        return len(load_record(path))
+    except (FileNotFoundError, ValueError, OSError):
+        return 0
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT,
                                  signal.SIGTSTP])
 def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
@@ -438,10 +447,9 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
         run = SubprocessRun([*SUB_SIM, "--record", str(rec_path)], tmp_path, f"sig{rep}")
         try:
             assert run.wait_event("loop_start", 120.0), run.stderr()[-2000:]
-            # (loop_start is logged before the start pose and the enable: wait for cycles, so
-            # that the signal lands in the loop and not at a start-up stage)
-            assert wait_until(lambda: run.proc.poll() is not None or len(load_record(rec_path)),
-                              60.0), run.stderr()[-2000:]
+            # the random point lies after the first recorded cycle (a loaded machine may take
+            # long from the loop's start to its first row)
+            assert wait_until(lambda: _rows(rec_path) > 0, 120.0), run.stderr()[-2000:]
             threading.Event().wait(float(rng.uniform(0.2, 0.6)))
             assert run.proc.poll() is None, run.stderr()[-2000:]
             partial = load_record(rec_path)                  # the run is visible while it runs
