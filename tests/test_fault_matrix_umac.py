@@ -167,7 +167,10 @@ def quiet_card():
 def test_damaged_reply_trips_and_stops(tmp_path, quiet_card, kind, names, cause):
     quiet_card.reset(lockstep_s=1.0 / RELAYED_HZ)
     with FaultProxy(("127.0.0.1", quiet_card.port)) as relay:
-        out, hook = umac_run(tmp_path, relay.port, *RELAYED, at=RELAYED_AT, duration=1.0,
+        # the set-up deadline outlasts the held reply (1.5 s), so the stop's resync gets
+        # through and the kill is confirmed
+        out, hook = umac_run(tmp_path, relay.port, *RELAYED, "hal.umac.setup_timeout_s=4.0",
+                             at=RELAYED_AT, duration=1.0,
                              inject=lambda n: relay.arm(kind, delay_s=1.5))
         assert relay.replies_damaged == 1, (out.error, out.fault)
     assert_safe_stop(out, source="hal", names=names,
@@ -260,7 +263,16 @@ def test_encoder_jump_on_the_card_trips_the_consistency_check(tmp_path, card):
 
 
 def test_force_limit_trip_zeroes_and_kills_on_the_card(tmp_path, card):
-    trip = 330.0
+    # the enable holds the start pose (no sag, so no transient to trip on): the trip level is
+    # put below the largest force that holds the start pose, so the first computed force,
+    # which carries gravity, crosses it
+    from rtctl.config.build import build_core_arrays
+    from rtctl.core import Core, LeadIn
+    from rtctl.hold import hold_forces
+    cfg0 = cfg_for(card.port, "allocation.kind=min_norm")
+    core = Core(build_core_arrays(cfg0), LeadIn.from_config(cfg0))
+    hold, _ = hold_forces(core.params, core.opts, cfg0["plant"]["initial_pose"])
+    trip = round(0.8 * float(np.max(np.abs(hold))), 1)
     out, _ = umac_run(tmp_path, card.port,
                       f"supervisor.force_trip=[{trip}, {trip}, {trip}, {trip}]",
                       "allocation.kind=min_norm")
@@ -414,7 +426,10 @@ SOAK_50HZ = ["--set", "loop.rate_hz=50", "--set", "controller.gains.kp=[8000.0, 
              "--set", "controller.gains.kd=[400.0, 400.0, 4.0]", "--set", "plant.gravity=0.0",
              "--set", "machine.gravity=0.0", "--set", "hal.umac.exchange_timeout_fraction=20",
              "--set", "hal.umac.heartbeat.timeout_servo_cycles=2000",
-             "--set", "loop.overrun.window_cycles=1000", "--set", "loop.overrun.max_in_window=1000"]
+             "--set", "loop.overrun.window_cycles=1000", "--set", "loop.overrun.max_in_window=1000",
+             # the 20-period deadline makes the link accept 20 cycles of delay, which these
+             # gains do not pass; the smoke tests the soak's timing report, not the gains
+             "--set", "gain_check.enabled=false"]
 
 
 def _soak_cli(tmp_path, *args, name="soak"):

@@ -46,7 +46,11 @@ ROOT = Path(__file__).resolve().parents[1]
 UMAC_YAML = ROOT / "config" / "umac.yaml"
 DURATION_S = 3.0
 COMMON = ["--config", str(UMAC_YAML), "--duration", str(DURATION_S)]
-LOCKSTEP = ["hal.umac.exchange_timeout_fraction=50", "hal.umac.heartbeat.timeout_servo_cycles=1500"]
+# the lockstep card advances only on cycle lines, so the delay is exactly one cycle whatever
+# the reply deadline; the 50-period deadline would make the gain check cover 50 cycles of
+# delay, which no gains pass, so it is off here (the shipped gains pass at every delay
+# config/umac.yaml's deadline accepts: tests/test_umac_stop_and_limits.py)
+LOCKSTEP = ["hal.umac.exchange_timeout_fraction=50", "hal.umac.heartbeat.timeout_servo_cycles=1500", "gain_check.enabled=false"]
 TIMEOUT_S = 300.0           # generous: a fresh numba cache compiles for about a minute
 
 

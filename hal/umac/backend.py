@@ -521,6 +521,10 @@ class UmacHardware(Hardware):
         try:
             if not self._stopped:
                 self._safe_stop()
+            elif self.stop_confirmed is None:
+                # never connected (configure failed before the link came up): this run
+                # enabled nothing, so there is nothing to kill and the stop stands confirmed
+                self.stop_confirmed, self.stop_unconfirmed_reason = True, None
         except Exception as exc:  # the last line of defence must not raise
             log.error("umac_deactivate_failed", error=repr(exc))
             self.transport.send_now(self._emergency)
@@ -544,7 +548,9 @@ class UmacHardware(Hardware):
 
     def _safe_stop(self) -> None:
         if not self.transport.connected and self.state == HalState.UNCONFIGURED:
-            self._stopped = True        # never connected: nothing was enabled, nothing to confirm
+            # never connected: this run enabled nothing, so the stop is confirmed as it stands
+            self._stopped = True
+            self.stop_confirmed, self.stop_unconfirmed_reason = True, None
             return
         self.transport.allow_reconnect = True
         acked = False
