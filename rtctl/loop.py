@@ -25,10 +25,14 @@ Fast mode (``mode="fast"``)
     Stage timings are still measured with the clock.
 
 Per cycle nothing is logged, nothing compiled, and nothing allocated beyond the Python
-integers and floats the interpreter must create. Stage timings (lateness, read, compute,
-write + checks) go into the telemetry row. A stop request (:meth:`Loop.request_stop`, called
-by the SIGINT / SIGTERM handlers, which only set a flag) ends the loop through the supervisor's
-safe stop at the next cycle boundary.
+integers and floats the interpreter must create. Stage timings go into the telemetry row:
+the lateness at wake-up (``wake_late_ns``: the first clock reading after the sleep minus the
+time the sleep aimed at, ``deadline - spin_window``; before the spin, so it shows what the OS
+timer and the previous cycle's work left), the lateness at the cycle's start (``lateness_ns``:
+after the spin, against the grid point the cycle runs on), the cycle's start (``start_ns``,
+from the loop's first clock reading), read, compute, and write + checks. A stop request
+(:meth:`Loop.request_stop`, called by the SIGINT / SIGTERM handlers, which only set a flag)
+ends the loop through the supervisor's safe stop at the next cycle boundary.
 """
 
 from __future__ import annotations
@@ -221,9 +225,10 @@ class Loop:
                     if rem > 0:
                         sleeper(rem * 1e-9)
                         now = clock()
+                    wake = now - deadline + spin      # at wake-up, before the spin
                     while now < deadline:
                         now = clock()
-                    late = now - deadline
+                    late = now - deadline             # at the cycle's start
                     if late >= period:
                         skip = late // period
                         g += skip
@@ -241,7 +246,7 @@ class Loop:
                     t_ns = deadline
                 else:
                     now = clock()
-                    late = 0
+                    late = wake = 0
                     t_ns = g * period
                 t_s = g * period_s
                 if self._stop_flag and state == RUNNING:
@@ -283,6 +288,8 @@ class Loop:
                 cyc[10] = t1 - now
                 cyc[11] = t2 - t1
                 cyc[12] = t3 - t2
+                cyc[13] = wake
+                cyc[14] = now - t_first
                 append(cyc, zs, fw, out)
                 n += 1
                 prev_g = g

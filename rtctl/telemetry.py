@@ -25,7 +25,8 @@ Columns (units in the names, as everywhere in the records)
 ``F1_cmd_n..F4_cmd_n`` (forces written to the HAL), the core's outputs with units
 (``F1_ctrl_n``, ``qd_y_m``, ``q_y_m``, ``e_y_m``, ``s_y_m_s``, ``tau_y_n``, ``tauhat_y_n``, ...;
 see :data:`OUT_COLUMNS`), the stage timings ``lateness_ns``, ``read_ns``, ``compute_ns``,
-``write_ns``, and ``valid``.
+``write_ns``, ``wake_late_ns`` (the wake-up's lateness, before the spin), ``start_ns`` (the
+cycle's start on the loop's clock, from the loop's start) and ``valid``.
 """
 
 from __future__ import annotations
@@ -78,10 +79,10 @@ OUT_COLUMNS = tuple(_out_column(n) for n in L.OUT_NAMES)
 # per-cycle scalars filled by the loop into a (CYC_SIZE,) float64 array, in this order
 CYC_NAMES = ("cycle", "t_s", "dt_s", "core_status", "hal_read_status", "hal_write_status",
              "stop_state", "missed_total", "overruns_total",
-             "lateness_ns", "read_ns", "compute_ns", "write_ns")
+             "lateness_ns", "read_ns", "compute_ns", "write_ns", "wake_late_ns", "start_ns")
 CYC_SIZE = len(CYC_NAMES)
 (CYC_CYCLE, CYC_T, CYC_DT, CYC_CORE_ST, CYC_HAL_RD, CYC_HAL_WR, CYC_STOP, CYC_MISSED,
- CYC_OVERRUNS, CYC_LATE, CYC_READ, CYC_COMPUTE, CYC_WRITE) = range(CYC_SIZE)
+ CYC_OVERRUNS, CYC_LATE, CYC_READ, CYC_COMPUTE, CYC_WRITE, CYC_WAKE, CYC_START) = range(CYC_SIZE)
 _N_HEAD = 9   # CYC_NAMES[:9] come first in a row, the four timings after the core outputs
 
 COLUMNS = (

@@ -118,6 +118,9 @@ def test_realtime_deadlines_are_absolute_and_the_spin_absorbs_oversleep():
     assert hal.reads == [t_first + (k + 1) * P for k in range(100)]
     late = rec["lateness_ns"]
     assert np.all(late >= 0) and np.all(late < 2 * clock.tick)
+    # the wake-up is measured before the spin: it shows the 150 us the spin absorbed
+    np.testing.assert_allclose(rec["wake_late_ns"], 150_000, rtol=0, atol=2 * clock.tick)
+    np.testing.assert_allclose(np.diff(rec["start_ns"]), P, rtol=0, atol=2 * clock.tick)
     # every sleep was aimed at deadline - spin window
     for k, (now, s) in enumerate(clock.sleeps):
         assert now + s * 1e9 == pytest.approx(t_first + (k + 1) * P - 300_000, abs=1)
@@ -137,7 +140,15 @@ def test_overrun_skips_ahead_counts_missed_and_stretches_dt():
     assert stats.overruns == 1 and stats.missed == 1 and sup.fault is None
     assert core.calls[6][1] == pytest.approx(2.0 / RATE)  # dt covers the gap
     assert rec["missed_total"][5] == 0 and rec["missed_total"][6] == 1
-    assert np.all(rec["lateness_ns"] < P)
+    # the cycle after the stall woke 1.5 periods after its sleep target (deadline - spin
+    # window: the stall was 2.5 periods, it was due one period after the slow cycle) and ran
+    # on grid point 7, half a period late; every other cycle woke and started on time
+    late, wake = rec["lateness_ns"], rec["wake_late_ns"]
+    assert wake[6] == pytest.approx(1.5 * P + 300_000, abs=20 * clock.tick)
+    assert late[6] == pytest.approx(0.5 * P, abs=20 * clock.tick)
+    others = np.r_[0:6, 7:len(rec)]
+    assert np.all(late[others] < 20 * clock.tick) and np.all(wake[others] < 20 * clock.tick)
+    assert rec["start_ns"][6] - rec["start_ns"][5] == pytest.approx(2.5 * P, abs=20 * clock.tick)
 
 
 def test_overrun_storm_trips_a_safe_stop_with_zero_output():
