@@ -49,6 +49,7 @@ import enum
 import re
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 __all__ = [
     "VR_DOWNLOAD", "VR_UPLOAD", "VR_PMAC_SENDLINE", "VR_PMAC_FLUSH", "VR_PMAC_GETRESPONSE",
@@ -164,6 +165,7 @@ def getresponse_request(command: str | bytes, *, byteorder: str = "big") -> byte
 
 
 _GETRESPONSE_HEAD = bytes((VR_DOWNLOAD, VR_PMAC_GETRESPONSE, 0, 0, 0, 0))
+_WLENGTH = tuple(n.to_bytes(2, "big") for n in range(MAX_REQUEST_DATA + 1))   # wLength fields
 
 
 def getresponse_cycle_request(line: str) -> bytes:
@@ -173,8 +175,7 @@ def getresponse_cycle_request(line: str) -> bytes:
     short), so the hot path only packs it: wValue = wIndex = 0 (no byte-order question),
     wLength big-endian. ``tests/test_umac_protocol.py`` checks it equals the checked form.
     """
-    data = line.encode("ascii")
-    return _GETRESPONSE_HEAD + len(data).to_bytes(2, "big") + data
+    return _GETRESPONSE_HEAD + _WLENGTH[len(line)] + line.encode("ascii")
 
 
 def getbuffer_request(max_len: int = MAX_CHUNK) -> bytes:
@@ -217,9 +218,8 @@ class ReplyKind(enum.IntEnum):
     GARBAGE = 5   # protocol error: bytes that fit no frame, unexpected data or overflow
 
 
-@dataclass(frozen=True, slots=True)
-class Reply:
-    """One parsed reply.
+class Reply(NamedTuple):
+    """One parsed reply (an immutable named tuple: built in one C call on the per-cycle path).
 
     Attributes
     ----------
@@ -246,6 +246,9 @@ class Reply:
     stx_lines: tuple = ()
     data: bytes = b""
     detail: str = ""
+
+
+_OK = ReplyKind.OK
 
 
 # a byte that needs attention in text mode: any control or non-ASCII byte
@@ -359,10 +362,13 @@ class ReplyParser:
         n = len(data)
         if n > MAX_CHUNK or n > self.max_reply or _PLAIN_REPLY.fullmatch(data) is None:
             return None
-        lines = bytes(data[:-1]).decode("ascii").split("\r")[:-1]
-        if len(lines) > MAX_LINES or (lines and max(map(len, lines)) > self.max_line):
+        lines = str(data, "ascii").split("\r")
+        lines.pop()                                  # the ACK after the last CR
+        # (n bytes hold at most n lines of at most n - 1 bytes: the bounds need no check then)
+        if (n > MAX_LINES and len(lines) > MAX_LINES) or (
+                n > self.max_line and lines and max(map(len, lines)) > self.max_line):
             return None
-        return Reply(ReplyKind.OK, self._queue.popleft(), tuple(lines))
+        return Reply(_OK, self._queue.popleft(), tuple(lines))
 
     def _finish(self, reply: Reply, out: list[Reply]) -> None:
         self._queue.popleft()

@@ -2,8 +2,13 @@
 
 The transport moves bytes; framing is :mod:`hal.umac.protocol`'s job. Rules:
 
-* ``TCP_NODELAY`` (no Nagle delay on the short per-cycle requests), non-blocking socket,
-  every wait bounded by an absolute deadline on the monotonic clock (``deadline_ns``).
+* ``TCP_NODELAY`` (no Nagle delay on the short per-cycle requests); every wait bounded by an
+  absolute deadline on the monotonic clock (``deadline_ns``). The socket is in blocking mode
+  with a kernel receive timeout (``SO_RCVTIMEO``, set from the time left, changed only when
+  that moves by more than a step), so waiting for a reply is one ``recv`` system call, as in
+  the plainest client; sends never block (``MSG_DONTWAIT``, then a bounded wait).
+* The stale-byte check before each request asks the kernel how many bytes are waiting
+  (``FIONREAD``): one system call and no exception in the usual case of none.
 * The first failure (socket error, closed link, missed deadline, garbage, stale bytes before a
   request) is **latched**: from then on no byte is sent or read until :meth:`reset`. The only
   exception is :meth:`send_now`, the best-effort path of a safe stop.
@@ -16,8 +21,12 @@ The transport moves bytes; framing is :mod:`hal.umac.protocol`'s job. Rules:
 
 from __future__ import annotations
 
+import array
+import fcntl
 import select
 import socket
+import struct
+import termios
 import time
 from typing import Callable
 
@@ -33,6 +42,9 @@ log = structlog.get_logger("hal.umac.transport")
 
 FLUSH_ACKS = (proto.FLUSH_ACK, proto.CTRL_X)   # bytes accepted as the FLUSH answer
 RTT_RING = 4096                                # round trips kept for statistics
+RCVTIMEO_STEP_NS = 50_000                      # the receive timeout moves in these steps
+_DONTWAIT = socket.MSG_DONTWAIT
+_OK = proto.ReplyKind.OK
 
 
 class Transport:
@@ -89,6 +101,8 @@ class Transport:
         self.n_reconnects = 0
         self.n_drained = 0
         self._t_sent = 0
+        self._nread = array.array("i", [0])       # FIONREAD answer
+        self._rcv_steps = -1                       # SO_RCVTIMEO set, in RCVTIMEO_STEP_NS
 
     # ------------------------------------------------------------------ link
     @property
@@ -110,8 +124,9 @@ class Transport:
             raise HalError(f"cannot connect to the card at {self.host}:{self.port} "
                            f"(timeout {self.connect_timeout_s} s): {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.setblocking(False)
+        sock.settimeout(None)          # blocking; receives are bounded by SO_RCVTIMEO
         self.sock = sock
+        self._rcv_steps = -1
         log.debug("umac_connected", host=self.host, port=self.port)
 
     def close(self, linger_s: float = 0.2) -> None:
@@ -162,7 +177,7 @@ class Transport:
         try:
             while view:
                 try:
-                    sent = sock.send(view)
+                    sent = sock.send(view, _DONTWAIT)
                 except BlockingIOError:
                     sent = 0
                 view = view[sent:]
@@ -184,10 +199,14 @@ class Transport:
             return self.latched
         if self.sock is None:
             return self.latch(HAL_IO_ERROR, "not connected")
-        stale = self._read_available()
-        if stale < 0:
-            return self.latched
-        if stale:
+        try:
+            fcntl.ioctl(self.sock, termios.FIONREAD, self._nread)
+        except OSError as exc:
+            return self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+        if self._nread[0]:
+            stale = self._read_available()
+            if stale < 0:
+                return self.latched
             return self.latch(HAL_PROTOCOL, f"{stale} stale byte(s) before a request")
         parser.expect(data[1])
         self._t_sent = self.clock()
@@ -207,23 +226,29 @@ class Transport:
         sock = self.sock
         if sock is None:
             return self.latch(HAL_IO_ERROR, "not connected")
-        replies: list[proto.Reply] = []
+        replies: list[proto.Reply] | None = None
         while parser.pending:
             remaining = deadline_ns - self.clock()
             if remaining <= 0:
                 return self.latch(HAL_TIMEOUT, "reply missed its deadline")
             try:
-                ready, _, _ = select.select([sock], [], [], remaining * 1e-9)
-                if not ready:
-                    continue
+                steps = remaining // RCVTIMEO_STEP_NS
+                if steps != self._rcv_steps or steps == 0:
+                    self._set_rcvtimeo(remaining, steps)
                 n = sock.recv_into(self._buf)
             except BlockingIOError:
-                continue
+                continue                  # the receive timeout expired: check the deadline
             except OSError as exc:
                 return self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
             if n == 0:
                 return self.latch(HAL_IO_ERROR, "connection closed by the card")
-            for reply in parser.feed(self._view[:n]):
+            got = parser.feed(self._view[:n])
+            if replies is None and len(got) == 1 and got[0].kind == _OK:
+                replies = got             # the usual case: one reply, complete
+                continue
+            if replies is None:
+                replies = []
+            for reply in got:
                 if reply.kind == proto.ReplyKind.GARBAGE:
                     return self.latch(HAL_PROTOCOL, f"garbage from the card: {reply.detail}")
                 if reply.kind == proto.ReplyKind.MORE:
@@ -236,7 +261,17 @@ class Transport:
         rtt = self.clock() - self._t_sent
         self.rtt_ns[self.n_exchanges % RTT_RING] = rtt
         self.n_exchanges += 1
-        return replies
+        return [] if replies is None else replies
+
+    def _set_rcvtimeo(self, remaining_ns: int, steps: int) -> None:
+        """Kernel receive timeout: whole steps below ``remaining_ns`` (so the deadline is never
+        overshot by a step; the loop re-checks it), or ``remaining_ns`` itself when that is
+        less than one step (0 would mean no timeout at all)."""
+        ns = steps * RCVTIMEO_STEP_NS if steps else max(remaining_ns, 1000)
+        us = ns // 1000
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                             struct.pack("ll", us // 1_000_000, us % 1_000_000))
+        self._rcv_steps = steps if steps else -1
 
     def exchange(self, data: bytes, parser: proto.ReplyParser,
                  deadline_ns: int) -> list[proto.Reply] | int:
@@ -252,7 +287,7 @@ class Transport:
         if sock is None:
             return False
         try:
-            return sock.send(data) == len(data)
+            return sock.send(data, _DONTWAIT) == len(data)
         except OSError:
             return False
 
@@ -262,7 +297,7 @@ class Transport:
         total = 0
         while sock is not None:
             try:
-                n = sock.recv_into(self._buf)
+                n = sock.recv_into(self._buf, 0, _DONTWAIT)
             except BlockingIOError:
                 return total
             except OSError as exc:
