@@ -34,6 +34,7 @@ from report import (BUDGETS, FAST_RUN_MEAN_FRAC, FUSED_SPEEDUP_MIN, KERNEL_SPEED
                     RESULTS, WARM_START_MAX_S, Bench)
 
 _ORIGINAL_AFFINITY: set[int] | None = None
+ROOT = Path(__file__).resolve().parents[1]
 
 
 # ----------------------------------------------------------------------------- session hooks
@@ -179,6 +180,14 @@ def closed_loop(cfg) -> ClosedLoopRecord:
 def bench(benchmark, period_s) -> Bench:
     """The :class:`report.Bench` helper around pytest-benchmark's fixture."""
     return Bench(benchmark, period_s)
+
+
+@pytest.fixture(autouse=True)
+def _quiet_logs():
+    """The runner logs its start-up; keep it out of the benchmark output."""
+    import structlog
+    with structlog.testing.capture_logs():
+        yield
 
 
 @pytest.fixture(scope="session")

@@ -222,3 +222,82 @@ def test_emulator_round_trip(bench, cfg, period_s, unpinned):
                   f"bare loopback echo between two processes: median {echo.median / 1e3:.1f} us, "
                   f"p99 {echo.p99 / 1e3:.1f} us; the emulator adds "
                   f"{(fig.median - echo.median) / 1e3:.1f} us per exchange")
+
+
+# ----------------------------------------------------------------------------- the link
+LINK_ROUNDS = 3000
+LINK_MAX_RATIO = 1.0
+
+
+def test_transport_vs_minimal_client(cfg, period_s, unpinned):
+    """The transport's exchange <= 1.0x a minimal blocking client, same emulator, same socket.
+
+    One connection to the emulator (own process); the rounds alternate between
+    ``Transport.exchange`` (stale-byte check, send, bounded receive, reply parse into a
+    :class:`Reply`) and the plainest client on the same socket (``sendall`` the packet,
+    ``recv`` until the ACK), both sending the cycle's read line. Medians are compared.
+    """
+    from hal.umac.transport import Transport
+    emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
+    with unpinned():
+        handle = emulator.start_emulator_process(cfg, port=0)
+    try:
+        hw = _backend(cfg, period_s)
+        request = proto.getresponse_request(hw._fmt_read % 1)
+        link = Transport(handle.host, handle.port, sync_command="I3=2 I6=1 I4=0")
+        link.connect()
+        parser = proto.ReplyParser()
+        assert link.reset(parser) == 0, link.latch_reason
+        sock = link.sock
+        clock = time.perf_counter_ns
+        mono = time.monotonic_ns
+        t_link, t_min = np.empty(LINK_ROUNDS), np.empty(LINK_ROUNDS)
+        bad = 0
+
+        def minimal():
+            sock.sendall(request)
+            data = sock.recv(4096)
+            while data[-1] != 6:
+                data += sock.recv(4096)
+            return data
+        for _ in range(50):
+            link.exchange(request, parser, mono() + 10**9)
+            minimal()
+        import gc
+        gc.collect()
+        gc.disable()
+        try:
+            for i in range(LINK_ROUNDS):
+                # the order alternates: the request that follows a reply closely waits for
+                # the emulator's work after that reply, whichever client sends it
+                if i % 2:
+                    t0 = clock()
+                    replies = link.exchange(request, parser, mono() + 10**9)
+                    t1 = clock()
+                    minimal()
+                    t2 = clock()
+                    t_link[i], t_min[i] = t1 - t0, t2 - t1
+                else:
+                    t0 = clock()
+                    minimal()
+                    t1 = clock()
+                    replies = link.exchange(request, parser, mono() + 10**9)
+                    t2 = clock()
+                    t_min[i], t_link[i] = t1 - t0, t2 - t1
+                if isinstance(replies, int) or len(replies[0].lines) != hw.n_reply:
+                    bad += 1
+        finally:
+            gc.enable()
+        link.close()
+    finally:
+        handle.stop()
+    fl, fm = figures_from(t_link), figures_from(t_min)
+    RESULTS.add_bench("transport_exchange", fl, period_s=period_s, max_ns=float(t_link.max()))
+    RESULTS.add_bench("minimal_client_exchange", fm, period_s=period_s, max_ns=float(t_min.max()))
+    ratio = fl.median / fm.median
+    RESULTS.add_ratio("transport_over_minimal_client", ratio, ceiling=LINK_MAX_RATIO,
+                      request_bytes=len(request))
+    assert bad == 0, f"{bad} exchanges failed"
+    assert ratio <= LINK_MAX_RATIO, (
+        f"transport {fl.median / 1e3:.1f} us, minimal client {fm.median / 1e3:.1f} us "
+        f"(median): ratio {ratio:.3f}")

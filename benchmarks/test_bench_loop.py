@@ -9,23 +9,26 @@ configured spin window and the configured best-effort real-time settings
 * the bare loop: the same ``Loop`` with a core and a HAL that do nothing (the supervisor and
   telemetry are the real ones, so the per-cycle bookkeeping is the same).
 
-Lateness = wake-up time - absolute deadline (``lateness_ns`` of each telemetry row). The runs
-alternate (bare, real, bare, real) so both see the same machine load. The budget is the
-*excess* of the real loop's median and 90th percentile over the bare loop's, as a fraction
-of the period: the bare loop's lateness is well below a microsecond when the spin works, so a
-ratio of the two would measure noise (it is recorded all the same), and the 99th percentile
-is recorded but not asserted (see ``BUDGETS`` in report.py).
+Lateness is measured twice per cycle (telemetry columns): at wake-up, before the spin
+(``wake_late_ns``: the first clock reading after the sleep minus the time the sleep aimed at,
+``deadline - spin_window``: the OS timer's lateness plus whatever the previous cycle left), and
+at the cycle's start (``lateness_ns``: after the spin, against the deadline). The runs
+alternate (bare, real, bare, real, ...) so both see the same machine load. Median, p99 and
+max of both are recorded for both loops; the budget: the real loop's p99 <= 1.5x the bare
+loop's, for both measurements (``LATENESS_P99_MAX_RATIO``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from report import BUDGETS, RESULTS, figures_from
+from report import RESULTS, figures_from
 from rtctl import layout as L
 from rtctl import telemetry as T
 
-CYCLES_PER_RUN = 1000
+CYCLES_PER_RUN = 2500
+RUNS = 3                       # of each loop, alternating
+LATENESS_P99_MAX_RATIO = 1.5
 SKIP = 20                      # first cycles of a run (caches, first sleep) are not counted
 # The overrun trip is disabled here (more overruns allowed than cycles run): this bench
 # measures lateness, the overrun policy is tested in tests/test_loop.py. Overruns and missed
@@ -110,51 +113,57 @@ def _real(cfg):
         hw.close()
 
 
-def test_loop_lateness(cfg, period_s):
-    """Real-loop lateness in excess of the bare loop's: median and p99 budgets."""
-    import structlog
+def _figs(x) -> dict:
+    fig = figures_from(x)
+    return {"median_ns": fig.median, "p99_ns": fig.p99, "max_ns": float(np.max(x)), "n": fig.n}
 
+
+def test_loop_lateness(cfg, period_s):
+    """Lateness at wake-up and at the cycle's start: real p99 <= 1.5x bare p99, same run."""
     runs = {"bare": [], "real": []}
-    with structlog.testing.capture_logs():
-        for kind in ("bare", "real", "bare", "real"):
+    for _ in range(RUNS):
+        for kind in ("bare", "real"):
             runs[kind].append((_bare if kind == "bare" else _real)(cfg))
-    late, work, info = {}, None, {}
+    figs, info = {}, {}
     for kind, results in runs.items():
-        late[kind] = np.concatenate([rows[:, T.COL["lateness_ns"]] for _, rows, _ in results])
+        rows = np.concatenate([r for _, r, _ in results])
+        figs[kind] = {"wake": _figs(rows[:, T.COL["wake_late_ns"]]),
+                      "start": _figs(rows[:, T.COL["lateness_ns"]])}
         info[kind] = {"overruns": sum(s.overruns for s, _, _ in results),
                       "missed": sum(s.missed for s, _, _ in results),
                       "stop_reasons": [s.stop_reason for s, _, _ in results],
                       "faults": [s.fault for s, _, _ in results if s.fault],
                       "cycles": [s.cycles for s, _, _ in results]}
         if kind == "real":
-            rows = np.concatenate([r for _, r, _ in results])
-            work = (rows[:, T.COL["read_ns"]] + rows[:, T.COL["compute_ns"]]
-                    + rows[:, T.COL["write_ns"]])
-            running = rows[:, T.COL["stop_state"]] == 0   # (the stop itself zeroes the forces)
-            st = rows[running][:, T.COL["core_status"]].astype(np.int64)
-            info[kind]["cycles_with_status"] = int(np.count_nonzero(st))
-            info[kind]["status_bits_seen"] = L.status_names(int(np.bitwise_or.reduce(st)))
-    fb, fr = figures_from(late["bare"]), figures_from(late["real"])
-    RESULTS.add_bench("loop_lateness_bare", fb, period_s=period_s, **info["bare"])
-    RESULTS.add_bench("loop_lateness_real", fr, period_s=period_s, **info["real"],
-                      work=figures_from(work).as_dict())
-    med_frac, p90_frac = BUDGETS["loop_lateness_excess"]
-    ex_med, ex_p90, ex_p99 = fr.median - fb.median, fr.p90 - fb.p90, fr.p99 - fb.p99
-    RESULTS.add_figure("loop_lateness_excess", median_ns=ex_med, p90_ns=ex_p90, p99_ns=ex_p99,
-                       budget_median_ns=med_frac * period_s * 1e9,
-                       budget_p90_ns=p90_frac * period_s * 1e9,
-                       realtime_steps=runs["real"][0][2])
-    RESULTS.add_ratio("loop_lateness_real_over_bare_median",
-                      fr.median / fb.median if fb.median > 0 else float("inf"))
+            info[kind]["work"] = figures_from(rows[:, T.COL["read_ns"]] + rows[:, T.COL["compute_ns"]]
+                                              + rows[:, T.COL["write_ns"]]).as_dict()
+    for kind in ("bare", "real"):
+        RESULTS.add_bench(f"loop_lateness_{kind}_wake",
+                          figures_from(np.concatenate([r[:, T.COL["wake_late_ns"]]
+                                                       for _, r, _ in runs[kind]])),
+                          period_s=period_s, max_ns=figs[kind]["wake"]["max_ns"], **info[kind])
+        RESULTS.add_bench(f"loop_lateness_{kind}_start",
+                          figures_from(np.concatenate([r[:, T.COL["lateness_ns"]]
+                                                       for _, r, _ in runs[kind]])),
+                          period_s=period_s, max_ns=figs[kind]["start"]["max_ns"])
+    ratios = {}
+    for where in ("wake", "start"):
+        b, r = figs["bare"][where]["p99_ns"], figs["real"][where]["p99_ns"]
+        ratios[where] = r / b if b > 0 else float("inf")
+        RESULTS.add_ratio(f"loop_lateness_{where}_p99_real_over_bare", ratios[where],
+                          ceiling=LATENESS_P99_MAX_RATIO)
+    RESULTS.add_figure("loop_lateness", realtime_steps=runs["real"][0][2],
+                       spin_window_us=float(cfg["loop"]["spin_window_us"]))
     assert all(r == "end" for r in info["bare"]["stop_reasons"]), info["bare"]
     # a trip of the real loop is accepted only when the machine made it miss cycles (the
     # plant then runs open-loop on held forces); without overruns it is a failure
     for (s, _, _) in runs["real"]:
         assert s.stop_reason == "end" or s.overruns > 0, f"the real loop tripped: {s.fault}"
         assert s.cycles > SKIP + 100, f"the real loop ran only {s.cycles} cycles: {s.fault}"
-    text = (f"lateness median {fr.median / 1e3:.2f} us (bare {fb.median / 1e3:.2f} us), p90 "
-            f"{fr.p90 / 1e3:.2f} us (bare {fb.p90 / 1e3:.2f} us), p99 {fr.p99 / 1e3:.2f} us "
-            f"(bare {fb.p99 / 1e3:.2f} us); overruns real {info['real']['overruns']} / bare "
-            f"{info['bare']['overruns']} in {2 * CYCLES_PER_RUN} cycles each")
-    assert ex_med <= med_frac * period_s * 1e9, text
-    assert ex_p90 <= p90_frac * period_s * 1e9, text
+    text = "; ".join(f"{w}: real p99 {figs['real'][w]['p99_ns'] / 1e3:.1f} us, bare "
+                     f"{figs['bare'][w]['p99_ns'] / 1e3:.1f} us (ratio {ratios[w]:.2f}; medians "
+                     f"{figs['real'][w]['median_ns'] / 1e3:.2f} / "
+                     f"{figs['bare'][w]['median_ns'] / 1e3:.2f} us)" for w in ("wake", "start"))
+    text += f"; overruns real {info['real']['overruns']} / bare {info['bare']['overruns']}"
+    assert ratios["wake"] <= LATENESS_P99_MAX_RATIO, text
+    assert ratios["start"] <= LATENESS_P99_MAX_RATIO, text
