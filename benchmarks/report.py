@@ -59,6 +59,8 @@ BUDGETS = {
     "sim_cycle": (0.02, 0.1),
     # the codec's encode + decode of one cycle's exchange: 10 us (issue target)
     "codec_cycle": (0.02, 0.1),
+    # the same with the bytes-level kernels (hal.umac.cycle_codec): 5 us (issue target)
+    "codec_cycle_kernels": (0.01, 0.05),
     # one loopback round trip against the card emulator in its own process; the median budget
     # is replaced by hal.umac.exchange_timeout_fraction of the configuration (the backend's own
     # per-exchange deadline, 0.8 by default)

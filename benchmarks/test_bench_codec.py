@@ -26,6 +26,8 @@ from report import BUDGETS, RESULTS, assert_budget, figures_from, sample_calls
 
 backend_mod = pytest.importorskip("hal.umac.backend", reason="hal.umac.backend not available")
 proto = pytest.importorskip("hal.umac.protocol", reason="hal.umac.protocol not available")
+from hal.umac.backend import STATUS_AMP_ENABLED  # noqa: E402
+from hal.umac.backend import _FAULT_MASK as FAULT_MASK  # noqa: E402
 from hal.umac.scaling import (counts_from_metres, force_from_percent,  # noqa: E402
                               percent_from_force)
 
@@ -137,6 +139,113 @@ def test_codec_cycle(bench, cfg, period_s, closed_loop):
                        request_bytes=len(request), reply_bytes=len(codec.replies[0]))
     assert_budget("codec encode + decode", entry,
                   f"encode {enc.median / 1e3:.3f} us, decode {dec.median / 1e3:.3f} us (median)")
+
+
+# ----------------------------------------------------------------------------- kernels
+CODEC_KERNEL_ROUNDS = 2000     # per block; blocks alternate with the Python codec's
+CODEC_KERNEL_BLOCKS = 3
+
+
+class KernelCycleCodec:
+    """The same cycle with :mod:`hal.umac.cycle_codec`, as the backend uses it.
+
+    Encode: the forces converted straight into the line's inputs (``percent_from_force`` into a
+    view), the heartbeat, the request packed into its buffer. Decode: the reply bytes (a
+    ``uint8`` array, as the transport's receive buffer is) parsed into the reply's arrays, the
+    counts mapped to metres in the same pass (``metres_from_counts``' arithmetic), the status
+    words checked against the fault bits and the amplifier-enabled bit (flags), and the
+    backend's remaining check (servo counter: a stale reading).
+    """
+
+    def __init__(self, hw, codec: CycleCodec) -> None:
+        from hal.umac.cycle_codec import CycleLine, CycleReply
+        from hal.umac.scaling import SC_M_PER_COUNT, SC_OFFSET
+        self.hw = hw
+        self.line = CycleLine(hw._fmt_write)
+        self.reply = CycleReply("fffff" + "xxxx" * (hw.n_reply == 9))
+        for i in range(4):
+            self.reply.set_affine(1 + i, hw.scale[SC_M_PER_COUNT + i], hw.scale[SC_OFFSET + i])
+            if hw.n_reply == 9:
+                self.reply.set_masks(5 + i, FAULT_MASK, STATUS_AMP_ENABLED)
+        self.pct = self.line.inputs[1:5]
+        self.zs = self.reply.values[1:5]
+        self.forces, self.n = codec.forces, codec.n
+        self.replies = [np.frombuffer(r, dtype=np.uint8) for r in codec.replies]
+        self.servo = -1.0
+        self.stale = 0
+
+    def encode(self, forces):
+        hw = self.hw
+        percent_from_force(hw.scale, forces, self.pct)
+        self.line.inputs[0] = hw._next_heartbeat()
+        return self.line.encode()
+
+    def decode(self, buf, n) -> int:
+        flags = self.reply.decode(buf, n)
+        if flags:
+            raise AssertionError(f"the bench's reply left the fast path or flagged ({flags})")
+        servo = self.reply.values[0]
+        status = 0
+        if servo == self.servo:
+            status = 2
+            self.stale += 1
+        self.servo = servo
+        return status
+
+    def exchange(self, forces, buf, n) -> int:
+        self.encode(forces)
+        return self.decode(buf, n)
+
+
+def test_codec_cycle_kernels(cfg, period_s, closed_loop):
+    """Encode + decode of one cycle with the kernels: <= 5 us median; ratio to the Python
+    codec (``CycleCodec`` above) measured in alternating blocks of the same run."""
+    codec = CycleCodec(_backend(cfg, period_s), closed_loop)
+    fast = KernelCycleCodec(codec.hw, codec)
+    # the same bytes as the Python codec's request, and the same positions decoded
+    for k in range(0, codec.n, 97):
+        hb = codec.hw._hb
+        request = bytes(fast.encode(codec.forces[k]))
+        codec.hw._hb = hb                              # the same heartbeat for both
+        assert request == codec.encode(codec.forces[k])
+        codec.parser.reset()
+        fast.decode(fast.replies[k], fast.replies[k].shape[0])
+        np.testing.assert_array_equal(fast.zs, _decoded_zs(codec, k))
+    state = {"k": -1}
+
+    def setup_fast():
+        k = state["k"] = (state["k"] + 1) % codec.n
+        buf = fast.replies[k]
+        return (codec.forces[k], buf, buf.shape[0]), {}
+
+    def setup_py():
+        k = state["k"] = (state["k"] + 1) % codec.n
+        return (codec.forces[k], codec.replies[k]), {}
+    new, old = [], []
+    for _ in range(CODEC_KERNEL_BLOCKS):
+        old.append(sample_calls(codec.exchange, setup_py, CODEC_KERNEL_ROUNDS))
+        new.append(sample_calls(fast.exchange, setup_fast, CODEC_KERNEL_ROUNDS))
+    fn, fo = figures_from(np.concatenate(new)), figures_from(np.concatenate(old))
+    enc = figures_from(sample_calls(fast.encode, lambda: ((codec.forces[7],), {}), 3000))
+    buf = fast.replies[7]
+    dec = figures_from(sample_calls(fast.decode, lambda: ((buf, buf.shape[0]), {}), 3000))
+    med, p99 = BUDGETS["codec_cycle_kernels"]
+    entry = RESULTS.add_bench("codec_cycle_kernels", fn, period_s=period_s, median_frac=med,
+                              p99_frac=p99, encode=enc.as_dict(), decode=dec.as_dict())
+    RESULTS.add_bench("codec_cycle_python_same_run", fo, period_s=period_s)
+    RESULTS.add_ratio("codec_kernels_over_python", fn.median / fo.median)
+    assert fast.line.n_general == 0 and fast.reply.n_general == 0
+    assert_budget("codec encode + decode (kernels)", entry,
+                  f"encode {enc.median / 1e3:.3f} us, decode {dec.median / 1e3:.3f} us; the "
+                  f"Python codec in the same run {fo.median / 1e3:.3f} us (ratio "
+                  f"{fn.median / fo.median:.2f})")
+
+
+def _decoded_zs(codec: CycleCodec, k: int) -> np.ndarray:
+    codec.parser.expect(proto.VR_PMAC_GETRESPONSE)
+    from hal.interface import HAL_FAULT_MASK
+    assert not codec.decode(codec.replies[k]) & HAL_FAULT_MASK
+    return codec.hw._zs.copy()
 
 
 # ----------------------------------------------------------------------------- round trip

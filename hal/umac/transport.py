@@ -92,6 +92,7 @@ class Transport:
         self.allow_reconnect = True
         self._buf = bytearray(recv_size)
         self._view = memoryview(self._buf)
+        self._array = np.frombuffer(self._buf, dtype=np.uint8)   # the same bytes, for kernels
         self._getbuffer = proto.getbuffer_request()
         self._sync = proto.getresponse_request(sync_command)
         self.rtt_ns = np.zeros(RTT_RING, dtype=np.int64)
@@ -195,6 +196,15 @@ class Transport:
 
         Returns a ``HAL_*`` status; the reply is collected by :meth:`receive`.
         """
+        status = self._before_send()
+        if status:
+            return status
+        parser.expect(data[1])
+        self._t_sent = self.clock()
+        return self.send(data, deadline_ns)
+
+    def _before_send(self) -> int:
+        """The latch, the link and the stale-byte check before a request (a ``HAL_*`` status)."""
         if self.latched:
             return self.latched
         if self.sock is None:
@@ -208,12 +218,36 @@ class Transport:
             if stale < 0:
                 return self.latched
             return self.latch(HAL_PROTOCOL, f"{stale} stale byte(s) before a request")
-        parser.expect(data[1])
-        self._t_sent = self.clock()
-        return self.send(data, deadline_ns)
+        return HAL_OK
 
-    def receive(self, parser: proto.ReplyParser, deadline_ns: int) -> list[proto.Reply] | int:
+    def _recv(self, deadline_ns: int) -> int:
+        """One receive into the buffer before the deadline: bytes received, or 0 after a
+        failure (then latched)."""
+        sock = self.sock
+        while True:
+            remaining = deadline_ns - self.clock()
+            if remaining <= 0:
+                self.latch(HAL_TIMEOUT, "reply missed its deadline")
+                return 0
+            try:
+                steps = remaining // RCVTIMEO_STEP_NS
+                if steps != self._rcv_steps or steps == 0:
+                    self._set_rcvtimeo(remaining, steps)
+                n = sock.recv_into(self._buf)
+            except BlockingIOError:
+                continue                  # the receive timeout expired: check the deadline
+            except OSError as exc:
+                self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+                return 0
+            if n == 0:
+                self.latch(HAL_IO_ERROR, "connection closed by the card")
+            return n
+
+    def receive(self, parser: proto.ReplyParser, deadline_ns: int,
+                first=None) -> list[proto.Reply] | int:
         """Wait until every reply ``parser`` expects has arrived.
+
+        ``first``: bytes already received for it (fed before any further receive).
 
         Returns
         -------
@@ -223,26 +257,18 @@ class Transport:
         """
         if self.latched:
             return self.latched
-        sock = self.sock
-        if sock is None:
+        if self.sock is None:
             return self.latch(HAL_IO_ERROR, "not connected")
         replies: list[proto.Reply] | None = None
-        while parser.pending:
-            remaining = deadline_ns - self.clock()
-            if remaining <= 0:
-                return self.latch(HAL_TIMEOUT, "reply missed its deadline")
-            try:
-                steps = remaining // RCVTIMEO_STEP_NS
-                if steps != self._rcv_steps or steps == 0:
-                    self._set_rcvtimeo(remaining, steps)
-                n = sock.recv_into(self._buf)
-            except BlockingIOError:
-                continue                  # the receive timeout expired: check the deadline
-            except OSError as exc:
-                return self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
-            if n == 0:
-                return self.latch(HAL_IO_ERROR, "connection closed by the card")
-            got = parser.feed(self._view[:n])
+        data = first
+        while data is not None or parser.pending:
+            if data is None:
+                n = self._recv(deadline_ns)
+                if not n:
+                    return self.latched
+                data = self._view[:n]
+            got = parser.feed(data)
+            data = None
             if replies is None and len(got) == 1 and got[0].kind == _OK:
                 replies = got             # the usual case: one reply, complete
                 continue
@@ -258,10 +284,38 @@ class Transport:
                         return status
                     continue
                 replies.append(reply)
-        rtt = self.clock() - self._t_sent
-        self.rtt_ns[self.n_exchanges % RTT_RING] = rtt
-        self.n_exchanges += 1
+        self._record_rtt()
         return [] if replies is None else replies
+
+    def _record_rtt(self) -> None:
+        self.rtt_ns[self.n_exchanges % RTT_RING] = self.clock() - self._t_sent
+        self.n_exchanges += 1
+
+    def exchange_cycle(self, data, reply, parser: proto.ReplyParser,
+                       deadline_ns: int) -> list[proto.Reply] | int:
+        """The cycle's exchange: like :meth:`exchange`, with the reply parsed in place.
+
+        ``reply`` is a :class:`hal.umac.cycle_codec.CycleReply`. When the first receive holds
+        the whole plain reply it expects, it is parsed into ``reply.values`` / ``reply.words``
+        (and ``reply.flags``) and the result is ``HAL_OK`` (0). Otherwise the bytes go to ``parser`` as in
+        :meth:`exchange`, and the result is the same: the list of replies, or the ``HAL_*``
+        status of a failure (latched).
+        """
+        status = self._before_send()
+        if status:
+            return status
+        self._t_sent = self.clock()
+        status = self.send(data, deadline_ns)
+        if status:
+            return status
+        n = self._recv(deadline_ns)
+        if not n:
+            return self.latched
+        if reply.decode(self._array, n) >= 0:
+            self._record_rtt()
+            return HAL_OK
+        parser.expect(data[1])
+        return self.receive(parser, deadline_ns, self._view[:n])
 
     def _set_rcvtimeo(self, remaining_ns: int, steps: int) -> None:
         """Kernel receive timeout: whole steps below ``remaining_ns`` (so the deadline is never
