@@ -359,3 +359,41 @@ def assert_budget(name: str, entry: dict, hint: str = "") -> None:
     if hint:
         text += "\n" + hint
     assert entry.get("median_ok", True) and entry.get("p99_ok", True), text
+
+
+# ----------------------------------------------------------------------------- command line
+def main(argv: list[str] | None = None) -> int:
+    """``python3 -m benchmarks.report --markdown [JSON] [--table readme|docs|all]``.
+
+    Prints the README / ``docs/benchmarks.md`` tables of one run's record (default
+    ``benchmarks/results/latest.json``). Exit 2 when the record cannot be read.
+    """
+    import argparse
+    if __package__:
+        from . import tables
+    else:
+        import tables
+    ap = argparse.ArgumentParser(prog="python3 -m benchmarks.report",
+                                 description="Render one benchmark run's JSON record.")
+    ap.add_argument("json", nargs="?", default=str(RESULTS_DIR / "latest.json"),
+                    help="the record (default: benchmarks/results/latest.json)")
+    ap.add_argument("--markdown", action="store_true", required=True,
+                    help="print the Markdown tables of the README and docs/benchmarks.md")
+    ap.add_argument("--table", choices=("readme", "docs", "all"), default="all")
+    args = ap.parse_args(argv)
+    path = Path(args.json)
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        print(f"cannot read the benchmark record {path}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        shown = str(path.resolve().relative_to(Path(__file__).resolve().parents[1]))
+    except ValueError:
+        shown = str(path)
+    sys.stdout.write(tables.render(rec, shown, args.table))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
