@@ -341,11 +341,15 @@ LINK_MAX_RATIO = 1.0
 def test_transport_vs_minimal_client(cfg, period_s, unpinned):
     """The transport's exchange <= 1.0x a minimal blocking client, same emulator, same socket.
 
-    One connection to the emulator (own process); the rounds alternate between
+    One connection to the emulator (own process); each round runs, in a shuffled order,
     ``Transport.exchange`` (stale-byte check, send, bounded receive, reply parse into a
-    :class:`Reply`) and the plainest client on the same socket (``sendall`` the packet,
-    ``recv`` until the ACK), both sending the cycle's read line. Medians are compared.
+    :class:`Reply`), ``Transport.exchange_cycle`` (the same, the reply parsed into a
+    :class:`hal.umac.cycle_codec.CycleReply` by the kernel: the backend's cycle) and the
+    plainest client on the same socket (``sendall`` the packet, ``recv`` until the ACK, no
+    parse), all sending the cycle's read line. Medians are compared; the budget is on the
+    cycle's path.
     """
+    from hal.umac.cycle_codec import CycleReply
     from hal.umac.transport import Transport
     emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
     with unpinned():
@@ -357,56 +361,59 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
         link.connect()
         parser = proto.ReplyParser()
         assert link.reset(parser) == 0, link.latch_reason
+        reply = CycleReply("fffff" + "xxxx" * (hw.n_reply == 9))
         sock = link.sock
         clock = time.perf_counter_ns
         mono = time.monotonic_ns
-        t_link, t_min = np.empty(LINK_ROUNDS), np.empty(LINK_ROUNDS)
-        bad = 0
+        times = np.empty((3, LINK_ROUNDS))
+        bad = [0, 0, 0]
 
-        def minimal():
+        def general() -> bool:
+            replies = link.exchange(request, parser, mono() + 10**9)
+            return not isinstance(replies, int) and len(replies[0].lines) == hw.n_reply
+
+        def cycle() -> bool:
+            return link.exchange_cycle(request, reply, parser, mono() + 10**9) == 0
+
+        def minimal() -> bool:
             sock.sendall(request)
             data = sock.recv(4096)
             while data[-1] != 6:
                 data += sock.recv(4096)
-            return data
+            return True
+        clients = (general, cycle, minimal)
+        orders = [np.random.default_rng(i).permutation(3) for i in range(LINK_ROUNDS)]
         for _ in range(50):
-            link.exchange(request, parser, mono() + 10**9)
-            minimal()
+            for c in clients:
+                c()
         import gc
         gc.collect()
         gc.disable()
         try:
             for i in range(LINK_ROUNDS):
-                # the order alternates: the request that follows a reply closely waits for
-                # the emulator's work after that reply, whichever client sends it
-                if i % 2:
+                # the order is shuffled every round: the request that follows a reply closely
+                # waits for the emulator's work after that reply, whichever client sends it (a
+                # rotation of a fixed order would give each client the same predecessor)
+                for k in orders[i]:
                     t0 = clock()
-                    replies = link.exchange(request, parser, mono() + 10**9)
-                    t1 = clock()
-                    minimal()
-                    t2 = clock()
-                    t_link[i], t_min[i] = t1 - t0, t2 - t1
-                else:
-                    t0 = clock()
-                    minimal()
-                    t1 = clock()
-                    replies = link.exchange(request, parser, mono() + 10**9)
-                    t2 = clock()
-                    t_min[i], t_link[i] = t1 - t0, t2 - t1
-                if isinstance(replies, int) or len(replies[0].lines) != hw.n_reply:
-                    bad += 1
+                    ok = clients[k]()
+                    times[k, i] = clock() - t0
+                    bad[k] += not ok
         finally:
             gc.enable()
         link.close()
     finally:
         handle.stop()
-    fl, fm = figures_from(t_link), figures_from(t_min)
-    RESULTS.add_bench("transport_exchange", fl, period_s=period_s, max_ns=float(t_link.max()))
-    RESULTS.add_bench("minimal_client_exchange", fm, period_s=period_s, max_ns=float(t_min.max()))
-    ratio = fl.median / fm.median
+    fl, fc, fm = (figures_from(t) for t in times)
+    RESULTS.add_bench("transport_exchange", fl, period_s=period_s, max_ns=float(times[0].max()))
+    RESULTS.add_bench("transport_exchange_cycle", fc, period_s=period_s,
+                      max_ns=float(times[1].max()))
+    RESULTS.add_bench("minimal_client_exchange", fm, period_s=period_s,
+                      max_ns=float(times[2].max()))
+    ratio = fc.median / fm.median
     RESULTS.add_ratio("transport_over_minimal_client", ratio, ceiling=LINK_MAX_RATIO,
-                      request_bytes=len(request))
-    assert bad == 0, f"{bad} exchanges failed"
+                      request_bytes=len(request), general_path_ratio=fl.median / fm.median)
+    assert bad == [0, 0, 0], f"failed exchanges (general, cycle, minimal): {bad}"
     assert ratio <= LINK_MAX_RATIO, (
-        f"transport {fl.median / 1e3:.1f} us, minimal client {fm.median / 1e3:.1f} us "
-        f"(median): ratio {ratio:.3f}")
+        f"transport (cycle) {fc.median / 1e3:.1f} us, minimal client {fm.median / 1e3:.1f} us "
+        f"(median): ratio {ratio:.3f}; the general exchange {fl.median / 1e3:.1f} us")
