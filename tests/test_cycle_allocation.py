@@ -28,9 +28,9 @@ from rtctl.config.loader import load_default
 START = 2_000              # the first sample (past the warm-up of every path)
 N_CYCLES = 10_000          # cycles between the two samples
 CLOCK_CALLS_PER_CYCLE = 4  # fast mode: start, after read, after step, after write
-# The count is 0 in nearly every run; the interpreter's free lists (floats, tuples) can hold a
-# block more or less at one sample than at the other (+1 seen once in about a dozen runs). A
-# block kept per cycle would show as 10^4.
+# The count was 0 in all but one of about fifteen runs (that one's count was not kept); the
+# interpreter's free lists (floats, tuples) can hold a block more or less at one sample than at
+# the other. A block kept per cycle shows as 10^4 (a list appended per cycle: 30000).
 SLACK_BLOCKS = 4
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = [str(ROOT / d / "*") for d in ("rtctl", "hal", "sim_hal")]
