@@ -92,7 +92,7 @@ def assert_fault_exit(out) -> None:
 
 def assert_equal_to_twin_before(out, twin, row) -> None:
     """The rows before the trip are the fault-free twin's rows (timings excluded)."""
-    skip = {"lateness_ns", "read_ns", "compute_ns", "write_ns"}
+    skip = {"lateness_ns", "read_ns", "compute_ns", "write_ns", "wake_late_ns", "start_ns"}
     for col in out.record.columns:
         if col not in skip:
             np.testing.assert_array_equal(out.record[col][:row], twin[col][:row], err_msg=col)
