@@ -30,12 +30,16 @@ disk) before waiting for the next deadline, and in real-time mode only when slee
 before it: never between a reading and its write.
 
 Per cycle nothing is logged, nothing compiled, and nothing allocated beyond the Python
-integers and floats the interpreter must create. Stage timings (lateness, read, compute,
-write + checks) go into the telemetry row. A stop request (:meth:`Loop.request_stop`, or one of
-the :data:`STOP_SIGNALS` SIGINT, SIGTERM, SIGHUP, SIGQUIT and SIGTSTP, whose handlers only set a
-flag) ends the loop through the supervisor's safe stop at the next cycle boundary. SIGTSTP
-(Ctrl-Z) is a named safe stop like the others, never a pause: a paused controller would leave
-the card holding its last force.
+integers and floats the interpreter must create. Stage timings go into the telemetry row:
+the lateness at wake-up (``wake_late_ns``: the first clock reading after the sleep minus the
+time the sleep aimed at, ``deadline - spin_window``; before the spin, so it shows what the OS
+timer and the previous cycle's work left), the lateness at the cycle's start (``lateness_ns``:
+after the spin, against the grid point the cycle runs on), the cycle's start (``start_ns``,
+from the loop's first clock reading), read, compute, and write + checks. A stop request
+(:meth:`Loop.request_stop`, or one of the :data:`STOP_SIGNALS` SIGINT, SIGTERM, SIGHUP, SIGQUIT
+and SIGTSTP, whose handlers only set a flag) ends the loop through the supervisor's safe stop at
+the next cycle boundary. SIGTSTP (Ctrl-Z) is a named safe stop like the others, never a pause:
+a paused controller would leave the card holding its last force.
 
 Before the loop exists, :class:`SignalStop` holds the same handlers for the whole run: the
 runner installs it first, checks it between start-up stages (:meth:`SignalStop.check` raises
@@ -297,9 +301,10 @@ class Loop:
                     if rem > 0:
                         sleeper(rem * 1e-9)
                         now = clock()
+                    wake = now - deadline + spin      # at wake-up, before the spin
                     while now < deadline:
                         now = clock()
-                    late = now - deadline
+                    late = now - deadline             # at the cycle's start
                     if late >= period:
                         skip = late // period
                         g += skip
@@ -317,7 +322,7 @@ class Loop:
                     t_ns = deadline
                 else:
                     now = clock()
-                    late = 0
+                    late = wake = 0
                     t_ns = g * period
                 t_s = g * period_s
                 if self._stop_flag and state == RUNNING:
@@ -358,6 +363,8 @@ class Loop:
                 cyc[10] = t1 - now
                 cyc[11] = t2 - t1
                 cyc[12] = t3 - t2
+                cyc[13] = wake
+                cyc[14] = now - t_first
                 append(cyc, zs, fw, out)
                 n += 1
                 prev_g = g

@@ -2,8 +2,13 @@
 
 The transport moves bytes; framing is :mod:`hal.umac.protocol`'s job. Rules:
 
-* ``TCP_NODELAY`` (no Nagle delay on the short per-cycle requests), non-blocking socket,
-  every wait bounded by an absolute deadline on the monotonic clock (``deadline_ns``).
+* ``TCP_NODELAY`` (no Nagle delay on the short per-cycle requests); every wait bounded by an
+  absolute deadline on the monotonic clock (``deadline_ns``). The socket is in blocking mode
+  with a kernel receive timeout (``SO_RCVTIMEO``, set from the time left, changed only when
+  that moves by more than a step), so waiting for a reply is one ``recv`` system call, as in
+  the plainest client; sends never block (``MSG_DONTWAIT``, then a bounded wait).
+* The stale-byte check before each request asks the kernel how many bytes are waiting
+  (``FIONREAD``): one system call and no exception in the usual case of none.
 * The first failure (socket error, closed link, missed deadline, garbage, stale bytes before a
   request) is **latched**: from then on no byte is sent or read until :meth:`reset`. The only
   exception is :meth:`send_now`, the best-effort path of a safe stop.
@@ -16,8 +21,12 @@ The transport moves bytes; framing is :mod:`hal.umac.protocol`'s job. Rules:
 
 from __future__ import annotations
 
+import array
+import fcntl
 import select
 import socket
+import struct
+import termios
 import time
 from typing import Callable
 
@@ -33,6 +42,9 @@ log = structlog.get_logger("hal.umac.transport")
 
 FLUSH_ACKS = (proto.FLUSH_ACK, proto.CTRL_X)   # bytes accepted as the FLUSH answer
 RTT_RING = 4096                                # round trips kept for statistics
+RCVTIMEO_STEP_NS = 50_000                      # the receive timeout moves in these steps
+_DONTWAIT = socket.MSG_DONTWAIT
+_OK = proto.ReplyKind.OK
 
 
 class Transport:
@@ -80,6 +92,7 @@ class Transport:
         self.allow_reconnect = True
         self._buf = bytearray(recv_size)
         self._view = memoryview(self._buf)
+        self._array = np.frombuffer(self._buf, dtype=np.uint8)   # the same bytes, for kernels
         self._getbuffer = proto.getbuffer_request()
         self._sync = proto.getresponse_request(sync_command)
         self.rtt_ns = np.zeros(RTT_RING, dtype=np.int64)
@@ -89,6 +102,8 @@ class Transport:
         self.n_reconnects = 0
         self.n_drained = 0
         self._t_sent = 0
+        self._nread = array.array("i", [0])       # FIONREAD answer
+        self._rcv_steps = -1                       # SO_RCVTIMEO set, in RCVTIMEO_STEP_NS
 
     # ------------------------------------------------------------------ link
     @property
@@ -110,8 +125,9 @@ class Transport:
             raise HalError(f"cannot connect to the card at {self.host}:{self.port} "
                            f"(timeout {self.connect_timeout_s} s): {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.setblocking(False)
+        sock.settimeout(None)          # blocking; receives are bounded by SO_RCVTIMEO
         self.sock = sock
+        self._rcv_steps = -1
         log.debug("umac_connected", host=self.host, port=self.port)
 
     def close(self, linger_s: float = 0.2) -> None:
@@ -162,7 +178,7 @@ class Transport:
         try:
             while view:
                 try:
-                    sent = sock.send(view)
+                    sent = sock.send(view, _DONTWAIT)
                 except BlockingIOError:
                     sent = 0
                 view = view[sent:]
@@ -180,21 +196,58 @@ class Transport:
 
         Returns a ``HAL_*`` status; the reply is collected by :meth:`receive`.
         """
-        if self.latched:
-            return self.latched
-        if self.sock is None:
-            return self.latch(HAL_IO_ERROR, "not connected")
-        stale = self._read_available()
-        if stale < 0:
-            return self.latched
-        if stale:
-            return self.latch(HAL_PROTOCOL, f"{stale} stale byte(s) before a request")
+        status = self._before_send()
+        if status:
+            return status
         parser.expect(data[1])
         self._t_sent = self.clock()
         return self.send(data, deadline_ns)
 
-    def receive(self, parser: proto.ReplyParser, deadline_ns: int) -> list[proto.Reply] | int:
+    def _before_send(self) -> int:
+        """The latch, the link and the stale-byte check before a request (a ``HAL_*`` status)."""
+        if self.latched:
+            return self.latched
+        if self.sock is None:
+            return self.latch(HAL_IO_ERROR, "not connected")
+        try:
+            fcntl.ioctl(self.sock, termios.FIONREAD, self._nread)
+        except OSError as exc:
+            return self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+        if self._nread[0]:
+            stale = self._read_available()
+            if stale < 0:
+                return self.latched
+            return self.latch(HAL_PROTOCOL, f"{stale} stale byte(s) before a request")
+        return HAL_OK
+
+    def _recv(self, deadline_ns: int) -> int:
+        """One receive into the buffer before the deadline: bytes received, or 0 after a
+        failure (then latched)."""
+        sock = self.sock
+        while True:
+            remaining = deadline_ns - self.clock()
+            if remaining <= 0:
+                self.latch(HAL_TIMEOUT, "reply missed its deadline")
+                return 0
+            try:
+                steps = remaining // RCVTIMEO_STEP_NS
+                if steps != self._rcv_steps or steps == 0:
+                    self._set_rcvtimeo(remaining, steps)
+                n = sock.recv_into(self._buf)
+            except BlockingIOError:
+                continue                  # the receive timeout expired: check the deadline
+            except OSError as exc:
+                self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+                return 0
+            if n == 0:
+                self.latch(HAL_IO_ERROR, "connection closed by the card")
+            return n
+
+    def receive(self, parser: proto.ReplyParser, deadline_ns: int,
+                first=None) -> list[proto.Reply] | int:
         """Wait until every reply ``parser`` expects has arrived.
+
+        ``first``: bytes already received for it (fed before any further receive).
 
         Returns
         -------
@@ -204,26 +257,24 @@ class Transport:
         """
         if self.latched:
             return self.latched
-        sock = self.sock
-        if sock is None:
+        if self.sock is None:
             return self.latch(HAL_IO_ERROR, "not connected")
-        replies: list[proto.Reply] = []
-        while parser.pending:
-            remaining = deadline_ns - self.clock()
-            if remaining <= 0:
-                return self.latch(HAL_TIMEOUT, "reply missed its deadline")
-            try:
-                ready, _, _ = select.select([sock], [], [], remaining * 1e-9)
-                if not ready:
-                    continue
-                n = sock.recv_into(self._buf)
-            except BlockingIOError:
+        replies: list[proto.Reply] | None = None
+        data = first
+        while data is not None or parser.pending:
+            if data is None:
+                n = self._recv(deadline_ns)
+                if not n:
+                    return self.latched
+                data = self._view[:n]
+            got = parser.feed(data)
+            data = None
+            if replies is None and len(got) == 1 and got[0].kind == _OK:
+                replies = got             # the usual case: one reply, complete
                 continue
-            except OSError as exc:
-                return self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
-            if n == 0:
-                return self.latch(HAL_IO_ERROR, "connection closed by the card")
-            for reply in parser.feed(self._view[:n]):
+            if replies is None:
+                replies = []
+            for reply in got:
                 if reply.kind == proto.ReplyKind.GARBAGE:
                     return self.latch(HAL_PROTOCOL, f"garbage from the card: {reply.detail}")
                 if reply.kind == proto.ReplyKind.MORE:
@@ -233,10 +284,48 @@ class Transport:
                         return status
                     continue
                 replies.append(reply)
-        rtt = self.clock() - self._t_sent
-        self.rtt_ns[self.n_exchanges % RTT_RING] = rtt
+        self._record_rtt()
+        return [] if replies is None else replies
+
+    def _record_rtt(self) -> None:
+        self.rtt_ns[self.n_exchanges % RTT_RING] = self.clock() - self._t_sent
         self.n_exchanges += 1
-        return replies
+
+    def exchange_cycle(self, data, reply, parser: proto.ReplyParser,
+                       deadline_ns: int) -> list[proto.Reply] | int:
+        """The cycle's exchange: like :meth:`exchange`, with the reply parsed in place.
+
+        ``reply`` is a :class:`hal.umac.cycle_codec.CycleReply`. When the first receive holds
+        the whole plain reply it expects, it is parsed into ``reply.values`` / ``reply.words``
+        (and ``reply.flags``) and the result is ``HAL_OK`` (0). Otherwise the bytes go to ``parser`` as in
+        :meth:`exchange`, and the result is the same: the list of replies, or the ``HAL_*``
+        status of a failure (latched).
+        """
+        status = self._before_send()
+        if status:
+            return status
+        self._t_sent = self.clock()
+        status = self.send(data, deadline_ns)
+        if status:
+            return status
+        n = self._recv(deadline_ns)
+        if not n:
+            return self.latched
+        if reply.decode(self._array, n) >= 0:
+            self._record_rtt()
+            return HAL_OK
+        parser.expect(data[1])
+        return self.receive(parser, deadline_ns, self._view[:n])
+
+    def _set_rcvtimeo(self, remaining_ns: int, steps: int) -> None:
+        """Kernel receive timeout: whole steps below ``remaining_ns`` (so the deadline is never
+        overshot by a step; the loop re-checks it), or ``remaining_ns`` itself when that is
+        less than one step (0 would mean no timeout at all)."""
+        ns = steps * RCVTIMEO_STEP_NS if steps else max(remaining_ns, 1000)
+        us = ns // 1000
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                             struct.pack("ll", us // 1_000_000, us % 1_000_000))
+        self._rcv_steps = steps if steps else -1
 
     def exchange(self, data: bytes, parser: proto.ReplyParser,
                  deadline_ns: int) -> list[proto.Reply] | int:
@@ -252,7 +341,7 @@ class Transport:
         if sock is None:
             return False
         try:
-            return sock.send(data) == len(data)
+            return sock.send(data, _DONTWAIT) == len(data)
         except OSError:
             return False
 
@@ -262,7 +351,7 @@ class Transport:
         total = 0
         while sock is not None:
             try:
-                n = sock.recv_into(self._buf)
+                n = sock.recv_into(self._buf, 0, _DONTWAIT)
             except BlockingIOError:
                 return total
             except OSError as exc:
