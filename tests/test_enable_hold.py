@@ -18,20 +18,17 @@ from hal.interface import HAL_FAULT_MASK
 from hal.umac.backend import UmacHardware
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
-from rtctl.control.allocation import allocate_forces
-from rtctl.dynamics import gravity_vector_checked
-from rtctl.kinematics import forward_kinematics_checked, jacobian_checked
+from rtctl.hold import hold_forces
+from rtctl.kinematics import forward_kinematics_checked
 from sim_hal.emulator import Emulator
 from tests.faults import wait_until
 
 
-def hold_forces(cfg, model, zs) -> np.ndarray:
+def _hold(cfg, model, zs) -> np.ndarray:
     """Slider forces [N] that hold the pose the readings ``zs`` give: J^T F = G(q)."""
     pose, _, _ = forward_kinematics_checked(model, zs, max_iter=50)
-    a = cfg.allocation
-    forces, _ = allocate_forces(jacobian_checked(model, pose), gravity_vector_checked(model, pose),
-                                np.array(a.force_min), np.array(a.force_max), np.array(a.preload))
-    return forces
+    arrays = build_core_arrays(cfg)
+    return hold_forces(arrays.params, arrays.opts, pose)[0]
 
 
 def sag_at_enable(rate_hz: float, hold: bool) -> tuple[float, np.ndarray]:
@@ -51,7 +48,7 @@ def sag_at_enable(rate_hz: float, hold: bool) -> tuple[float, np.ndarray]:
         try:
             hw.configure()
             assert hw.read(0, zs) & HAL_FAULT_MASK == 0
-            forces = hold_forces(cfg, model, zs) if hold else np.zeros(4)
+            forces = _hold(cfg, model, zs) if hold else np.zeros(4)
             before = emu.state()
             hw.activate(forces if hold else None)
             enabled = emu.state()
