@@ -34,10 +34,13 @@ def _hold(cfg, model, zs) -> np.ndarray:
 def sag_at_enable(rate_hz: float, hold: bool) -> tuple[float, np.ndarray]:
     """Max |change| of the card's y, z [mm] over the first two loop periods after the enable,
     and the hold forces used."""
-    # a generous reply deadline (20 ms at 250 Hz, 37.5 ms at 40 Hz, within what the heartbeat
-    # timeout allows): the emulator shares this process, and the deadline is not what is measured
-    fraction = min(5.0, 0.0375 * rate_hz)
-    extra = [f"loop.rate_hz={rate_hz}", f"hal.umac.exchange_timeout_fraction={fraction}"]
+    # a reply deadline of 0.4 s (a heartbeat timeout of 2500 servo cycles, 1.1 s, leaves the
+    # backend's stall check room for it): the emulator shares this process and runs on the wall
+    # clock, and a loaded machine delays its replies by tens of ms; the deadline is not what is
+    # measured (the sag is read at the card, in card time)
+    fraction = min(100.0, 0.4 * rate_hz)
+    extra = [f"loop.rate_hz={rate_hz}", f"hal.umac.exchange_timeout_fraction={fraction}",
+             "hal.umac.heartbeat.timeout_servo_cycles=2500"]
     cfg = load_default(extra)
     model = build_core_arrays(cfg).model
     period = 1.0 / rate_hz
@@ -86,7 +89,8 @@ def test_hold_forces_go_out_with_the_enable_clipped_to_the_output_range():
     cfg = load_default()
     model = build_core_arrays(cfg).model
     with Emulator(cfg, port=0) as emu:
-        cfg = load_default([f"hal.umac.port={emu.port}", "hal.umac.exchange_timeout_fraction=5.0"])
+        cfg = load_default([f"hal.umac.port={emu.port}", "hal.umac.exchange_timeout_fraction=100",
+                            "hal.umac.heartbeat.timeout_servo_cycles=2500"])   # 0.4 s deadline
         hw = UmacHardware.from_config(cfg, model, 0.004)
         try:
             hw.configure()
