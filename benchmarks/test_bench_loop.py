@@ -91,22 +91,11 @@ def _bare(cfg):
 
 
 def _real(cfg):
-    from rtctl.core import Core
-    from rtctl.runner import start_pose
-    from sim_hal.backend import SimHardware
+    from rtctl.runner import activated_sim
 
-    core = Core.from_config(cfg)
-    hw = SimHardware.from_config(cfg, pacing="realtime")
-    hw.configure()
-    core.warm_up()
-    zs = np.zeros(4)
-    hw.read(0, zs)
-    p0, _ = start_pose(core.model, zs, int(core.opts[L.OPT_FK_EXCLUDE]),
-                       float(core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
-    core.activate(p0, 0.0)
-    hw.activate()
-    loop, tel = _loop(cfg, core, hw, core.trip_mask)
+    core, hw, _ = activated_sim(cfg, "realtime")
     try:
+        loop, tel = _loop(cfg, core, hw, core.trip_mask)
         return _run(cfg, loop, tel)
     finally:
         hw.deactivate()

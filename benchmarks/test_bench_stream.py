@@ -25,7 +25,6 @@ import socket
 import numpy as np
 
 from report import BUDGETS, RESULTS, figures_from
-from rtctl import layout as L
 from rtctl import telemetry as T
 
 CYCLES_RT = 2000               # 1 s at 2 kHz, per run
@@ -54,31 +53,20 @@ def _drain(sock) -> int:
 
 
 def _product_run(cfg, mode: str, cycles: int, stream_url: str | None):
-    from rtctl.core import Core
     from rtctl.loop import Loop
     from rtctl.realtime import RtSettings, apply_realtime
-    from rtctl.runner import start_pose
+    from rtctl.runner import activated_sim
     from rtctl.stream import TelemetryStream
     from rtctl.supervisor import Supervisor
-    from sim_hal.backend import SimHardware
 
     lc = cfg["loop"]
     rate = float(lc["rate_hz"])
-    core = Core.from_config(cfg)
     # lockstep: the plant advances one period per cycle, so a cycle missed on a loaded machine
     # does not drive it off its path (a trip would end the run early); the per-cycle work is
     # the same calls
-    hw = SimHardware.from_config(cfg, pacing="lockstep")
-    hw.configure()
+    core, hw, zs = activated_sim(cfg, "lockstep")
     streamer = None
     try:
-        core.warm_up()
-        zs = np.zeros(4)
-        hw.read(0, zs)
-        p0, _ = start_pose(core.model, zs, int(core.opts[L.OPT_FK_EXCLUDE]),
-                           float(core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
-        core.activate(p0, 0.0)
-        hw.activate()
         sup = Supervisor.from_config(cfg, core.trip_mask, 1.0 / rate)
         tel = T.Telemetry(None, cycles + 100)
         loop = Loop(core, hw, sup, tel, rate_hz=rate, mode=mode,

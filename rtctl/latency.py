@@ -269,11 +269,9 @@ def measure_work(cfg, seconds: float = 1.0, skip: int = 20,
     start pose and the plant advances one period per cycle (``lockstep``), so a missed deadline
     on a loaded machine neither inflates the next cycle's integration nor trips the run.
     """
-    from rtctl.core import Core
     from rtctl.loop import Loop
-    from rtctl.runner import start_pose
+    from rtctl.runner import activated_sim
     from rtctl.supervisor import Supervisor
-    from sim_hal.backend import SimHardware
 
     from rtctl.config.loader import config_from_dict
 
@@ -284,17 +282,8 @@ def measure_work(cfg, seconds: float = 1.0, skip: int = 20,
     lc = cfg["loop"]
     rate = float(lc["rate_hz"])
     n = max(skip + 10, int(round(seconds * rate)))
-    core = Core.from_config(cfg)
-    hw = SimHardware.from_config(cfg, pacing="lockstep")
-    hw.configure()
+    core, hw, zs = activated_sim(cfg, "lockstep")
     try:
-        core.warm_up()
-        zs = np.zeros(4)
-        hw.read(0, zs)
-        p0, _ = start_pose(core.model, zs, int(core.opts[L.OPT_FK_EXCLUDE]),
-                           float(core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
-        core.activate(p0, 0.0)
-        hw.activate()
         sup = Supervisor.from_config(cfg, core.trip_mask, 1.0 / rate)
         tel = T.Telemetry(None, n + 100)
         loop = Loop(core, hw, sup, tel, rate_hz=rate, mode="realtime",

@@ -147,6 +147,34 @@ def start_pose(model: np.ndarray, zs: np.ndarray, exclude: int, tol: float,
     return pose, float(info[0])
 
 
+def activated_sim(cfg, pacing: str):
+    """A warmed core and an ACTIVE sim backend holding the measured start pose, for tools that
+    drive :class:`rtctl.loop.Loop` themselves (``rtctl latency``, the loop benchmarks).
+
+    Returns ``(core, hw, zs)``; the caller ends with ``hw.deactivate(); hw.close()`` (done
+    here if the set-up fails).
+    """
+    from rtctl.core import Core
+    from sim_hal.backend import SimHardware
+
+    core = Core.from_config(cfg)
+    hw = SimHardware.from_config(cfg, pacing=pacing)
+    hw.configure()
+    try:
+        core.warm_up()
+        zs = np.zeros(4)
+        hw.read(0, zs)
+        p0, _ = start_pose(core.model, zs, int(core.opts[L.OPT_FK_EXCLUDE]),
+                           float(core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
+        core.activate(p0, 0.0)
+        hw.activate()
+    except BaseException:
+        hw.deactivate()
+        hw.close()
+        raise
+    return core, hw, zs
+
+
 def _make_backend(hal: str, cfg, arrays, faults):
     if hal == "sim":
         from sim_hal.backend import SimHardware
