@@ -304,7 +304,9 @@ def format_summary(s: dict) -> str:
         lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"])
                      + f"   clipped by the backend in {s.get('clipped_cycles', 0)} cycles")
     st = s.get("stream")
-    if st:
+    if st and "error" in st:
+        lines.append(f"stream: stopped with an error: {st['error']}")
+    elif st:
         lines.append(f"stream {st['url']}: {st['sent']} sent, {st['dropped']} dropped "
                      f"(every {st['decimation']} cycles, {st['effective_hz']:g} Hz)")
     if s.get("unsafe_ignore"):
@@ -561,7 +563,13 @@ def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, 
         except Exception as exc:  # noqa: BLE001 - close must not mask the stop
             problems.append(f"close raised {type(exc).__name__}: {exc}")
         rt.restore()
-        stream_stats = None if streamer is None else streamer.stop()
+        stream_stats = None
+        if streamer is not None:
+            try:                      # the live view must not cost the record
+                stream_stats = streamer.stop()
+            except Exception as exc:  # noqa: BLE001
+                stream_stats = {"error": f"{type(exc).__name__}: {exc}"}
+                log.error("stream_stop_failed", error=stream_stats["error"])
         if show_status:
             stream.write("\n")
         stats = loop.stats

@@ -226,3 +226,19 @@ def test_fast_sim_run_streams_decimated_messages(receiver, tmp_path, capsys):
         assert m["timing_us"]["lateness"] == 0.0      # fast mode does not wait
     after = [m for m in msgs if m["timestamp"] > 0.5]  # on the circle: mm-level errors
     assert after and max(math.hypot(m["error"]["y_m"], m["error"]["z_m"]) for m in after) < 1e-3
+
+
+def test_a_stream_that_fails_to_stop_costs_neither_the_record_nor_the_exit_code(
+        receiver, tmp_path, capsys, monkeypatch):
+    def broken_stop(self):
+        raise OSError("socket gone")
+
+    monkeypatch.setattr(TelemetryStream, "stop", broken_stop)
+    rec_path = tmp_path / "run.npz"
+    code = main(["run", "--hal", "sim", "--fast", "--duration", "0.2", "--record",
+                 str(rec_path), "--stream", receiver.url])
+    assert code == 0, capsys.readouterr().err
+    rec = T.load_record(rec_path)
+    assert rec.complete and len(rec) == 400                  # 0.2 s at 2 kHz: every cycle
+    assert rec.meta["stream"] == {"error": "OSError: socket gone"}
+    assert "stream: stopped with an error: OSError: socket gone" in capsys.readouterr().out
