@@ -188,6 +188,70 @@ def test_yaml12_floats_without_a_dot(in_tmp):
     assert cfg.controller.forward_kinematics.tolerance == 1e-9
 
 
+# ----------------------------------------------------------------------------- overlays
+def test_overlays_compose_left_to_right_and_lists_replace_whole(in_tmp):
+    base = write("loop:\n  rate_hz: 1000\n  duration_s: 2\ncontroller:\n  type: smc\n"
+                 "  gains:\n    Lambda: [10, 20, 30]\n", "config/base.yaml")
+    first = write("loop:\n  rate_hz: 500\n", "config/a.yaml")
+    second = write("loop:\n  rate_hz: 250\ncontroller:\n  gains:\n    Lambda: [1, 2, 3]\n",
+                   "config/b.yaml")
+    cfg = load_config([base, first, second], ["loop.duration_s=3"])
+    assert cfg.loop.rate_hz == 250.0                   # the last file wins
+    assert cfg.loop.duration_s == 3.0                  # --set goes on after every file
+    assert cfg.controller.type == "smc"                # the base's keys the overlays leave alone
+    assert tuple(cfg.controller.gains.Lambda) == (1.0, 2.0, 3.0)
+    assert cfg.source == "config/base.yaml+config/a.yaml+config/b.yaml"
+    assert load_config([base]).to_dict() == load_config(base).to_dict()
+    assert load_config([base, write("", "config/empty.yaml")]).to_dict() == load_config(base).to_dict()
+
+
+def test_an_overlay_error_names_the_overlay_that_set_the_key(in_tmp):
+    base = write("loop:\n  rate_hz: 1000\n", "config/base.yaml")
+    bad = write("loop:\n  rate_hz: -5\ncontroller:\n  typo: 1\n", "config/over.yaml")
+    with pytest.raises(ConfigErrors) as info:
+        load_config([base, bad])
+    text = [str(e) for e in info.value.errors]
+    assert any(t.startswith("config/over.yaml: loop.rate_hz = -5") for t in text), text
+    assert "config/over.yaml: controller.typo: unknown key" in "\n".join(text)
+    with pytest.raises(ConfigErrors) as info:                   # a base error stays the base's
+        load_config([write("loop:\n  rate_hz: -5\n", "config/bad_base.yaml"),
+                     write("controller:\n  type: smc\n", "config/fine.yaml")])
+    assert str(info.value.errors[0]).startswith("config/bad_base.yaml: loop.rate_hz = -5")
+    with pytest.raises(ConfigErrors) as info:
+        load_config([base, "config/none.yaml"])
+    assert [str(e) for e in info.value.errors] == ["config/none.yaml: file not found"]
+
+
+def test_write_overlay_round_trips_and_refuses_what_the_loader_would(in_tmp):
+    from rtctl.config.loader import write_overlay
+    base = write("controller:\n  type: smc\n", "config/base.yaml")
+    path = write_overlay("runs/over.yaml", {"loop": {"rate_hz": 333.0}},
+                         header="written by a test\nVERIFY nothing")
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("# written by a test\n# VERIFY nothing\n")
+    cfg = load_config([base, path])
+    assert cfg.loop.rate_hz == 333.0 and cfg.controller.type == "smc"
+    with pytest.raises(ConfigErrors, match=r"loop.rate_hz = -1"):
+        write_overlay("runs/bad.yaml", {"loop": {"rate_hz": -1}})
+    assert not Path("runs/bad.yaml").exists() and not Path("runs/.bad.yaml.tmp").exists()
+
+
+def test_cli_config_option_composes_overlays(in_tmp, capsys):
+    base = str(REPO / "config" / "disturbed.yaml")
+    over = write("controller:\n  type: smc\n", "config/over.yaml")
+    assert main(["check-config", base, over, "--set", "loop.duration_s=1.5"]) == 0
+    data = yaml.safe_load(capsys.readouterr().out)
+    assert data["controller"]["type"] == "smc" and data["plant"]["mass_scale"] == 1.2
+    assert data["loop"]["duration_s"] == 1.5
+    from rtctl.cli import add_config_option, config_from_args
+    import argparse
+    parser = argparse.ArgumentParser()
+    add_config_option(parser)
+    cfg = config_from_args(parser.parse_args(["--config", base, "--config", over]))
+    assert cfg.controller.type == "smc" and cfg.plant.mass_scale == 1.2
+    assert config_from_args(parser.parse_args([])).to_dict() == load_default().to_dict()
+
+
 # ----------------------------------------------------------------------------- overrides
 def test_overrides_are_applied_and_typed(in_tmp):
     cfg = load_config(write("loop:\n  rate_hz: 1000\n"),

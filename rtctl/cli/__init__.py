@@ -16,31 +16,60 @@ EXIT_USAGE = 2     # usage or configuration error
 EXIT_STOP_UNCONFIRMED = 3   # rtctl run: the safe stop's kill was not confirmed by the backend
 
 __all__ = ["EXIT_OK", "EXIT_FAULT", "EXIT_USAGE", "EXIT_STOP_UNCONFIRMED", "add_config_arguments",
-           "config_from_args", "write_out", "write_err"]
+           "add_config_option", "config_from_args", "config_paths", "write_out", "write_err"]
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, *, file_required: bool = False) -> None:
-    """Add ``FILE`` (default: config/default.yaml) and repeatable ``--set dotted.key=value``."""
-    parser.add_argument("config", metavar="FILE", nargs=None if file_required else "?",
-                        default=None, help="YAML configuration (default: config/default.yaml)")
+CONFIG_HELP = ("YAML configuration (default: config/default.yaml); repeat it to compose "
+               "overlays on top of a base: --config base.yaml --config overlay.yaml")
+SET_HELP = ("override a key, e.g. --set controller.type=smc or --set controller.gains.Lambda[1]=500 "
+            "(repeatable; applied after every file)")
+
+
+def add_config_option(parser: argparse.ArgumentParser, *, set_help: str = SET_HELP) -> None:
+    """Add repeatable ``--config FILE`` (base, then overlays) and repeatable ``--set K=V``.
+
+    Every verb that reads a configuration uses this and :func:`config_from_args`.
+    """
+    parser.add_argument("--config", metavar="FILE", action="append", default=None,
+                        help=CONFIG_HELP)
     parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                        default=[], help="override a key, e.g. --set controller.type=smc "
-                        "or --set controller.gains.Lambda[1]=500 (repeatable)")
+                        default=[], help=set_help)
 
 
-def config_from_args(args: argparse.Namespace):
-    """Load the configuration named by :func:`add_config_arguments`'s arguments.
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """Positional ``FILE ...`` (base, then overlays; default config/default.yaml) and ``--set``."""
+    parser.add_argument("config", metavar="FILE", nargs="*", default=None,
+                        help="YAML configuration (default: config/default.yaml); more files "
+                        "are overlays composed on top of the first")
+    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
+                        default=[], help=SET_HELP)
+
+
+def config_paths(args: argparse.Namespace) -> list:
+    """The configuration files named on the command line, base first (default.yaml if none)."""
+    from rtctl.config.loader import default_config_path
+
+    paths = getattr(args, "config", None)
+    if paths is None or paths == []:
+        return [default_config_path()]
+    return [paths] if isinstance(paths, str) else list(paths)
+
+
+def config_from_args(args: argparse.Namespace, overrides=None):
+    """Load the configuration named by :func:`add_config_option` (or ``add_config_arguments``).
+
+    ``overrides`` replaces ``args.overrides`` when given (a verb that adds its own ``--set``).
 
     Raises
     ------
     rtctl.config.ConfigErrors
         On any configuration problem (the CLI turns it into exit code 2).
     """
-    from rtctl.config.loader import load_config, load_default
+    from rtctl.config.loader import load_config
 
-    overrides = list(getattr(args, "overrides", None) or [])
-    path = getattr(args, "config", None)
-    return load_default(overrides) if path is None else load_config(path, overrides)
+    if overrides is None:
+        overrides = list(getattr(args, "overrides", None) or [])
+    return load_config(config_paths(args), overrides)
 
 
 def write_out(text: str) -> None:

@@ -1,4 +1,4 @@
-"""``rtctl check-config FILE [--set KEY=VALUE ...]``: validate a configuration.
+"""``rtctl check-config [FILE [OVERLAY ...]] [--set KEY=VALUE ...]``: validate a configuration.
 
 Prints the resolved configuration (every key, defaults filled in) as YAML on stdout and exits
 0, or prints every error on stderr and exits 2. The parameter arrays are built as well, so a
@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.cli import EXIT_OK, EXIT_USAGE, add_config_arguments, config_from_args, write_err, write_out
+from rtctl.cli import (EXIT_OK, EXIT_USAGE, add_config_arguments, config_from_args, config_paths,
+                       write_err, write_out)
 from rtctl.config.spec import ConfigErrors
 
 __all__ = ["add_parser", "run"]
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         write_err(str(exc))
         return EXIT_USAGE
     except ValueError as exc:
-        write_err(f"{getattr(args, 'config', None) or 'config/default.yaml'}: {exc}")
+        write_err(f"{'+'.join(str(p) for p in config_paths(args))}: {exc}")
         return EXIT_USAGE
     if not args.quiet:
         write_out(f"# resolved from {cfg.source}" + "".join(f" --set {o}" for o in args.overrides))

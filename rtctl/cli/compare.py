@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.cli import EXIT_OK, EXIT_USAGE, config_from_args, write_err, write_out
+from rtctl.cli import EXIT_OK, EXIT_USAGE, add_config_option, config_from_args, write_err, write_out
 
 __all__ = ["add_parser", "run"]
 
@@ -20,16 +20,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "compare", help="compare the controllers in the offline closed loop",
         description=__doc__.split("\n\n")[1] if __doc__ else None)
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="YAML configuration (default: config/default.yaml)")
+    add_config_option(parser)
     parser.add_argument("--duration", metavar="S", type=float, default=None,
                         help="simulated seconds per controller (default: loop.duration_s)")
     parser.add_argument("--controllers", metavar="LIST",
                         default="asmc,smc,pd_gravity,computed_torque",
                         help="comma-separated controllers (default: all four)")
     parser.add_argument("--plot", metavar="PNG", default=None, help="also save a figure")
-    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                        default=[], help="override a key (repeatable)")
     return parser
 
 

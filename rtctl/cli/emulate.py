@@ -12,7 +12,7 @@ import argparse
 import gc
 import signal
 
-from rtctl.cli import EXIT_OK, EXIT_USAGE, write_err
+from rtctl.cli import EXIT_OK, EXIT_USAGE, add_config_option, config_from_args, write_err
 
 __all__ = ["add_parser", "run"]
 
@@ -22,10 +22,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "emulate", help="run the UMAC card emulator on loopback TCP",
         description=__doc__.split("\n\n")[1] if __doc__ else None)
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="YAML configuration (default: config/default.yaml)")
-    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                        default=[], help="override a key (repeatable)")
+    add_config_option(parser)
     parser.add_argument("--port", type=int, default=None,
                         help="TCP port (default hal.umac.port; 0 = any free port)")
     parser.add_argument("--bind", default=None,
@@ -39,11 +36,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Start the emulator and serve until interrupted. Returns 0, or 2 on a bad argument."""
-    from rtctl.config.loader import load_config, load_default
     from sim_hal.emulator import Emulator, parse_fault
 
-    cfg = (load_default(args.overrides) if args.config is None
-           else load_config(args.config, args.overrides))
+    cfg = config_from_args(args)
     if args.port is not None and not 0 <= args.port <= 65535:
         write_err(f"--port = {args.port}: must be in 0..65535")
         return EXIT_USAGE

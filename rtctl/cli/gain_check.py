@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.cli import EXIT_FAULT, EXIT_OK, EXIT_USAGE, config_from_args, write_err, write_out
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, config_from_args,
+                       write_err, write_out)
 
 __all__ = ["add_parser", "run"]
 
@@ -20,14 +21,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "gain-check", help="sampled-data stability check of the gains at the loop rate",
         description=__doc__.split("\n\n")[1] if __doc__ else None)
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="YAML configuration (default: config/default.yaml)")
+    add_config_option(parser)
     parser.add_argument("--delay", metavar="N", type=int, default=None,
                         help="measurement delay in cycles (default: hal.sim.delay_cycles)")
     parser.add_argument("--rate", metavar="HZ", type=float, default=None,
                         help="loop rate to check (default: loop.rate_hz)")
-    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                        default=[], help="override a key (repeatable)")
     return parser
 
 

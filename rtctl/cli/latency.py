@@ -24,7 +24,8 @@ import math
 import sys
 from pathlib import Path
 
-from rtctl.cli import EXIT_FAULT, EXIT_OK, EXIT_USAGE, write_err, write_out
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, config_from_args,
+                       write_err, write_out)
 
 __all__ = ["add_parser", "run"]
 
@@ -42,10 +43,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="test length in seconds (default: 10)")
     p.add_argument("--rt", action="store_true",
                    help="apply the real-time set-up loop.realtime.* (as rtctl run --realtime)")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="YAML configuration (default: config/default.yaml)")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                   help="override a key, e.g. --set loop.realtime.fifo_priority=80 (repeatable)")
+    add_config_option(p)
     work = p.add_mutually_exclusive_group()
     work.add_argument("--work-us", metavar="US", type=float, default=None,
                       help="cycle work for the rate rule, in microseconds (instead of measuring)")
@@ -69,7 +67,6 @@ def _positive(name: str, value, unit: str) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the latency test; returns the exit code."""
-    from rtctl.config.loader import load_config, load_default
     from rtctl.config.spec import ConfigErrors
     from rtctl.latency import (MAX_CYCLES, Percentiles, format_table, measure_work,
                                run_latency, work_from_record)
@@ -85,8 +82,7 @@ def run(args: argparse.Namespace) -> int:
         write_err(f"rtctl latency: --work-us = {args.work_us!r}: must be >= 0 and finite (unit us)")
         return EXIT_USAGE
     try:
-        cfg = (load_default(args.overrides) if args.config is None
-               else load_config(args.config, args.overrides))
+        cfg = config_from_args(args)
     except ConfigErrors as exc:
         write_err(str(exc))
         return EXIT_USAGE

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_STOP_UNCONFIRMED, EXIT_USAGE, write_err,
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_STOP_UNCONFIRMED, EXIT_USAGE, add_config_option,
+                       config_from_args, write_err,
                        write_out)
 
 __all__ = ["add_parser", "run"]
@@ -38,8 +39,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "stop's kill was not confirmed")
     p.add_argument("--hal", choices=("sim", "umac"), default="sim",
                    help="backend: the simulated plant (default) or the UMAC card")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="YAML configuration (default: config/default.yaml)")
+    add_config_option(p)
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="run length in seconds, lead-in included (default: loop.duration_s)")
     p.add_argument("--controller", metavar="NAME", default=None,
@@ -53,8 +53,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                       default=None, help="pace the loop on the wall clock")
     pace.add_argument("--fast", dest="mode", action="store_const", const="fast",
                       help="no waiting: the simulated plant runs in lockstep")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                   help="override a key, e.g. --set controller.type=smc (repeatable)")
     p.add_argument("--unsafe-ignore", dest="unsafe_ignore", action="store_true", default=False,
                    help="allow supervisor.ignore to switch off a trip that guards against "
                    "corrupt state (nonfinite, encoder_fault, not_converged, singular, "
@@ -76,7 +74,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Load the configuration, run, print the summary; returns the exit code."""
-    from rtctl.config.loader import load_config, load_default
     from rtctl.config.spec import ConfigErrors
 
     # logging is configured by rtctl.cli.main (``--log-json`` here sets the same option)
@@ -87,8 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "unsafe_ignore", False):
         overrides.append("supervisor.unsafe_ignore=true")
     try:
-        cfg = (load_default(overrides) if args.config is None
-               else load_config(args.config, overrides))
+        cfg = config_from_args(args, overrides)
     except ConfigErrors as exc:
         write_err(str(exc))
         return EXIT_USAGE

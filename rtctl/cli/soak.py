@@ -21,7 +21,8 @@ import json
 import math
 import sys
 
-from rtctl.cli import EXIT_FAULT, EXIT_OK, EXIT_USAGE, write_err, write_out
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, config_from_args,
+                       write_err, write_out)
 
 __all__ = ["add_parser", "run", "main"]
 
@@ -41,10 +42,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="uniform random extra delay of every card reply [us] (default 500)")
     p.add_argument("--latency-us", dest="latency_us", type=float, default=0.0,
                    help="fixed extra delay of every card reply [us] (default 0)")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="YAML configuration (default: config/default.yaml)")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                   help="override a key after the soak preset, e.g. --set loop.rate_hz=250")
+    add_config_option(p, set_help="override a key after the soak preset, e.g. --set loop.rate_hz=250")
     p.add_argument("--record", metavar="PATH", default="runs/soak.npz",
                    help="record file (.npz; default runs/soak.npz)")
     p.add_argument("--json", dest="json_path", metavar="PATH", default=None,
@@ -72,7 +70,6 @@ def _check(args) -> str | None:
 def run(args: argparse.Namespace) -> int:
     """Run the soak and print its report; returns the exit code."""
     from hal.interface import HalError
-    from rtctl.config.loader import load_config, load_default
     from rtctl.config.spec import ConfigErrors
     from rtctl.soak import report_json, soak
 
@@ -81,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         write_err(f"rtctl soak: {problem}")
         return EXIT_USAGE
     try:
-        cfg = load_default() if args.config is None else load_config(args.config)
+        cfg = config_from_args(args, overrides=[])     # --set goes on after the preset
         report = soak(cfg, args.minutes, jitter_us=args.jitter_us, latency_us=args.latency_us,
                       record_path=args.record, overrides=args.overrides,
                       late_fraction=args.late_fraction, max_missed=args.max_missed)

@@ -15,7 +15,7 @@ string); ``.inf`` is infinity; duplicate keys in one mapping are an error.
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -27,7 +27,7 @@ from rtctl.config.spec import ConfigError, ConfigErrors, Key, Section, validate
 
 __all__ = [
     "Config", "ConfigError", "ConfigErrors", "load_config", "load_default", "config_from_dict",
-    "default_config_path", "parse_yaml", "dump_yaml",
+    "default_config_path", "parse_yaml", "dump_yaml", "merge_overlay", "write_overlay",
 ]
 
 OVERRIDE_SOURCE = "--set"
@@ -269,26 +269,32 @@ def config_from_dict(data: Any, source: str = "<dict>", overrides: Iterable[str]
     return Config(resolved, source)
 
 
-def load_config(path: str | Path, overrides: Iterable[str] = ()) -> Config:
-    """Load, override and validate a YAML configuration file.
+def merge_overlay(base: Mapping, overlay: Mapping) -> dict:
+    """``base`` with ``overlay`` on top: mappings merge key by key, any other value replaces.
 
-    Parameters
-    ----------
-    path : str or Path
-        The YAML file. An empty file gives the schema defaults.
-    overrides : iterable of str
-        ``"dotted.key=value"`` strings (the CLI's ``--set``), validated like the file.
-
-    Returns
-    -------
-    Config
-        The resolved, read-only configuration (``.source`` = ``str(path)``).
-
-    Raises
-    ------
-    ConfigErrors
-        Listing every problem (file missing or unreadable, YAML syntax, schema, overrides).
+    A list is one value (an overlay's ``gains.Lambda: [..]`` replaces the base's whole list);
+    neither argument is modified.
     """
+    out = _plain(base)
+    for key, value in overlay.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge_overlay(out[key], value)
+        else:
+            out[key] = _plain(value)
+    return out
+
+
+def _leaf_paths(data: Any, prefix: str = "") -> list[str]:
+    """Dotted paths of the leaves of a nested mapping (a list is a leaf)."""
+    if not isinstance(data, Mapping) or not data:
+        return [prefix] if prefix else []
+    paths = []
+    for key, value in data.items():
+        paths.extend(_leaf_paths(value, f"{prefix}.{key}" if prefix else str(key)))
+    return paths
+
+
+def _read_yaml_file(path: str | Path) -> Any:
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -299,7 +305,82 @@ def load_config(path: str | Path, overrides: Iterable[str] = ()) -> Config:
     data, errors = parse_yaml(text, source)
     if errors:
         raise ConfigErrors(errors)
-    return config_from_dict(data, source, overrides)
+    if data is not None and not isinstance(data, Mapping):
+        raise ConfigErrors([ConfigError(source, "", "expected a mapping of sections (allowed: "
+                                        f"{', '.join(SCHEMA.entries)})", data)])
+    return {} if data is None else data
+
+
+def load_config(path: str | Path | Sequence[str | Path], overrides: Iterable[str] = ()) -> Config:
+    """Load, compose, override and validate YAML configuration files.
+
+    Parameters
+    ----------
+    path : str or Path, or a sequence of them
+        The YAML file, or a base file followed by overlays (``--config base.yaml --config
+        overlay.yaml``): each later file is merged on top of the ones before it
+        (:func:`merge_overlay`), and only the composed result is validated, so an overlay may
+        hold a single key. An empty file gives the schema defaults (or changes nothing).
+    overrides : iterable of str
+        ``"dotted.key=value"`` strings (the CLI's ``--set``), applied last, validated like the
+        files.
+
+    Returns
+    -------
+    Config
+        The resolved, read-only configuration (``.source`` = the file names joined by ``+``).
+
+    Raises
+    ------
+    ConfigErrors
+        Listing every problem (file missing or unreadable, YAML syntax, schema, overrides).
+        A problem with a key is reported against the last file that set it.
+    """
+    paths = [path] if isinstance(path, (str, Path)) else list(path)
+    if not paths:
+        raise ValueError("load_config: no configuration file given")
+    data: dict = {}
+    setters: list[tuple[str, list[str]]] = []     # (file, leaf paths it set), in order
+    for one in paths:
+        layer = _read_yaml_file(one)
+        data = merge_overlay(data, layer)
+        setters.append((str(one), _leaf_paths(layer)))
+    source = "+".join(str(p) for p in paths)
+    try:
+        return config_from_dict(data, source, overrides)
+    except ConfigErrors as exc:
+        if len(paths) == 1:
+            raise
+        raise ConfigErrors([_blame(e, setters, source) for e in exc.errors]) from None
+
+
+def _blame(error: ConfigError, setters: list[tuple[str, list[str]]], source: str) -> ConfigError:
+    """Report ``error`` against the last file that set its key (or a key under it)."""
+    if error.source != source:
+        return error                                    # --set, or already a single file
+    for file, leaves in reversed(setters):
+        if any(_overridden(leaf, [error.path]) or _overridden(error.path, [leaf])
+               for leaf in leaves):
+            return error.with_source(file)
+    return error
+
+
+def write_overlay(path: str | Path, data: Mapping, header: str = "") -> Path:
+    """Write ``data`` as a YAML overlay (for ``--config base.yaml --config PATH``), atomically.
+
+    The overlay is validated on top of the defaults first, so a tool never writes a file the
+    loader would refuse. ``header`` becomes ``#`` comment lines at the top (what wrote the
+    overlay, from what, and what to verify). The file appears complete or not at all.
+    """
+    path = Path(path)
+    config_from_dict(_plain(data), str(path))          # raises ConfigErrors naming the key
+    lines = [f"# {line}".rstrip() for line in header.splitlines()] if header else []
+    text = ("\n".join(lines) + "\n" if lines else "") + dump_yaml(data)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
 
 
 def default_config_path() -> Path:
