@@ -234,3 +234,28 @@ gain_check:
     - [0.0, -0.05, 0.0]
   # largest allowed spectral radius of the sampled loop (assumption); in (0, 1)
   max_spectral_radius: 0.999
+
+# --- rtctl probe: the card's reply time to the cycle line (amplifiers off).
+probe:
+  rates_hz: [250.0, 500.0, 1000.0, 2000.0]   # [Hz] rates probed; each in [1, 20000]
+  seconds_per_rate: 5.0   # [s] probe length per rate; in (0, 3600]
+  # a rate passes with a smaller fraction of replies past the deadline
+  # (hal.umac.exchange_timeout_fraction x period); in (0, 1]
+  past_fraction_max: 0.001
+  # zero_outputs: the loop's cycle line with 0 DAC written to the output registers; read_only:
+  # its read part only; one of: zero_outputs, read_only
+  line: zero_outputs
+
+# --- rtctl commission: guided checks before the first powered run.
+commission:
+  force_share: 0.005   # push per motor, share of allocation.force_max (on the hold); in (0, 0.1]
+  push_s: 0.04   # [s] length of each push (one each way per motor); in (0, 2]
+  travel_m: 0.004   # [m] stop at once when a slider moves farther than this; in (0, 0.05]
+  speed_max_m_s: 0.2   # [m/s] stop at once when a slider moves faster than this; in (0, 2]
+  # [m, m, rad] the pose the platform rests at, measured by hand (names an offset per
+  # slider); null = the FK residual check only
+  rest_pose: null
+  rest_tolerance_m: 0.0002   # [m] largest slider error at rest against rest_pose; > 0
+  scale_tolerance: 0.005   # largest relative encoder scale error; in (0, 0.5]
+  # smallest cosine between the measured and predicted slider motion of a push; in [0, 1]
+  match_min: 0.9

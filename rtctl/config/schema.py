@@ -306,6 +306,42 @@ GAIN_CHECK = Section("Sampled-data stability check of the gains at the loop rate
                                doc=f"largest allowed spectral radius of the sampled loop ({_ASSUME})"),
 })
 
+# ----------------------------------------------------------------------------- bring-up tools
+PROBE = Section("rtctl probe: the card's reply time to the cycle line (amplifiers off).", {
+    "rates_hz": Key(float, [250.0, 500.0, 1000.0, 2000.0], shape=(None,), unit="Hz", lo=1,
+                    hi=20000, doc="rates probed, each for seconds_per_rate"),
+    "seconds_per_rate": Key(float, 5.0, unit="s", lo=0, lo_open=True, hi=3600,
+                            doc="probe length per rate"),
+    "past_fraction_max": Key(float, 0.001, lo=0, lo_open=True, hi=1,
+                             doc="a rate passes with a smaller fraction of replies past the "
+                                 "deadline (hal.umac.exchange_timeout_fraction x period)"),
+    "line": Key(str, "zero_outputs", choices=("zero_outputs", "read_only"),
+                doc="zero_outputs: the cycle line with 0 DAC written to the output registers "
+                    "(the loop's line); read_only: its read part only"),
+})
+
+COMMISSION = Section("rtctl commission: guided checks before the first powered run.", {
+    "force_share": Key(float, 0.005, lo=0, lo_open=True, hi=0.1,
+                       doc="push per motor as a share of allocation.force_max, on top of the "
+                           "hold forces"),
+    "push_s": Key(float, 0.04, unit="s", lo=0, lo_open=True, hi=2,
+                  doc="length of each push (one each way per motor)"),
+    "travel_m": Key(float, 0.004, unit="m", lo=0, lo_open=True, hi=0.05,
+                    doc="stop at once when any slider moves farther than this from its start"),
+    "speed_max_m_s": Key(float, 0.2, unit="m/s", lo=0, lo_open=True, hi=2,
+                         doc="stop at once when any slider moves faster than this"),
+    "rest_pose": Key(float, None, shape=(3,), nullable=True, unit="m, m, rad",
+                     doc="the pose the platform rests at, measured by hand (names an offset "
+                         "per slider); null = the FK residual check only"),
+    "rest_tolerance_m": Key(float, 2e-4, unit="m", lo=0, lo_open=True,
+                            doc="largest slider error at rest against rest_pose"),
+    "scale_tolerance": Key(float, 0.005, lo=0, lo_open=True, hi=0.5,
+                           doc="largest relative encoder scale error (counts_per_metre)"),
+    "match_min": Key(float, 0.9, lo=0, hi=1,
+                     doc="smallest cosine between the measured and the predicted slider "
+                         "motion of a push (mapping and sign)"),
+})
+
 SCHEMA = Section("rtctl configuration.", {
     "machine": MACHINE,
     "controller": CONTROLLER,
@@ -317,6 +353,8 @@ SCHEMA = Section("rtctl configuration.", {
     "hal": HAL,
     "telemetry": TELEMETRY,
     "gain_check": GAIN_CHECK,
+    "probe": PROBE,
+    "commission": COMMISSION,
 })
 
 
