@@ -30,6 +30,9 @@ or tick after its time::
     encoder_jump:motor[:cnt]  the motor's position jumps by cnt counts (default 1000)
     count_mismatch[:delta]    the next reply has delta data lines more (default -1: fewer)
 
+Wiring injections (sign:motor, swap:a,b, scale:motor:factor, offset:motor:metres: the machine
+differs from the host's hal.umac.motors) are applied at power-on: :mod:`sim_hal.emulator_wiring`.
+
 Faults that act on "the next" reply skip empty command lines (the link's sync probe).
 
 Control commands (a GETRESPONSE line starting with ``EMU``, any connection): ``EMU STATE``
@@ -73,6 +76,7 @@ import structlog
 import hal.umac
 from hal.umac import protocol as proto
 from sim_hal.emulator_card import Card, Port
+from sim_hal.emulator_wiring import WIRING_KINDS, apply_wiring, parse_wiring
 
 __all__ = ["Emulator", "EmulatorHandle", "Fault", "parse_fault", "start_emulator_process",
            "control_command", "DEFAULT_PLC_FILE", "FAULT_KINDS"]
@@ -102,6 +106,8 @@ def parse_fault(spec: str) -> Fault:
     """Parse ``kind[:arg[:arg]][@t_s]``; ValueError naming the spec and what is allowed."""
     text, _, at = str(spec).strip().partition("@")
     kind, *raw = text.split(":")
+    if kind in WIRING_KINDS and not at:          # machine wiring (sim_hal.emulator_wiring)
+        return Fault(*parse_wiring(text))
     if kind not in FAULT_KINDS:
         raise ValueError(f"fault {spec!r}: kind must be one of {', '.join(FAULT_KINDS)}")
     lo, hi, defaults = FAULT_KINDS[kind]
@@ -164,13 +170,15 @@ class Emulator:
         self.cfg, self.clock = cfg, clock
         self._cycle_prefix = str(u["heartbeat"]["variable"]).upper() + "="
         self.lockstep_ns, self._virtual_ns = 0, 0
+        specs = [parse_fault(s) for s in list(emu["inject"]) + list(inject)]
+        self._wiring = [(f.kind, f.args) for f in specs if f.kind in WIRING_KINDS]
         self.card = self._power_on(lockstep_s)
         self.byteorder = emu["wvalue_byteorder"]
         self.error_ack = bool(emu["error_reply_ends_with_ack"])
         self.latency_s, self.jitter_s = emu["latency_us"] * 1e-6, emu["jitter_us"] * 1e-6
         self.tick_ns = int(round(1e9 / float(emu["tick_hz"])))
         self._rng = np.random.default_rng(int(emu["seed"]))
-        self._timed = [parse_fault(s) for s in list(emu["inject"]) + list(inject)]
+        self._timed = [f for f in specs if f.kind not in WIRING_KINDS]
         self._lock = threading.Lock()
         self._next = {"err": 0, "garbage": 0, "count_mismatch": 0}
         self._stall_until = 0.0
@@ -201,6 +209,7 @@ class Emulator:
         if emu["run_plc"]:
             plc = Path(emu["plc_file"]) if emu["plc_file"] else DEFAULT_PLC_FILE
             card.download(plc.read_text(encoding="ascii"))
+        apply_wiring(card, self._wiring)
         return card
 
     def reset(self, lockstep_s: float | None = None) -> None:
