@@ -10,7 +10,10 @@
 #
 # Before the first run: load hal/umac/heartbeat.plc into the card (and SAVE), set the
 # protections (Ixx11, Ixx13, Ixx14, Ixx57, Ixx58) and Ixx69, and measure the round trip
-# (docs/umac.md, "Measuring the link") to choose loop.rate_hz.
+# (docs/umac.md, "Measuring the link") to choose loop.rate_hz. Bring-up order: rtctl probe --hal
+# umac --config config/umac.yaml (writes runs/probe.yaml: rate and deadline), then rtctl
+# commission --hal umac --config config/umac.yaml --config runs/probe.yaml (writes
+# runs/commission.yaml: mapping, signs, encoder scales, offsets); later runs add both overlays.
 
 loop:
   mode: realtime        # the card runs on the wall clock
