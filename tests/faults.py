@@ -29,6 +29,11 @@ import numpy as np
 from hal.interface import HAL_FAULT_MASK
 from rtctl.supervisor import STOPPED
 
+#: Repetitions of the tests that signal or kill a real ``rtctl run`` process at a seeded random
+#: point (each repetition is one more process, a few seconds). The default run does one per
+#: case; ``RTCTL_TEST_REPEATS=3`` (``.ci/stress`` sets it) widens the campaign.
+REPEATS = max(1, int(os.environ.get("RTCTL_TEST_REPEATS", "1")))
+
 __all__ = ["time_limit", "skip_unless_selected_slow", "Outcome", "run_captured",
            "assert_record_intact", "assert_safe_stop", "events", "FaultProxy", "SubprocessRun",
            "free_port", "wait_until", "WriteHook"]

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 
 import numpy as np
@@ -19,8 +20,11 @@ import pytest
 
 from hal.umac import protocol as proto
 
-N_CYCLES = 5000
-N_REPLIES = 5000
+#: 2000 cycles and 1500 replies in the default run (half of them mutated: ~75 per mutation
+#: class); ``RTCTL_FUZZ_SCALE=4`` gives 8000 and 6000.
+SCALE = float(os.environ.get("RTCTL_FUZZ_SCALE", "1"))
+N_CYCLES = int(2000 * SCALE)
+N_REPLIES = int(1500 * SCALE)
 
 
 def _plain_v1(data: bytes, max_reply: int, max_line: int, request: int):

@@ -31,7 +31,7 @@ from hal.interface import (HAL_AMP_FAULT, HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_I
 from rtctl.config.loader import load_default
 from rtctl.supervisor import RAMPING, RUNNING, STOPPED
 from sim_hal.backend import SimFaults, SimHardware
-from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
+from tests.faults import (REPEATS, SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
                           assert_signal_stop, events, run_captured, wait_until)
 
 DURATION_S = 0.6          # 1200 cycles at the default 2 kHz, fast mode
@@ -440,9 +440,10 @@ def _rows(path) -> int:
 def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
     """``rtctl run --realtime``, signalled at seeded random delays after the loop started."""
     from rtctl.telemetry import load_record
+    from rtctl.telemetry import partial_dir_for
     rng = np.random.default_rng(100 + int(sig))
     name = signal.Signals(sig).name
-    for rep in range(2):
+    for rep in range(REPEATS):
         rec_path = tmp_path / f"sig{rep}.npz"
         run = SubprocessRun([*SUB_SIM, "--record", str(rec_path)], tmp_path, f"sig{rep}")
         try:
@@ -460,6 +461,10 @@ def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
         assert_signal_stop(run, code, sig)
         assert f"stop: signal {name}" in run.stdout()
         rec = load_record(rec_path)
+        # every cycle the loop ran is recorded, at least every row visible before the signal
         assert rec.complete and len(rec) >= len(partial) and len(rec) == rec.meta["loop"]["cycles"]
+        np.testing.assert_array_equal(rec.data[: len(partial)], partial.data)
         assert_record_intact(rec)
+        assert rec.meta["loop"]["stop_reason"] == f"signal {name}" and rec.fault is None
+        assert not partial_dir_for(rec_path).exists()           # finalised, nothing left over
         assert rec.meta["hal_info"]["state"] == "FINALIZED"

@@ -361,7 +361,10 @@ def _cli_args(port: int, rec, *extra):
             "--set", f"hal.umac.port={port}", *extra]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+# SIGTERM (what systemd and kill send) in the default run; the signal handling is the runner's,
+# tested for all five signals over sim in test_fault_matrix_sim.py: SIGINT here is `-m slow`
+@pytest.mark.parametrize("sig", [signal.SIGTERM,
+                                 pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, sig):
     from rtctl.telemetry import load_record
     rng = np.random.default_rng(200 + int(sig))

@@ -18,7 +18,7 @@ from rtctl import layout as L
 from rtctl import telemetry as T
 from rtctl.config.loader import load_default
 from rtctl.runner import run
-from tests.faults import SubprocessRun, assert_record_intact, wait_until
+from tests.faults import REPEATS, SubprocessRun, assert_record_intact, wait_until
 
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
 
@@ -148,7 +148,7 @@ def test_blocks_go_to_writeback_between_a_write_and_the_next_read(tmp_path):
     tel.finalize()
 
 
-@pytest.mark.parametrize("rep", [0, 1])
+@pytest.mark.parametrize("rep", range(REPEATS))
 def test_sigkill_of_a_cli_run_keeps_every_cycle_and_the_next_run_recovers_it(tmp_path, rep):
     args = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajectory", "hold",
             "--set", "loop.overrun.max_in_window=2000", "--set", "hal.sim.pacing=lockstep",

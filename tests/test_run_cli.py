@@ -1,13 +1,12 @@
-"""``rtctl run`` / ``rtctl plot`` end to end: subprocess runs (fast, real-time, interrupted by
-SIGINT / SIGTERM), the paper's tracking figures, nothing compiled inside the loop, bad input."""
+"""``rtctl run`` / ``rtctl plot`` end to end: subprocess runs (fast, real-time), the paper's
+tracking figures, nothing compiled inside the loop, bad input. A real run stopped by each signal
+is in ``test_fault_matrix_sim.py``."""
 
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -94,51 +93,6 @@ def test_realtime_run_records_finite_lateness_statistics(tmp_path):
     assert_contiguous(rec)
     if proc.returncode == 1:
         assert rec.fault is not None
-
-
-def _wait_for_rows(out, n, proc, timeout=90.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        assert proc.poll() is None, proc.communicate()[1][-3000:]
-        try:
-            rec = load_record(out)
-            if len(rec) >= n:
-                return len(rec)
-        except (FileNotFoundError, ValueError, OSError):
-            pass
-        time.sleep(0.05)
-    raise AssertionError(f"the record never reached {n} rows")
-
-
-@pytest.mark.realtime
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_leaves_a_complete_record_and_a_logged_safe_stop(tmp_path, sig):
-    out = tmp_path / "sig.npz"
-    # hold the start pose, plant in lockstep: a run that stays healthy until the signal even
-    # when a loaded machine stalls the loop for many periods
-    proc = subprocess.Popen(
-        [*RTCTL, "run", "--hal", "sim", "--realtime", "--duration", "120", "--trajectory",
-         "hold", "--record", str(out), "--set", "loop.overrun.max_in_window=2000",
-         "--set", "hal.sim.pacing=lockstep"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-    try:
-        seen = _wait_for_rows(out, 600, proc)
-        proc.send_signal(sig)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    name = signal.Signals(sig).name
-    assert proc.returncode == 128 + sig, stderr[-3000:]      # 130 / 143: an interrupted run
-    assert "safe_stop" in stderr and f"signal {name}" in stderr
-    assert f"stop: signal {name}" in stdout
-    rec = load_record(out)
-    assert rec.complete and len(rec) >= seen
-    assert rec.meta["loop"]["stop_reason"] == f"signal {name}" and rec.fault is None
-    assert_contiguous(rec)
-    assert rec.meta["loop"]["cycles"] == len(rec)          # every cycle it ran is recorded
-    assert not partial_dir_for(out).exists()
 
 
 def test_nothing_compiles_inside_the_loop(monkeypatch):
