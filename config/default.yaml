@@ -7,7 +7,10 @@
 #
 # This file equals the schema defaults except for the simulated plant's uncertainty, which is
 # off here (see config/disturbed.yaml for +20 % masses, tau_d and friction):
-#   plant.friction.viscous, plant.friction.coulomb, plant.disturbance.amplitude = 0
+#   plant.drive_train.friction.viscous, plant.drive_train.friction.coulomb,
+#   plant.disturbance.amplitude = 0
+# The drive train (rotor inertia, screw, amplifier lag) is the same in the model and the plant
+# here; config/drive_train.yaml makes the plant differ in each of its terms.
 #
 # Check a file:   rtctl check-config config/default.yaml --set controller.type=smc
 
@@ -28,6 +31,31 @@ machine:
   # [m] base joint radii R1..R3 = |B_i O| (paper Sec. 5); each > 0
   base_radii: [0.21391, 0.21391, 0.2078]
   gravity: 9.81   # [m/s^2] gravitational acceleration along -Z (paper eq. 20); >= 0
+  # Servo motor, ball screw and amplifier of each slider as the controller models them (reflected
+  # inertia, efficiency and force offset in the model and feedforward, friction compensated;
+  # docs/model.md section 8).
+  drive_train:
+    # [kg m^2] motor rotor inertia J_rotor per slider (Mitsubishi HF-KP73B, with brake, MR-J3
+    # catalogue: 1.43e-4 without brake + 0.20e-4 brake, VERIFY); reflected to the slider as
+    # J_rotor (2 pi / lead)^2; each >= 0
+    rotor_inertia: [1.63e-4, 1.63e-4, 1.63e-4, 1.63e-4]
+    # [m] ball-screw lead per slider (assumption: 10 mm, VERIFY); each in [0.0001, 0.1]
+    screw_lead: [0.01, 0.01, 0.01, 0.01]
+    # ball-screw efficiency eta: slider force = eta * motor torque * 2 pi / lead (assumption:
+    # 0.9, VERIFY); each in [0.1, 1]
+    screw_efficiency: [0.9, 0.9, 0.9, 0.9]
+    # [Hz] torque-loop bandwidth of the amplifier, a first-order lag on the force; .inf = no lag
+    # (Mitsubishi MR-J3-70A, catalogue speed frequency response 900 Hz; the torque loop is
+    # faster, so this is a lower bound, VERIFY); each >= 1
+    amplifier_bandwidth_hz: [900.0, 900.0, 900.0, 900.0]
+    # Slider friction F_v v + F_c tanh(v / v_eps) compensated by the feedforward (0 = none until
+    # identified).
+    friction:
+      viscous: [0.0, 0.0, 0.0, 0.0]   # [N s/m] viscous coefficient (assumption, VERIFY); each >= 0
+      coulomb: [0.0, 0.0, 0.0, 0.0]   # [N] Coulomb level (assumption, VERIFY); each >= 0
+      smoothing_speed: 0.001   # [m/s] tanh smoothing speed v_eps (assumption); > 0
+    # [N] constant force added at the slider (amplifier offset, unbalanced load) (assumption: 0)
+    force_offset: [0.0, 0.0, 0.0, 0.0]
 
 # --- The control law and its options.
 controller:
@@ -175,12 +203,31 @@ plant:
   inertia_scale: 1.0   # multiplies I_p (after mass_scale); in [0.1, 10]
   leg_rotation: false   # include the legs' rotational inertia (not in the paper)
   gravity: 9.81   # [m/s^2] plant gravity along -Z (paper eq. 20); >= 0
-  # Slider friction F_v v + F_c tanh(v / v_eps).
-  friction:
-    # [N s/m] viscous coefficient (assumption; off here, schema default 20); each >= 0
-    viscous: [0.0, 0.0, 0.0, 0.0]
-    coulomb: [0.0, 0.0, 0.0, 0.0]   # [N] Coulomb level (assumption; off here, schema default 5); each >= 0
-    smoothing_speed: 0.001   # [m/s] tanh smoothing speed v_eps (assumption); > 0
+  # Servo motor, ball screw and amplifier of each simulated slider (may differ from
+  # machine.drive_train).
+  drive_train:
+    # [kg m^2] motor rotor inertia J_rotor per slider (Mitsubishi HF-KP73B, with brake, MR-J3
+    # catalogue: 1.43e-4 without brake + 0.20e-4 brake, VERIFY); reflected to the slider as
+    # J_rotor (2 pi / lead)^2; each >= 0
+    rotor_inertia: [1.63e-4, 1.63e-4, 1.63e-4, 1.63e-4]
+    # [m] ball-screw lead per slider (assumption: 10 mm, VERIFY); each in [0.0001, 0.1]
+    screw_lead: [0.01, 0.01, 0.01, 0.01]
+    # ball-screw efficiency eta: slider force = eta * motor torque * 2 pi / lead (assumption:
+    # 0.9, VERIFY); each in [0.1, 1]
+    screw_efficiency: [0.9, 0.9, 0.9, 0.9]
+    # [Hz] torque-loop bandwidth of the amplifier, a first-order lag on the force; .inf = no lag
+    # (Mitsubishi MR-J3-70A, catalogue speed frequency response 900 Hz; the torque loop is
+    # faster, so this is a lower bound, VERIFY); each >= 1
+    amplifier_bandwidth_hz: [900.0, 900.0, 900.0, 900.0]
+    # Slider friction F_v v + F_c tanh(v / v_eps) of the simulated machine.
+    friction:
+      # [N s/m] viscous coefficient (assumption, VERIFY; off here, schema default 20); each >= 0
+      viscous: [0.0, 0.0, 0.0, 0.0]
+      # [N] Coulomb level (assumption, VERIFY; off here, schema default 5); each >= 0
+      coulomb: [0.0, 0.0, 0.0, 0.0]
+      smoothing_speed: 0.001   # [m/s] tanh smoothing speed v_eps (assumption); > 0
+    # [N] constant force added at the slider (amplifier offset, unbalanced load) (assumption: 0)
+    force_offset: [0.0, 0.0, 0.0, 0.0]
   # Task-space disturbance tau_d = bias + amplitude sin(2 pi f t + phase).
   disturbance:
     # [N, N, N m] sine amplitude (assumption; off here, schema default [5, 5, 0.5]); each >= 0

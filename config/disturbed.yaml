@@ -7,10 +7,11 @@
 
 plant:
   mass_scale: 1.2                    # +20 % on every mass and on I_p of the plant
-  friction:
-    viscous: [20.0, 20.0, 20.0, 20.0]   # [N s/m] F_v v
-    coulomb: [5.0, 5.0, 5.0, 5.0]       # [N] F_c tanh(v / v_eps)
-    smoothing_speed: 1.0e-3             # [m/s] v_eps
+  drive_train:
+    friction:
+      viscous: [20.0, 20.0, 20.0, 20.0]   # [N s/m] F_v v
+      coulomb: [5.0, 5.0, 5.0, 5.0]       # [N] F_c tanh(v / v_eps)
+      smoothing_speed: 1.0e-3             # [m/s] v_eps
   disturbance:                       # tau_d = bias + amplitude sin(2 pi f t + phase)
     amplitude: [5.0, 5.0, 0.5]          # [N, N, N m]
     frequency: [1.0, 1.0, 2.0]          # [Hz]

@@ -20,9 +20,13 @@ allocation:
 
 plant:
   initial_pose: [0.02, -0.01, 0.0]   # [m, m, rad] paper Sec. 5
-  friction:
-    viscous: [0.0, 0.0, 0.0, 0.0]    # [N s/m] none
-    coulomb: [0.0, 0.0, 0.0, 0.0]    # [N] none
+  drive_train:                       # the paper's ideal actuators: no rotor, loss or lag
+    rotor_inertia: [0.0, 0.0, 0.0, 0.0]          # [kg m^2] none
+    screw_efficiency: [1.0, 1.0, 1.0, 1.0]       # lossless
+    amplifier_bandwidth_hz: [.inf, .inf, .inf, .inf]   # [Hz] no lag
+    friction:
+      viscous: [0.0, 0.0, 0.0, 0.0]    # [N s/m] none
+      coulomb: [0.0, 0.0, 0.0, 0.0]    # [N] none
   disturbance:
     amplitude: [0.0, 0.0, 0.0]       # [N, N, N m] none
     bias: [0.0, 0.0, 0.0]            # [N, N, N m] none
@@ -35,3 +39,9 @@ supervisor:
   force_trip: [1.0e6, 1.0e6, 1.0e6, 1.0e6]   # [N] generous
   following_error_max: [0.1, 0.1, 0.1]       # [m, m, rad] generous
   velocity_max: [10.0, 10.0, 50.0]           # [m/s, m/s, rad/s] generous
+
+machine:
+  drive_train:                       # the paper's ideal actuators: no rotor, loss or lag
+    rotor_inertia: [0.0, 0.0, 0.0, 0.0]          # [kg m^2] none
+    screw_efficiency: [1.0, 1.0, 1.0, 1.0]       # lossless
+    amplifier_bandwidth_hz: [.inf, .inf, .inf, .inf]   # [Hz] no lag

@@ -50,7 +50,8 @@ def test_disturbed_config_is_the_specified_case(disturbed):
              zip(d.amplitude, d.frequency, d.phase, d.bias)]
     np.testing.assert_allclose(tau_d, [5 * np.sin(2 * np.pi * t), 5 * np.cos(2 * np.pi * t),
                                        0.5 * np.sin(4 * np.pi * t)], atol=1e-12)
-    assert min(p.friction.viscous) > 0 and min(p.friction.coulomb) > 0
+    fr = p.drive_train.friction
+    assert min(fr.viscous) > 0 and min(fr.coulomb) > 0
 
 
 @pytest.mark.parametrize("law", ["printed", "reaching"])

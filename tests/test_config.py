@@ -404,8 +404,8 @@ def _leaves(data: dict, prefix: str = ""):
 
 
 DEFAULT_YAML_DIFFERS = {  # keys where config/default.yaml deliberately leaves the schema default
-    "plant.friction.viscous": [0.0] * 4,
-    "plant.friction.coulomb": [0.0] * 4,
+    "plant.drive_train.friction.viscous": [0.0] * 4,
+    "plant.drive_train.friction.coulomb": [0.0] * 4,
     "plant.disturbance.amplitude": [0.0] * 3,
 }
 
@@ -434,7 +434,7 @@ def test_paper_raw_start_yaml():
     assert c.plant.initial_pose == (0.02, -0.01, 0.0)
     assert c.allocation.kind == "min_norm"
     assert c.plant.disturbance.amplitude == (0, 0, 0) and c.plant.disturbance.bias == (0, 0, 0)
-    assert c.plant.friction.viscous == (0,) * 4 and c.plant.friction.coulomb == (0,) * 4
+    assert c.plant.drive_train.friction.viscous == (0,) * 4 and c.plant.drive_train.friction.coulomb == (0,) * 4
     assert c.plant.encoders.noise_counts == (0,) * 4
     assert c.supervisor.force_trip == (1e6,) * 4
     assert c.supervisor.following_error_max == (0.1,) * 3
@@ -447,7 +447,7 @@ def test_disturbed_yaml():
     assert c.plant.disturbance.amplitude == (5, 5, 0.5)
     assert c.plant.disturbance.frequency == (1, 1, 2)
     assert c.plant.disturbance.phase == (0, math.pi / 2, 0)
-    assert c.plant.friction.viscous == (20,) * 4 and c.plant.friction.coulomb == (5,) * 4
+    assert c.plant.drive_train.friction.viscous == (20,) * 4 and c.plant.drive_train.friction.coulomb == (5,) * 4
     assert c.machine.masses.platform == 8.103  # the controller keeps the nominal model
 
 
@@ -530,7 +530,8 @@ def _distinct_config():
                        "ignore": ["near_singular", "force_saturated"]},
         "plant": {"mass_scale": 1.3, "payload_kg": 2.5, "inertia_scale": 1.1,
                   "leg_rotation": True, "gravity": 9.7,
-                  "friction": {"viscous": v(4), "coulomb": v(4), "smoothing_speed": next(u)},
+                  "drive_train": {"friction": {"viscous": v(4), "coulomb": v(4),
+                                               "smoothing_speed": next(u)}},
                   "disturbance": {"amplitude": v(3), "frequency": v(3), "phase": v(3),
                                   "bias": v(3)},
                   "encoders": {"counts_per_metre": [1e6 + x for x in v(4)],
@@ -671,9 +672,9 @@ def test_plant_arrays(distinct):
     np.testing.assert_array_equal(pa.model[L.MODEL_L1:L.MODEL_L3 + 1], m["leg_lengths"])
     np.testing.assert_array_equal(pa.model[L.MODEL_RB1:L.MODEL_RB3 + 1], m["base_radii"])
     assert pa.model[L.MODEL_G] == 9.7 and pa.model[L.MODEL_LEG_ROT] == 1.0
-    for slot, n, value in [(L.PL_VISC, 4, p["friction"]["viscous"]),
-                           (L.PL_COUL, 4, p["friction"]["coulomb"]),
-                           (L.PL_VEPS, 1, [p["friction"]["smoothing_speed"]]),
+    fr = p["drive_train"]["friction"]
+    for slot, n, value in [(L.PL_VISC, 4, fr["viscous"]), (L.PL_COUL, 4, fr["coulomb"]),
+                           (L.PL_VEPS, 1, [fr["smoothing_speed"]]),
                            (L.PL_FSAT, 4, p["force_saturation"]),
                            (L.PL_CPM, 4, p["encoders"]["counts_per_metre"]),
                            (L.PL_NOISE, 4, p["encoders"]["noise_counts"]),

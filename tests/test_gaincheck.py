@@ -20,7 +20,7 @@ from rtctl.control import gaincheck as gc
 from rtctl.simulate import simulate_config
 
 ONE_POSE = "gain_check.poses=[[0.0, 0.0, 0.0]]"
-NO_FRICTION = ["plant.friction.viscous=[0, 0, 0, 0]", "plant.friction.coulomb=[0, 0, 0, 0]"]
+NO_FRICTION = ["plant.drive_train.friction.viscous=[0, 0, 0, 0]", "plant.drive_train.friction.coulomb=[0, 0, 0, 0]"]
 LAWS = {"printed": L.LAW_PRINTED, "reaching": L.LAW_REACHING}
 
 

@@ -338,9 +338,10 @@ def build_plant_arrays(cfg: Config | Mapping) -> PlantArrays:
     model[L.MODEL_LEG_ROT] = 1.0 if p.leg_rotation else 0.0
 
     plant = np.zeros(L.PL_SIZE)
-    _put(plant, L.PL_VISC, p.friction.viscous)
-    _put(plant, L.PL_COUL, p.friction.coulomb)
-    plant[L.PL_VEPS] = p.friction.smoothing_speed
+    fr = p.drive_train.friction
+    _put(plant, L.PL_VISC, fr.viscous)
+    _put(plant, L.PL_COUL, fr.coulomb)
+    plant[L.PL_VEPS] = fr.smoothing_speed
     _put(plant, L.PL_FSAT, p.force_saturation)
     _put(plant, L.PL_CPM, p.encoders.counts_per_metre)
     _put(plant, L.PL_NOISE, p.encoders.noise_counts)

@@ -33,6 +33,42 @@ def _v(kind, value, n, **kw) -> Key:
                shape=(n,), **kw)
 
 
+# ----------------------------------------------------------------------------- drive train
+# Sources of the defaults (each VERIFY on the machine; docs/model.md section 8):
+_MOTOR = ("Mitsubishi HF-KP73B (750 W, with brake), MR-J3 catalogue: 1.43e-4 kg m^2 without "
+          "brake + 0.20e-4 brake, VERIFY")
+_AMP = ("Mitsubishi MR-J3-70A, catalogue speed frequency response 900 Hz; the torque loop is "
+        "faster, so this is a lower bound, VERIFY")
+
+
+def _drive_train(title: str, viscous: float, coulomb: float, whose: str) -> Section:
+    """The ``drive_train`` section (``machine.drive_train`` and ``plant.drive_train``)."""
+    return Section(title, {
+        "rotor_inertia": _v(float, 1.63e-4, 4, unit="kg m^2", lo=0,
+                            doc=f"motor rotor inertia J_rotor per slider ({_MOTOR}); reflected "
+                                "to the slider as J_rotor (2 pi / lead)^2"),
+        "screw_lead": _v(float, 0.01, 4, unit="m", lo=1e-4, hi=0.1,
+                         doc=f"ball-screw lead per slider ({_ASSUME}: 10 mm, VERIFY)"),
+        "screw_efficiency": _v(float, 0.9, 4, lo=0.1, hi=1,
+                               doc="ball-screw efficiency eta: slider force = eta * motor torque "
+                                   f"* 2 pi / lead ({_ASSUME}: 0.9, VERIFY)"),
+        "amplifier_bandwidth_hz": _v(float, 900.0, 4, unit="Hz", lo=1,
+                                     doc="torque-loop bandwidth of the amplifier, a first-order "
+                                         f"lag on the force; .inf = no lag ({_AMP})"),
+        "friction": Section(f"Slider friction F_v v + F_c tanh(v / v_eps) {whose}.", {
+            "viscous": _v(float, viscous, 4, unit="N s/m", lo=0,
+                          doc=f"viscous coefficient ({_ASSUME}, VERIFY)"),
+            "coulomb": _v(float, coulomb, 4, unit="N", lo=0,
+                          doc=f"Coulomb level ({_ASSUME}, VERIFY)"),
+            "smoothing_speed": Key(float, 1e-3, unit="m/s", lo=0, lo_open=True,
+                                   doc=f"tanh smoothing speed v_eps ({_ASSUME})"),
+        }),
+        "force_offset": _v(float, 0.0, 4, unit="N",
+                           doc="constant force added at the slider (amplifier offset, "
+                               f"unbalanced load) ({_ASSUME}: 0)"),
+    })
+
+
 # ----------------------------------------------------------------------------- machine
 MACHINE = Section("The manipulator's model as the controller sees it (paper Sec. 5).", {
     "masses": Section("Rigid-body masses.", {
@@ -54,6 +90,11 @@ MACHINE = Section("The manipulator's model as the controller sees it (paper Sec.
                      doc=f"base joint radii R1..R3 = |B_i O| ({_P5})"),
     "gravity": Key(float, 9.81, unit="m/s^2", lo=0,
         doc="gravitational acceleration along -Z (paper eq. 20)"),
+    "drive_train": _drive_train(
+        "Servo motor, ball screw and amplifier of each slider as the controller models them "
+        "(reflected inertia, efficiency and force offset in the model and feedforward, friction "
+        "compensated; docs/model.md section 8).", 0.0, 0.0,
+        "compensated by the feedforward (0 = none until identified)"),
 })
 
 # ----------------------------------------------------------------------------- controller
@@ -226,12 +267,9 @@ PLANT = Section("The simulated machine (its own model may differ from the contro
     "inertia_scale": Key(float, 1.0, lo=0.1, hi=10, doc="multiplies I_p (after mass_scale)"),
     "leg_rotation": Key(bool, False, doc="include the legs' rotational inertia (not in the paper)"),
     "gravity": Key(float, 9.81, unit="m/s^2", lo=0, doc="plant gravity along -Z (paper eq. 20)"),
-    "friction": Section("Slider friction F_v v + F_c tanh(v / v_eps).", {
-        "viscous": _v(float, 20.0, 4, unit="N s/m", lo=0, doc=f"viscous coefficient ({_ASSUME})"),
-        "coulomb": _v(float, 5.0, 4, unit="N", lo=0, doc=f"Coulomb level ({_ASSUME})"),
-        "smoothing_speed": Key(float, 1e-3, unit="m/s", lo=0, lo_open=True,
-                               doc=f"tanh smoothing speed v_eps ({_ASSUME})"),
-    }),
+    "drive_train": _drive_train(
+        "Servo motor, ball screw and amplifier of each simulated slider (may differ from "
+        "machine.drive_train).", 20.0, 5.0, "of the simulated machine"),
     "disturbance": Section("Task-space disturbance tau_d = bias + amplitude sin(2 pi f t + phase).", {
         "amplitude": _v(float, [5.0, 5.0, 0.5], 3, unit="N, N, N m", lo=0,
             doc=f"sine amplitude ({_ASSUME})"),
