@@ -150,7 +150,8 @@ def dynamics(model, q, qd):
     """``(status, M (3, 3), C (3, 3), G (3,))`` of the model (docs/model.md)."""
     st, S, root, D, a3 = leg_terms(model, q[0], q[2])
     mp = model[L.MODEL_MP]
-    ml, mb = model[L.MODEL_ML1:L.MODEL_ML3 + 1], model[L.MODEL_MB1:L.MODEL_MB4 + 1]
+    ml, mb_g = model[L.MODEL_ML1:L.MODEL_ML3 + 1], model[L.MODEL_MB1:L.MODEL_MB4 + 1]
+    mb = mb_g + model[L.MODEL_MR1:L.MODEL_MR4 + 1]     # rotors: kinetic energy only
     legs = model[_LEGS]
     r3, beta, g, rot = model[L.MODEL_RP3], q[2], model[L.MODEL_G], model[L.MODEL_LEG_ROT]
     if rot not in (0.0, 1.0):
@@ -180,8 +181,20 @@ def dynamics(model, q, qd):
     M = np.array([[m11, m12, 0.0], [m12, m22, m23], [0.0, m23, m33]])
     C = np.array([[0.5 * a * qd[0], 0.0, 0.0], [b * qd[0], 0.0, c * qd[2]],
                   [0.0, 0.0, 0.5 * d * qd[2]]])
-    G = g * np.array([-(h12 @ D[:2]), m22, mb[2] * k3 + ml[2] * (k3 + 0.5 * D[2])])
+    h12g = mb_g[:2] + ml[:2] / 2.0
+    G = g * np.array([-(h12g @ D[:2]), mp + mb_g[:3].sum() + ml.sum(),
+                      mb_g[2] * k3 + ml[2] * (k3 + 0.5 * D[2])])
     return st, M, C, G
+
+
+def drive_command(params, J, qd_dot, F):
+    """``(F + F_fric(J qd_dot) - F_off) / eta`` by the drive train ``params[OFF_DRIVE:]``."""
+    d = params[L.OFF_DRIVE:L.OFF_DRIVE + L.DRV_SIZE]
+    v = J @ qd_dot
+    veps, coul = d[L.DRV_VEPS], d[L.DRV_COUL:L.DRV_COUL + 4]
+    sgn = np.tanh(v / veps) if veps > 0 else np.sign(v)
+    fr = d[L.DRV_VISC:L.DRV_VISC + 4] * v + coul * sgn
+    return (F + fr - d[L.DRV_FOFF:L.DRV_FOFF + 4]) / d[L.DRV_ETA:L.DRV_ETA + 4]
 
 
 # ----------------------------------------------------------------------------- reference
@@ -527,6 +540,7 @@ def numpy_control_step(params, opts, cstate, inp, out) -> int:
     out[L.SIG_EC] = -e[0] * math.sin(alpha) + e[1] * math.cos(alpha)
     jst, J = jacobian(model, q)
     ast, F, err = allocate(lim, opts, J, tau)
+    F = drive_command(params, J, qd_dot, F)
     st |= jst | ast
     out[L.OUT_F:L.OUT_F + 4], out[L.SIG_ALLOC_ERR] = F, err
     out[L.SIG_TAUHAT:L.SIG_TAUHAT + 3], out[L.SIG_RHO:L.SIG_RHO + 3] = tau_hat, rho

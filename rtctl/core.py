@@ -20,7 +20,9 @@ One compiled call per cycle does, in order (arrays and slots of :mod:`rtctl.layo
 5. **Reference** ``q_d, qd_dot, qd_ddot`` at ``t`` and its tangent angle ``alpha``.
 6. **Model** ``M, C, G`` of the controller's model at ``(q, qdot)``.
 7. **Law** (:mod:`rtctl.control.laws`) -> ``tau``; the contour error ``e_c``.
-8. **Allocation** ``J^T F = tau`` by ``opts[OPT_ALLOC]`` (min-norm or bounded with preload).
+8. **Allocation** ``J^T F = tau`` by ``opts[OPT_ALLOC]`` (min-norm or bounded with preload),
+   then the drive-train feedforward: ``F_cmd = (F + F_fric(J qd_dot) - F_off) / eta`` (the
+   force bounds apply to ``F_cmd``: the allocation gets them mapped to the sliders).
 9. **Limits**: ``|F_i| > LIM_FTRIP`` -> ``ST_FORCE_LIMIT``; pose outside ``[QMIN, QMAX]`` ->
    ``ST_POSITION_LIMIT``; ``|qdot_i| > VMAX`` -> ``ST_VELOCITY_LIMIT``; ``|e_i| > FE_MAX`` ->
    ``ST_FOLLOWING_ERROR``; anything non-finite -> ``ST_NONFINITE``.
@@ -47,6 +49,7 @@ from rtctl._jit import kernel
 from rtctl.control.allocation import ALLOC_WS_SIZE, allocate_bounded_t, finite_tuple, min_norm_t
 from rtctl.control.laws import advance_integrals_t, gain_tuple, control_law_t, options_valid
 from rtctl.control.trajectory import plan_lead_in, reference_t, tangent_angle_t, traj_tuple
+from rtctl.drive_train import drive_command_t, slider_bounds_t
 from rtctl.dynamics import coriolis9, gravity_of_legs, inertia_of_legs, mass_matrix9, mass_params
 from rtctl.kinematics import (
     fk_inputs_status, fk_solve, inverse_kinematics, leg_geometry, legs, margins_of_legs,
@@ -55,7 +58,8 @@ from rtctl.layout import (
     ALLOC_BOUNDED, ALLOC_MIN_NORM, CS_AHAT, CS_ALPHA, CS_INIT, CS_QDOT, CS_QFK, CS_QHAT, CS_QPREV,
     CS_RHO, CS_TAUHAT, CTRL_ASMC, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, IN_DT, IN_T, IN_ZS,
     LIM_COND_MAX, LIM_ENC_RES, LIM_FE_MAX, LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN, LIM_FTRIP,
-    LIM_MARGIN_MIN, LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_VMAX, MODEL_RP3, MODEL_SIZE, OFF_GAINS,
+    LIM_MARGIN_MIN, LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_VMAX, MODEL_RP3, MODEL_SIZE, OFF_DRIVE,
+    OFF_GAINS,
     OFF_LIMITS, OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER, OPT_FK_EXCLUDE,
     OPT_LAW, OPT_RHO_NORM, OPT_SIGMA, OPT_SWITCH, OPT_TRAJ, OPT_VEL_EST, OUT_F, OUT_SIZE,
     SIG_ALLOC_ERR, SIG_ALPHA, SIG_COND, SIG_E, SIG_EC, SIG_FK_ITER, SIG_FK_RES, SIG_MARGIN, SIG_Q,
@@ -307,17 +311,24 @@ def _min_norm_with_error(j, tau):
 
 @kernel(inline="always")
 def _allocate(params, opts, ws, out, lt, tau):
-    """Jacobian at the pose and slider forces for ``tau`` by ``opts[OPT_ALLOC]`` (stage 8)."""
+    """Jacobian at the pose and slider forces for ``tau`` by ``opts[OPT_ALLOC]`` (stage 8),
+    then the drive train's command for them (:func:`rtctl.drive_train.drive_command_t`)."""
     _, _, _, _, _, _, _, d1, d2, d3, _, _, cb = lt
     j = (-d1, 1.0, 0.0, -d2, 1.0, 0.0, 0.0, 1.0, params[MODEL_RP3] * cb - d3, -1.0, 0.0, 0.0)
-    if opts[OPT_ALLOC] == ALLOC_BOUNDED:
-        lo, hi, pre = _LIM + LIM_FMIN, _LIM + LIM_FMAX, _LIM + LIM_PRELOAD
+    qdr = (out[SIG_QD_DOT], out[SIG_QD_DOT + 1], out[SIG_QD_DOT + 2])
+    inf = math.inf
+    lo, hi = (-inf, -inf, -inf, -inf), (inf, inf, inf, inf)
+    if opts[OPT_ALLOC] == ALLOC_BOUNDED:     # the bounds hold the command: mapped to the sliders
+        b, pre = _LIM + LIM_FMIN, _LIM + LIM_PRELOAD
+        lo = (params[b], params[b + 1], params[b + 2], params[b + 3])
+        b = _LIM + LIM_FMAX
+        hi = (params[b], params[b + 1], params[b + 2], params[b + 3])
+        slo, shi = slider_bounds_t(params, OFF_DRIVE, j, qdr, lo, hi)
         st, f, err, _ = allocate_bounded_t(
-            j, tau, (params[lo], params[lo + 1], params[lo + 2], params[lo + 3]),
-            (params[hi], params[hi + 1], params[hi + 2], params[hi + 3]),
-            (params[pre], params[pre + 1], params[pre + 2], params[pre + 3]), ws)
+            j, tau, slo, shi, (params[pre], params[pre + 1], params[pre + 2], params[pre + 3]), ws)
     else:
         st, f, err = _min_norm_with_error(j, tau)
+    f = drive_command_t(params, OFF_DRIVE, j, qdr, f, lo, hi)
     for i in range(4):
         out[OUT_F + i] = f[i]
     out[SIG_ALLOC_ERR] = err

@@ -14,6 +14,8 @@ of :func:`rtctl.kinematics.leg_terms` (D1, D2, D3), ``K3 = r3 cos(beta) - D3`` (
     M22 = m_p + m_b1 + m_b2 + m_b3 + m_l1 + m_l2 + m_l3
     M23 = m_b3 K3 + m_l3 H3
     M33 = I_p + m_b3 K3^2 + m_l3 (r3^2 sin^2(beta)/4 + H3^2)
+    (in T and M, m_bi stands for m_bi + m_ri: the reflected rotor inertia of slider i,
+    MODEL_MRi, moves with the slider and has no weight, so U and G keep m_bi alone)
     LEG_ROT adds (m_l1 (1 + D1^2) + m_l2 (1 + D2^2))/12 to M11, m_l3 (r3^2 sin^2 + D3^2)/12 to M33.
 
 M depends on y (M11, M12) and beta (M23, M33) only. With a = dM11/dy, b = dM12/dy,
@@ -39,17 +41,20 @@ from rtctl.kinematics import (
 )
 from rtctl.layout import (
     MODEL_G, MODEL_IP, MODEL_LEG_ROT, MODEL_MB1, MODEL_MB2, MODEL_MB3, MODEL_MB4, MODEL_ML1,
-    MODEL_ML2, MODEL_ML3, MODEL_MP, MODEL_RP3, ST_BAD_INPUT, ST_NONFINITE, ST_OK,
+    MODEL_ML2, MODEL_ML3, MODEL_MP, MODEL_MR1, MODEL_MR2, MODEL_MR3, MODEL_MR4, MODEL_RP3,
+    ST_BAD_INPUT, ST_NONFINITE, ST_OK,
 )
 
 
 @kernel(inline="always")
 def mass_params(model):
-    """``(m_p, m_b1, m_b2, m_b3, m_b4, m_l1, m_l2, m_l3, I_p, g, LEG_ROT)`` of a MODEL_* vector
-    (the ``mass`` tuple of :func:`inertia_of_legs` and :func:`gravity_of_legs`)."""
+    """``(m_p, m_b1, m_b2, m_b3, m_b4, m_l1, m_l2, m_l3, I_p, g, LEG_ROT, m_r1, .., m_r4)`` of
+    a MODEL_* vector (the ``mass`` tuple of :func:`inertia_of_legs` and
+    :func:`gravity_of_legs`); ``m_ri`` is the reflected rotor inertia of slider i."""
     return (model[MODEL_MP], model[MODEL_MB1], model[MODEL_MB2], model[MODEL_MB3],
             model[MODEL_MB4], model[MODEL_ML1], model[MODEL_ML2], model[MODEL_ML3],
-            model[MODEL_IP], model[MODEL_G], model[MODEL_LEG_ROT])
+            model[MODEL_IP], model[MODEL_G], model[MODEL_LEG_ROT], model[MODEL_MR1],
+            model[MODEL_MR2], model[MODEL_MR3], model[MODEL_MR4])
 
 
 @kernel
@@ -57,7 +62,13 @@ def inertia_of_legs(geo, mass, lt):
     """:func:`inertia_terms` from the tuples of :func:`rtctl.kinematics.legs` (``lt``, at a
     finite pose), :func:`rtctl.kinematics.leg_geometry` and :func:`mass_params`."""
     st, _, _, _, _, _, _, d1, d2, d3, _, sb, cb = lt
-    mp, mb1, mb2, mb3, mb4, ml1, ml2, ml3, ip, _, rot = mass
+    mp, mb1, mb2, mb3, mb4, ml1, ml2, ml3, ip, _, rot, mr1, mr2, mr3, mr4 = mass
+    # the rotor of slider i adds 1/2 m_ri zs_i_dot^2 to T, exactly as the slider's own mass
+    # does (zs_dot = J qd), and nothing to U: M += J^T diag(m_r) J (docs/model.md section 8)
+    mb1 += mr1
+    mb2 += mr2
+    mb3 += mr3
+    mb4 += mr4
     if rot != 0.0 and rot != 1.0:
         st |= ST_BAD_INPUT
         rot = 0.0
@@ -106,7 +117,7 @@ def gravity_of_legs(geo, mass, lt):
     """``(status, G1, G2, G3)`` of :func:`gravity_terms` from the tuples of
     :func:`inertia_of_legs`."""
     st, _, _, _, _, _, _, d1, d2, d3, _, _, cb = lt
-    mp, mb1, mb2, mb3, _, ml1, ml2, ml3, _, g, _ = mass
+    mp, mb1, mb2, mb3, _, ml1, ml2, ml3, _, g, _, _, _, _, _ = mass
     k3 = geo[6] * cb - d3
     g1 = -g * ((mb1 + 0.5 * ml1) * d1 + (mb2 + 0.5 * ml2) * d2)
     g2 = g * (mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
@@ -239,7 +250,8 @@ def dynamics_terms(model, pose, qd, out_M, out_C, out_G):
 
 @kernel
 def kinetic_energy(model, pose, qd):
-    """Kinetic energy ``T = 1/2 qd^T M(q) qd`` [J]; NaN outside the workspace or on bad input."""
+    """Kinetic energy ``T = 1/2 qd^T M(q) qd`` [J] (rotors included); NaN outside the workspace
+    or on bad input."""
     st, m11, m12, m22, m23, m33, _, _, _, _ = inertia_terms(model, pose[0], pose[2])
     if st != ST_OK:
         return np.nan

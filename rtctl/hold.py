@@ -33,7 +33,8 @@ def hold_forces(params: np.ndarray, opts: np.ndarray, pose) -> tuple[np.ndarray,
     Returns
     -------
     F : ndarray (4,)
-        Slider forces [N] with ``J^T F = G`` (when the allocation is feasible).
+        The commands [N] whose slider forces ``F_s`` give ``J^T F_s = G`` (when the allocation
+        is feasible): ``F = (F_s - F_off) / eta`` by the drive train of the model.
     residual : float
         ``||J^T F - G||`` [N, N m mixed]: zero unless the bounds cannot give G.
 
@@ -43,6 +44,7 @@ def hold_forces(params: np.ndarray, opts: np.ndarray, pose) -> tuple[np.ndarray,
         If the pose is outside the workspace, not finite, or J is singular there.
     """
     from rtctl.control.allocation import allocate_forces
+    from rtctl.drive_train import drive_command_checked
     from rtctl.dynamics import gravity_vector_checked
     from rtctl.kinematics import jacobian_checked
 
@@ -59,4 +61,6 @@ def hold_forces(params: np.ndarray, opts: np.ndarray, pose) -> tuple[np.ndarray,
         f, _ = allocate_forces(j, g)
     if not np.all(np.isfinite(f)):
         raise ValueError(f"hold forces at pose {q.tolist()}: not finite ({f.tolist()})")
-    return f, float(np.linalg.norm(j.T @ f - g))
+    res = float(np.linalg.norm(j.T @ f - g))
+    # the command the modelled drive train turns into f at rest (efficiency, force offset)
+    return drive_command_checked(params, j, np.zeros(3), f), res

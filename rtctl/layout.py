@@ -11,15 +11,17 @@ Arrays
 ``gains``  (GAIN_SIZE,)   controller gains, per axis [y, z, beta].
 ``limits`` (LIM_SIZE,)    force, position, velocity, following-error and workspace limits.
 ``traj``   (TRAJ_SIZE,)   trajectory parameters (kind is in ``opts``).
-``params`` (PARAM_SIZE,)  the fused core's one parameter vector = model | gains | limits | traj,
-           at offsets OFF_MODEL, OFF_GAINS, OFF_LIMITS, OFF_TRAJ.
+``drive``  (DRV_SIZE,)    the drive train as the controller compensates it (friction, screw
+           efficiency, force offset, amplifier bandwidth).
+``params`` (PARAM_SIZE,)  the fused core's one parameter vector = model | gains | limits | traj |
+           drive, at offsets OFF_MODEL, OFF_GAINS, OFF_LIMITS, OFF_TRAJ, OFF_DRIVE.
 ``opts``   (OPT_SIZE,) int64  choices (controller, law form, sigma form, ...).
 ``cstate`` (CS_SIZE,)     controller state (integrals, estimates, filters, warm starts).
 ``inp``    (IN_SIZE,)     one cycle's input: four measured slider positions, t, dt.
 ``out``    (OUT_SIZE,)    one cycle's output: four slider forces, then telemetry signals.
 ``ws``     (WS_SIZE,)     scratch, carved by the kernels; never read across calls.
 ``plant``  (PL_SIZE,)     simulated plant extras (friction, disturbance, encoders, saturation).
-``pstate`` (PS_SIZE,)     plant state [q, qd, t].
+``pstate`` (PS_SIZE,)     plant state [q, qd, t, amplifier forces].
 
 Status
 ------
@@ -92,7 +94,11 @@ MODEL_RB2 = 16
 MODEL_RB3 = 17
 MODEL_G = 18    # gravitational acceleration along -Z [m/s^2] (0 = no gravity)
 MODEL_LEG_ROT = 19  # 1.0: include the legs' rotational inertia (plant only); 0.0: as the paper
-MODEL_SIZE = 20
+MODEL_MR1 = 20  # reflected rotor inertia m_r,i = J_rotor,i (2 pi / lead_i)^2 per slider [kg] (4):
+MODEL_MR2 = 21  # kinetic energy 1/2 m_r,i zs_i_dot^2, no weight (docs/model.md section 8)
+MODEL_MR3 = 22
+MODEL_MR4 = 23
+MODEL_SIZE = 24
 
 # ----------------------------------------------------------------------------- gains (per axis y, z, beta)
 GAIN_GAMMA = 0      # Gamma: weight of the synchronisation (contour) error, 0..1
@@ -140,6 +146,15 @@ TRAJ_P0 = 10       # lead-in start pose (y, z, beta), set at activation from the
 TRAJ_T0 = 13       # time at which the trajectory (and the lead-in) starts [s]
 TRAJ_SIZE = 14
 
+# ----------------------------------------------------------------------------- drive train (controller)
+DRV_VISC = 0       # viscous friction per slider to compensate [N s/m] (4)
+DRV_COUL = 4       # Coulomb friction per slider to compensate [N] (4)
+DRV_VEPS = 8       # Coulomb smoothing speed v_eps [m/s]
+DRV_ETA = 9        # ball-screw efficiency per slider (4), in (0, 1]
+DRV_FOFF = 13      # force offset at the slider to compensate [N] (4)
+DRV_AMP_BW = 17    # amplifier torque-loop bandwidth [Hz] (4); inf = no lag (gain check only)
+DRV_SIZE = 21
+
 # trajectory kinds (opts[OPT_TRAJ])
 TRAJ_KIND_CIRCLE = 0
 TRAJ_KIND_POINTS = 1
@@ -150,7 +165,8 @@ OFF_MODEL = 0
 OFF_GAINS = OFF_MODEL + MODEL_SIZE
 OFF_LIMITS = OFF_GAINS + GAIN_SIZE
 OFF_TRAJ = OFF_LIMITS + LIM_SIZE
-PARAM_SIZE = OFF_TRAJ + TRAJ_SIZE
+OFF_DRIVE = OFF_TRAJ + TRAJ_SIZE
+PARAM_SIZE = OFF_DRIVE + DRV_SIZE
 
 # ----------------------------------------------------------------------------- options (int64)
 OPT_CONTROLLER = 0   # CTRL_*
@@ -257,9 +273,13 @@ PL_DIST_PHASE = 27 # tau_d phase per axis [rad] (3)
 PL_DIST_BIAS = 30  # tau_d constant part per axis (3)
 PL_DT_SUB = 33     # integrator substep [s]
 PL_ENC_OFFSET = 34 # additive encoder offset per slider [m] (4), for fault injection
-PL_SIZE = 38
+PL_ETA = 38        # ball-screw efficiency per slider (4): slider force = eta * amplifier force
+PL_FOFF = 42       # force offset at the slider [N] (4)
+PL_AMP_BW = 46     # amplifier torque-loop bandwidth [Hz] (4); inf = no lag
+PL_SIZE = 50
 
 PS_Q = 0   # plant pose [y, z, beta]
 PS_QD = 3  # plant velocity
 PS_T = 6   # plant time [s]
-PS_SIZE = 7
+PS_FAMP = 7  # amplifier output force per slider [N] (4), the state of the torque-loop lag
+PS_SIZE = 11

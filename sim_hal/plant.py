@@ -1,16 +1,19 @@
 """The simulated manipulator: rigid-body dynamics, actuators, friction, disturbance, encoders.
 
-State ``pstate`` (PS_SIZE,) = ``[y, z, beta, ydot, zdot, betadot, t]`` (rtctl.layout PS_*);
-extras ``plant`` (PL_SIZE,) (PL_*): friction, saturation, disturbance, encoders, substep. The
-equations of motion, with the model kernels of :mod:`rtctl.dynamics`::
+State ``pstate`` (PS_SIZE,) = ``[y, z, beta, ydot, zdot, betadot, t, F_amp1..F_amp4]``
+(rtctl.layout PS_*); extras ``plant`` (PL_SIZE,) (PL_*): friction, saturation, disturbance,
+encoders, substep, screw efficiency, force offset, amplifier bandwidth. The equations of
+motion, with the model kernels of :mod:`rtctl.dynamics` (M and C include the reflected rotor
+inertias MODEL_MRi) and the drive train of :mod:`rtctl.drive_train`::
 
-    M(q) qdd + C(q, qd) qd + G(q) = J^T (F_sat - F_fric) - tau_d(t)
-    F_sat  = clip(F, -PL_FSAT, +PL_FSAT)
+    M(q) qdd + C(q, qd) qd + G(q) = J^T (eta F_amp + F_off - F_fric) - tau_d(t)
+    dF_amp/dt = 2 pi f_a (F_sat - F_amp),  F_sat = clip(F, -PL_FSAT, +PL_FSAT)  (f_a = inf: F_sat)
     F_fric = visc * zsdot + coul * tanh(zsdot / v_eps),  zsdot = J qd   (sign() if v_eps <= 0)
     tau_d  = amp * sin(2 pi freq t + phase) + bias                       (per axis y, z, beta)
 
 :func:`plant_step` integrates with fixed-step RK4 (substep PL_DT_SUB, the last one shortened
-to land on ``t_end``), forces held constant. Time is the plant's own (``pstate[PS_T]``): no
+to land on ``t_end``), the command held constant; the lag is solved exactly over the step
+(``F_amp(s) = F_sat + (F_amp(0) - F_sat) exp(-2 pi f_a s)``, evaluated at each RK4 stage). Time is the plant's own (``pstate[PS_T]``): no
 wall clock. :func:`plant_measure` models the encoders: IK of the true pose + PL_ENC_OFFSET +
 Gaussian noise of PL_NOISE counts, rounded to whole counts of 1/PL_CPM m (PL_CPM = 0: no
 quantisation, and then the noise must be 0). The noise comes from a xorshift128+ generator
@@ -25,13 +28,15 @@ import math
 import numpy as np
 
 from rtctl._jit import kernel
+from rtctl.drive_train import friction_force, lag_factor
 from rtctl.dynamics import (
     gravity_of_legs, inertia_of_legs, kinetic_energy, mass_params, potential_energy,
 )
 from rtctl.kinematics import check_model, leg_geometry, legs, solve_spd3
 from rtctl.layout import (
-    MODEL_RP3, PL_COUL, PL_CPM, PL_DIST_AMP, PL_DIST_BIAS, PL_DIST_FREQ, PL_DIST_PHASE, PL_DT_SUB,
-    PL_ENC_OFFSET, PL_FSAT, PL_NOISE, PL_SIZE, PL_VEPS, PL_VISC, PS_Q, PS_QD, PS_SIZE, PS_T,
+    MODEL_RP3, PL_AMP_BW, PL_COUL, PL_CPM, PL_DIST_AMP, PL_DIST_BIAS, PL_DIST_FREQ,
+    PL_DIST_PHASE, PL_DT_SUB, PL_ENC_OFFSET, PL_ETA, PL_FOFF, PL_FSAT, PL_NOISE, PL_SIZE, PL_VEPS,
+    PL_VISC, PS_FAMP, PS_Q, PS_QD, PS_SIZE, PS_T,
     ST_BAD_INPUT, ST_NONFINITE, ST_OK, ST_SINGULAR,
 )
 
@@ -50,27 +55,21 @@ def plant_tuple(plant):
             plant[16], plant[17], plant[18], plant[19], plant[20], plant[21], plant[22],
             plant[23], plant[24], plant[25], plant[26], plant[27], plant[28], plant[29],
             plant[30], plant[31], plant[32], plant[33], plant[34], plant[35], plant[36],
-            plant[37])
+            plant[37], plant[38], plant[39], plant[40], plant[41], plant[42], plant[43],
+            plant[44], plant[45], plant[46], plant[47], plant[48], plant[49])
 
 
-assert PL_SIZE == 38
+assert PL_SIZE == 50
 
 
 @kernel
 def _net_slider_force(pl, i, force, zsdot):
-    """Saturated actuator force minus friction on slider ``i`` [N]."""
+    """Force on slider ``i`` [N]: the screw's share of the (saturated) amplifier force plus the
+    offset, minus friction."""
     fs = pl[PL_FSAT + i]
     f = min(max(force, -fs), fs)
-    veps = pl[PL_VEPS]
-    coul = pl[PL_COUL + i]
-    if veps > 0.0:
-        u = zsdot / veps
-        # no Coulomb friction: 0 * tanh(u) is the zero of 0 * u's sign, bit for bit (tanh keeps
-        # the sign and is finite), so the tanh is skipped
-        sgn = math.tanh(u) if coul != 0.0 else min(max(u, -1.0), 1.0)
-    else:
-        sgn = 1.0 if zsdot > 0.0 else (-1.0 if zsdot < 0.0 else 0.0)
-    return f - pl[PL_VISC + i] * zsdot - coul * sgn
+    fr = friction_force(pl[PL_VISC + i], pl[PL_COUL + i], pl[PL_VEPS], zsdot)
+    return pl[PL_ETA + i] * f + pl[PL_FOFF + i] - fr
 
 
 @kernel
@@ -127,7 +126,8 @@ def plant_derivative(model, plant, x, forces, t, ws, out_xdot):
     model : (MODEL_SIZE,) float64, the plant's MODEL_* vector.
     plant : (PL_SIZE,) float64, the PL_* extras.
     x : (6,) float64, ``[q, qd]`` [m, m, rad, m/s, m/s, rad/s].
-    forces : (4,) float64, commanded slider forces [N].
+    forces : (4,) float64, the amplifiers' output forces F_amp [N] (saturated here, then
+        times PL_ETA plus PL_FOFF at the slider).
     t : float, plant time [s] (for the disturbance).
     ws : (>= PLANT_WS_MIN,) float64 scratch (unused at present).
     out_xdot : (6,) float64, modified in place.
@@ -154,19 +154,20 @@ def _axpy6(x, a, k):
 
 
 @kernel
-def _rk4_substep(geo, mass, pl, x, forces, t, h):
-    """One RK4 step of length ``h`` from ``x`` at ``t``: ``(status, new state)`` (the first
-    stage status, ST_NONFINITE for a non-finite result, or the legs' status at the new pose)."""
-    st, k1 = plant_derivative_t(geo, mass, pl, x, forces, t)
+def _rk4_substep(geo, mass, pl, x, fa, fm, fb, t, h):
+    """One RK4 step of length ``h`` from ``x`` at ``t`` with the amplifier forces ``fa``, ``fm``,
+    ``fb`` at its start, middle and end: ``(status, new state)`` (the first stage status,
+    ST_NONFINITE for a non-finite result, or the legs' status at the new pose)."""
+    st, k1 = plant_derivative_t(geo, mass, pl, x, fa, t)
     if st:
         return st, x
-    st, k2 = plant_derivative_t(geo, mass, pl, _axpy6(x, 0.5 * h, k1), forces, t + 0.5 * h)
+    st, k2 = plant_derivative_t(geo, mass, pl, _axpy6(x, 0.5 * h, k1), fm, t + 0.5 * h)
     if st:
         return st, x
-    st, k3 = plant_derivative_t(geo, mass, pl, _axpy6(x, 0.5 * h, k2), forces, t + 0.5 * h)
+    st, k3 = plant_derivative_t(geo, mass, pl, _axpy6(x, 0.5 * h, k2), fm, t + 0.5 * h)
     if st:
         return st, x
-    st, k4 = plant_derivative_t(geo, mass, pl, _axpy6(x, h, k3), forces, t + h)
+    st, k4 = plant_derivative_t(geo, mass, pl, _axpy6(x, h, k3), fb, t + h)
     if st:
         return st, x
     w = h / 6.0
@@ -189,8 +190,9 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
     Parameters
     ----------
     model, plant : the plant's MODEL_* and PL_* vectors.
-    pstate : (PS_SIZE,) float64, ``[q, qd, t]``, modified in place.
-    forces : (4,) float64, slider forces [N] (zero-order hold over the interval).
+    pstate : (PS_SIZE,) float64, ``[q, qd, t, F_amp]``, modified in place.
+    forces : (4,) float64, commanded forces [N] (zero-order hold over the interval), clipped
+        to PL_FSAT; the amplifier state F_amp follows them with the lag of PL_AMP_BW.
     t_end : float, end time [s], >= pstate[PS_T].
     ws : (>= PLANT_WS_MIN,) float64 scratch (unused at present, kept for the contract).
 
@@ -198,31 +200,72 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
     -------
     int : ST_OK; ST_SINGULAR / ST_NONFINITE when a substep would leave the workspace or become
     non-finite (integration stops, pstate keeps the last good state and its time);
-    ST_BAD_INPUT for ``t_end < t``, a non-finite ``t_end`` or ``PL_DT_SUB <= 0``.
+    ST_BAD_INPUT for ``t_end < t``, a non-finite ``t_end`` or ``PL_DT_SUB <= 0``;
+    ST_NONFINITE for a NaN command or a non-finite amplifier state.
     """
     t0, h = pstate[PS_T], plant[PL_DT_SUB]
     if not (math.isfinite(t_end) and math.isfinite(t0) and h > 0.0 and t_end >= t0):
         return ST_BAD_INPUT
     for i in range(4):
-        if math.isnan(forces[i]):
+        if math.isnan(forces[i]) or not math.isfinite(pstate[PS_FAMP + i]):
             return ST_NONFINITE
     if t_end == t0:
         return ST_OK
     geo, mass, pl = leg_geometry(model), mass_params(model), plant_tuple(plant)
-    f = (forces[0], forces[1], forces[2], forces[3])
+    fc = _clip4(pl, forces[0], forces[1], forces[2], forces[3])
+    f0 = (pstate[PS_FAMP], pstate[PS_FAMP + 1], pstate[PS_FAMP + 2], pstate[PS_FAMP + 3])
+    bw = (pl[PL_AMP_BW], pl[PL_AMP_BW + 1], pl[PL_AMP_BW + 2], pl[PL_AMP_BW + 3])
+    # e: what is left of the initial error F_amp(0) - F_sat at the substep's start (0 without lag)
+    e = (_lag0(bw[0]), _lag0(bw[1]), _lag0(bw[2]), _lag0(bw[3]))
+    r = (lag_factor(bw[0], 0.5 * h), lag_factor(bw[1], 0.5 * h), lag_factor(bw[2], 0.5 * h),
+         lag_factor(bw[3], 0.5 * h))
     x = (pstate[PS_Q], pstate[PS_Q + 1], pstate[PS_Q + 2], pstate[PS_QD], pstate[PS_QD + 1],
          pstate[PS_QD + 2])
     n = max(1, int(math.ceil((t_end - t0) / h - 1e-6)))
     for i in range(n):
         ti = t0 + i * h
         hh = h if i < n - 1 else t_end - ti
-        st, x = _rk4_substep(geo, mass, pl, x, f, ti, hh)
+        if hh != h:
+            r = (lag_factor(bw[0], 0.5 * hh), lag_factor(bw[1], 0.5 * hh),
+                 lag_factor(bw[2], 0.5 * hh), lag_factor(bw[3], 0.5 * hh))
+        em = (e[0] * r[0], e[1] * r[1], e[2] * r[2], e[3] * r[3])
+        eb = (em[0] * r[0], em[1] * r[1], em[2] * r[2], em[3] * r[3])
+        fb = _lagged4(fc, f0, eb)
+        st, x = _rk4_substep(geo, mass, pl, x, _lagged4(fc, f0, e), _lagged4(fc, f0, em), fb,
+                             ti, hh)
         if st:
             return st
         for j in range(6):
             pstate[PS_Q + j] = x[j]
+        for j in range(4):
+            pstate[PS_FAMP + j] = fb[j]
         pstate[PS_T] = ti + hh if i < n - 1 else t_end
+        e = eb
     return ST_OK
+
+
+@kernel(inline="always")
+def _clip4(pl, f1, f2, f3, f4):
+    """The command clipped to the amplifiers' limits PL_FSAT."""
+    return (min(max(f1, -pl[PL_FSAT]), pl[PL_FSAT]),
+            min(max(f2, -pl[PL_FSAT + 1]), pl[PL_FSAT + 1]),
+            min(max(f3, -pl[PL_FSAT + 2]), pl[PL_FSAT + 2]),
+            min(max(f4, -pl[PL_FSAT + 3]), pl[PL_FSAT + 3]))
+
+
+@kernel(inline="always")
+def _lag0(bw):
+    """1 for a lagging amplifier (the state starts the step), 0 for an ideal one."""
+    return 0.0 if math.isinf(bw) else 1.0
+
+
+@kernel(inline="always")
+def _lagged4(fc, f0, e):
+    """``F_sat + (F_amp(0) - F_sat) e`` per slider (exactly ``F_sat`` where ``e = 0``)."""
+    return (fc[0] if e[0] == 0.0 else fc[0] + (f0[0] - fc[0]) * e[0],
+            fc[1] if e[1] == 0.0 else fc[1] + (f0[1] - fc[1]) * e[1],
+            fc[2] if e[2] == 0.0 else fc[2] + (f0[2] - fc[2]) * e[2],
+            fc[3] if e[3] == 0.0 else fc[3] + (f0[3] - fc[3]) * e[3])
 
 
 @kernel(inline="always")
@@ -309,11 +352,13 @@ def rng_seed(seed: int) -> np.ndarray:
 
 def plant_params(*, viscous=0.0, coulomb=0.0, smoothing_speed=1e-3, force_saturation=np.inf,
                  counts_per_metre=0.0, noise_counts=0.0, dist_amplitude=0.0, dist_frequency=0.0,
-                 dist_phase=0.0, dist_bias=0.0, substep=1e-4, encoder_offset=0.0) -> np.ndarray:
+                 dist_phase=0.0, dist_bias=0.0, substep=1e-4, encoder_offset=0.0,
+                 efficiency=1.0, force_offset=0.0, amplifier_bandwidth=np.inf) -> np.ndarray:
     """A PL_* vector (PL_SIZE,); scalars broadcast to the 4 sliders / 3 axes.
 
     Defaults: an ideal plant (no friction, no saturation, no disturbance, exact encoders,
-    substep 1e-4 s). Raises ValueError naming the argument for a negative or non-finite value
+    substep 1e-4 s, lossless screws, no force offset, no amplifier lag). ``efficiency`` must
+    be in (0, 1], ``amplifier_bandwidth`` [Hz] > 0 (inf: no lag). Raises ValueError naming the argument for a negative or non-finite value
     (force_saturation may be inf) or ``substep <= 0``.
     """
     p = np.zeros(PL_SIZE)
@@ -326,17 +371,25 @@ def plant_params(*, viscous=0.0, coulomb=0.0, smoothing_speed=1e-3, force_satura
             ("dist_frequency", dist_frequency, PL_DIST_FREQ, 3), ("dist_phase", dist_phase,
                                                                   PL_DIST_PHASE, 3),
             ("dist_bias", dist_bias, PL_DIST_BIAS, 3), ("substep", substep, PL_DT_SUB, 1),
-            ("encoder_offset", encoder_offset, PL_ENC_OFFSET, 4)]
-    signed = {"dist_phase", "dist_bias", "encoder_offset"}
+            ("encoder_offset", encoder_offset, PL_ENC_OFFSET, 4),
+            ("efficiency", efficiency, PL_ETA, 4), ("force_offset", force_offset, PL_FOFF, 4),
+            ("amplifier_bandwidth", amplifier_bandwidth, PL_AMP_BW, 4)]
+    signed = {"dist_phase", "dist_bias", "encoder_offset", "force_offset"}
+    may_be_inf = {"force_saturation", "amplifier_bandwidth"}
     for name, value, off, n in spec:
         v = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,))
-        if np.any(np.isnan(v)) or (name != "force_saturation" and not np.all(np.isfinite(v))):
+        if np.any(np.isnan(v)) or (name not in may_be_inf and not np.all(np.isfinite(v))):
             raise ValueError(f"{name} = {v.tolist()}: must be finite")
         if name not in signed and np.any(v < 0.0):
             raise ValueError(f"{name} = {v.tolist()}: allowed range >= 0")
         p[off:off + n] = v
     if not p[PL_DT_SUB] > 0.0:
         raise ValueError(f"substep = {substep!r}: allowed range > 0 s")
+    eta, bw = p[PL_ETA:PL_ETA + 4], p[PL_AMP_BW:PL_AMP_BW + 4]
+    if np.any(eta <= 0.0) or np.any(eta > 1.0):
+        raise ValueError(f"efficiency = {eta.tolist()}: allowed range (0, 1]")
+    if np.any(bw <= 0.0):
+        raise ValueError(f"amplifier_bandwidth = {bw.tolist()}: allowed range > 0 Hz (inf: no lag)")
     bad = (p[PL_NOISE:PL_NOISE + 4] > 0) & (p[PL_CPM:PL_CPM + 4] == 0)
     if np.any(bad):
         raise ValueError(f"noise_counts = {p[PL_NOISE:PL_NOISE + 4].tolist()}: needs "
@@ -344,12 +397,13 @@ def plant_params(*, viscous=0.0, coulomb=0.0, smoothing_speed=1e-3, force_satura
     return p
 
 
-def plant_state(pose, qd=(0.0, 0.0, 0.0), t: float = 0.0) -> np.ndarray:
-    """A pstate vector (PS_SIZE,) = [pose, qd, t]."""
+def plant_state(pose, qd=(0.0, 0.0, 0.0), t: float = 0.0, amp_forces=0.0) -> np.ndarray:
+    """A pstate vector (PS_SIZE,) = [pose, qd, t, amplifier forces (4) [N]]."""
     s = np.zeros(PS_SIZE)
     s[PS_Q:PS_Q + 3] = pose
     s[PS_QD:PS_QD + 3] = qd
     s[PS_T] = t
+    s[PS_FAMP:PS_FAMP + 4] = amp_forces
     if not np.all(np.isfinite(s)):
         raise ValueError(f"pstate = {s.tolist()}: every element must be finite")
     return s
@@ -378,5 +432,6 @@ def plant_step_checked(model, plant, pstate, forces, t_end: float) -> np.ndarray
     st = plant_step(m, p, s, f, float(t_end), np.zeros(PLANT_WS_MIN))
     if st:
         raise ValueError(f"plant_step to t_end = {t_end!r} s failed with status {st} at "
-                         f"t = {s[PS_T]!r} s (state {s[:6].tolist()})")
+                         f"t = {s[PS_T]!r} s (state {s[:6].tolist()}, amplifiers "
+                         f"{s[PS_FAMP:PS_FAMP + 4].tolist()} N)")
     return s

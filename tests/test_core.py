@@ -12,6 +12,7 @@ from reference.law_twin import (
     law_twin, sampled_loop_twin, tracker_matrices_twin, tracker_twin,
 )
 from reference.model_twin import (
+    drive_slider_force_twin,
     coriolis_twin, gravity_twin, ik_twin, jacobian_twin, mass_matrix_twin,
 )
 from rtctl import layout as L
@@ -95,8 +96,9 @@ def test_cycle_matches_a_twin_of_its_stages(arrays, law):
                                 out[L.SIG_ALPHA], M, C, G)
         assert_close(out[L.SIG_TAU:L.SIG_TAU + 3], tau, rtol=1e-6, what=f"tau at cycle {k}")
         assert_close(out[L.SIG_S:L.SIG_S + 3], s, rtol=1e-6, atol=1e-9, what="s")
-        F = out[L.OUT_F:L.OUT_F + 4]
         J = jacobian_twin(model, q)
+        F = drive_slider_force_twin(core.params[L.OFF_DRIVE:], J, out[L.SIG_QD_DOT:L.SIG_QD_DOT + 3],
+                                    out[L.OUT_F:L.OUT_F + 4])   # what the command gives at the sliders
         assert_close(J.T @ F, out[L.SIG_TAU:L.SIG_TAU + 3], rtol=1e-9, what="J^T F = tau")
         assert_close(F, J @ np.linalg.solve(J.T @ J, tau), rtol=1e-6, what="minimum-norm F")
         assert_close(out[L.SIG_TAUHAT:L.SIG_TAUHAT + 3], tau_hat, rtol=1e-9, atol=1e-12)
@@ -377,7 +379,8 @@ def test_gain_check_linearises_the_tracker_state():
     from rtctl.config.loader import load_default
     from rtctl.control import gaincheck as gc
     pose = "gain_check.poses=[[0.0, 0.0, 0.0]]"
-    cfg = load_default(["controller.velocity_estimator.kind=tracker", pose])
+    ideal = "machine.drive_train.amplifier_bandwidth_hz=[.inf, .inf, .inf, .inf]"  # twin: no lag
+    cfg = load_default(["controller.velocity_estimator.kind=tracker", pose, ideal])
     fb = cfg["controller"]["velocity_estimator"]["bandwidth_hz"]
     lm = gc.LoopModel(cfg)
     assert lm.size(1) == 12 + 4 + 6 + 3
@@ -390,5 +393,5 @@ def test_gain_check_linearises_the_tracker_state():
             M, *held_loop_gains_twin(M, g, coupling_twin(g, L.SIGMA_PAPER, a), L.LAW_PRINTED),
             rate, delay, "tracker", bandwidth_hz=fb)) for a in gc.ALPHAS)
         assert report.poses[0].radius_fast == pytest.approx(twin, rel=2e-3), (rate, delay)
-    dirty = gc.check_gains(load_default([pose]), 0).poses[0].radius_fast
+    dirty = gc.check_gains(load_default([pose, ideal]), 0).poses[0].radius_fast
     assert abs(dirty - gc.check_gains(cfg, 0).poses[0].radius_fast) > 0.02

@@ -22,6 +22,10 @@ from rtctl.simulate import simulate_config
 ONE_POSE = "gain_check.poses=[[0.0, 0.0, 0.0]]"
 NO_FRICTION = ["plant.drive_train.friction.viscous=[0, 0, 0, 0]", "plant.drive_train.friction.coulomb=[0, 0, 0, 0]"]
 LAWS = {"printed": L.LAW_PRINTED, "reaching": L.LAW_REACHING}
+# the paper's ideal actuators in model and plant (the twins and the errata have no drive train)
+PAPER_DRIVE = [f"{w}.drive_train.{k}" for w in ("machine", "plant") for k in (
+    "rotor_inertia=[0, 0, 0, 0]", "screw_efficiency=[1, 1, 1, 1]",
+    "amplifier_bandwidth_hz=[.inf, .inf, .inf, .inf]")]
 
 
 def _twin_rate(law, delay, velocity, pose=(0.0, 0.0, 0.0)):
@@ -48,7 +52,7 @@ def test_errata_figures_hold_for_an_exactly_measured_velocity(law, delay, errata
 def product_rates():
     rates = {}
     for law in LAWS:
-        cfg = load_default([f"controller.law={law}", ONE_POSE])
+        cfg = load_default(PAPER_DRIVE + [f"controller.law={law}", ONE_POSE])
         rates[law] = {d: gc.minimum_stable_rate(cfg, d) for d in (0, 1)}
     return rates
 
@@ -74,7 +78,9 @@ def test_verdicts_at_the_default_rate(default_config):
     assert "ok" in report.table() and "UNSTABLE" not in report.table()
     # the printed law with one cycle of delay is unstable at 2 kHz, the reaching form is not
     assert not gc.check_gains(default_config, 1).ok
-    assert gc.check_gains(load_default(["controller.law=reaching"]), 1).ok
+    # ... with an ideal amplifier; the default 900 Hz torque-loop lag costs it its margin
+    assert gc.check_gains(load_default(["controller.law=reaching"] + PAPER_DRIVE[2::3]), 1).ok
+    assert not gc.check_gains(load_default(["controller.law=reaching"]), 1).ok
     # a faster loop passes: slow modes are not held to the margin
     assert gc.check_gains(default_config, 1, rate_hz=5000.0).ok
 
@@ -129,12 +135,12 @@ def test_cli_gain_check(capsys):
 def test_simulation_confirms_the_boundary(law, delay, slow_hz, fast_hz):
     """Below the minimum stable rate the closed loop (friction off) ends in a limit cycle at the
     force bounds; above it the forces are smooth. The check's rate lies between."""
-    cfg = load_default(NO_FRICTION + [f"controller.law={law}", ONE_POSE])
+    cfg = load_default(PAPER_DRIVE + NO_FRICTION + [f"controller.law={law}", ONE_POSE])
     min_rate = gc.minimum_stable_rate(cfg, delay)
     assert slow_hz < min_rate < fast_hz
     chatter = {}
     for rate in (slow_hz, fast_hz):
-        r = simulate_config(load_default(NO_FRICTION + [f"controller.law={law}",
+        r = simulate_config(load_default(PAPER_DRIVE + NO_FRICTION + [f"controller.law={law}",
                                                         f"loop.rate_hz={rate}"]),
                             1.2, delay_cycles=delay, record=False)
         chatter[rate] = math.sqrt(np.mean(r.metrics.chattering ** 2))

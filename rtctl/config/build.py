@@ -31,6 +31,7 @@ from rtctl.config.loader import Config, config_from_dict
 
 __all__ = [
     "CoreArrays", "PlantArrays", "build_core_arrays", "build_plant_arrays", "model_from_config",
+    "drive_from_config",
     "params_with_start", "trip_mask_from_ignore", "CHOICE_CODES",
 ]
 
@@ -148,7 +149,8 @@ def model_from_config(machine: Mapping) -> npt.NDArray[np.float64]:
     Returns
     -------
     ndarray, shape (MODEL_SIZE,), float64, read-only
-        Masses [kg], I_p [kg m^2], L_i, r_i, R_i [m], g [m/s^2]; ``MODEL_LEG_ROT`` = 0.
+        Masses [kg], I_p [kg m^2], L_i, r_i, R_i [m], g [m/s^2], the reflected rotor
+        inertias ``J (2 pi / lead)^2`` of ``machine.drive_train`` [kg]; ``MODEL_LEG_ROT`` = 0.
     """
     try:
         masses = machine["masses"]
@@ -161,11 +163,29 @@ def model_from_config(machine: Mapping) -> npt.NDArray[np.float64]:
         _put(model, L.MODEL_RP1, machine["platform_radii"])
         _put(model, L.MODEL_RB1, machine["base_radii"])
         model[L.MODEL_G] = machine["gravity"]
+        _put(model, L.MODEL_MR1, _reflected(machine["drive_train"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"machine = {machine!r}: expected a resolved machine section "
                          f"(cfg.machine); {exc}") from None
     model[L.MODEL_LEG_ROT] = 0.0
     return _readonly(model)
+
+
+def _reflected(dt: Mapping) -> np.ndarray:
+    from rtctl.drive_train import reflected_inertia
+    return reflected_inertia(dt["rotor_inertia"], dt["screw_lead"])
+
+
+def drive_from_config(dt: Mapping) -> npt.NDArray[np.float64]:
+    """The ``DRV_*`` vector (DRV_SIZE,) of a resolved ``drive_train`` section."""
+    drv = np.zeros(L.DRV_SIZE)
+    _put(drv, L.DRV_VISC, dt["friction"]["viscous"])
+    _put(drv, L.DRV_COUL, dt["friction"]["coulomb"])
+    drv[L.DRV_VEPS] = dt["friction"]["smoothing_speed"]
+    _put(drv, L.DRV_ETA, dt["screw_efficiency"])
+    _put(drv, L.DRV_FOFF, dt["force_offset"])
+    _put(drv, L.DRV_AMP_BW, dt["amplifier_bandwidth_hz"])
+    return drv
 
 
 def trip_mask_from_ignore(ignore) -> int:
@@ -258,6 +278,7 @@ def build_core_arrays(cfg: Config | Mapping) -> CoreArrays:
     params[L.OFF_GAINS:L.OFF_GAINS + L.GAIN_SIZE] = _gains(c)
     params[L.OFF_LIMITS:L.OFF_LIMITS + L.LIM_SIZE] = _limits(c)
     params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE] = _traj(c)
+    params[L.OFF_DRIVE:L.OFF_DRIVE + L.DRV_SIZE] = drive_from_config(c.machine.drive_train)
     opts = np.zeros(L.OPT_SIZE, dtype=np.int64)
     for slot, (dotted, codes) in CHOICE_CODES.items():
         opts[slot] = codes[c.lookup(dotted)]
@@ -308,7 +329,9 @@ def build_plant_arrays(cfg: Config | Mapping) -> PlantArrays:
 
     The plant model starts from ``machine``; ``plant.mass_scale`` multiplies every mass and
     I_p; ``plant.payload_kg`` is added to m_p and 1/2 payload r1^2 (a disc of radius r1) to
-    I_p; ``plant.inertia_scale`` then multiplies I_p; gravity is ``plant.gravity``.
+    I_p; ``plant.inertia_scale`` then multiplies I_p; gravity is ``plant.gravity``; the rotor
+    inertias, screws, amplifiers and friction are ``plant.drive_train``'s (mass_scale does not
+    apply to the rotors). The amplifier state of ``pstate0`` starts at 0 N.
 
     Parameters
     ----------
@@ -336,8 +359,12 @@ def build_plant_arrays(cfg: Config | Mapping) -> PlantArrays:
     model[L.MODEL_IP] = p.inertia_scale * (model[L.MODEL_IP] + 0.5 * p.payload_kg * r1 * r1)
     model[L.MODEL_G] = p.gravity
     model[L.MODEL_LEG_ROT] = 1.0 if p.leg_rotation else 0.0
+    _put(model, L.MODEL_MR1, _reflected(p.drive_train))      # the motors: not mass_scale'd
 
     plant = np.zeros(L.PL_SIZE)
+    _put(plant, L.PL_ETA, p.drive_train.screw_efficiency)
+    _put(plant, L.PL_FOFF, p.drive_train.force_offset)
+    _put(plant, L.PL_AMP_BW, p.drive_train.amplifier_bandwidth_hz)
     fr = p.drive_train.friction
     _put(plant, L.PL_VISC, fr.viscous)
     _put(plant, L.PL_COUL, fr.coulomb)

@@ -8,7 +8,8 @@ quantisation or force saturation), so the equilibrium is ``q = p, qdot = 0`` wit
 gravity forces. The *one-cycle map* of the loop as it runs (:mod:`rtctl.simulate`) is::
 
     x_k = [q, qd (plant) | q_prev, qdot_filt (velocity estimator) | zs_{k-1} .. zs_{k-d} (delay)
-           | q_hat, a_hat (tracker only; its v_hat is qdot_filt) | tau_hat (adaptive SMC only)]
+           | q_hat, a_hat (tracker only; its v_hat is qdot_filt) | tau_hat (adaptive SMC only)
+           | F_amp (the amplifiers' lag, when machine.drive_train has a finite bandwidth)]
     zs_k = IK(q_k);  F_k = control_step(zs_{k-d}, ...);  plant_step over one period, F_k held
 
 and it is linearised by central finite differences around the equilibrium (zero-order hold,
@@ -16,6 +17,14 @@ RK4 plant, the real compiled ``control_step``). The spectral radius of that Jaco
 compared with ``gain_check.max_spectral_radius``.
 
 Choices made for the linearisation (and why):
+
+* The drive train is the machine's (``machine.drive_train``): the reflected rotor inertia is in
+  M and C of both the plant and the controller, the plant's screw efficiency and force offset
+  are the ones the feedforward inverts (so they cancel), and the amplifiers' first-order lag
+  is part of the plant (four states, exact over each period). Friction is left out of the
+  plant (it only damps) and its feedforward uses the reference velocity, which is zero at a
+  hold, so it has no linear term. What the check does not cover: a plant whose drive train
+  differs from the model (see ``rtctl compare`` and docs/control.md).
 
 * ``rho`` is held at its equilibrium 0 and left out of the state: it enters the command only
   through ``k_w ||rho|| sw(s)`` (or ``|rho_i|``), which has no first-order term at ``rho = 0``,
@@ -172,6 +181,11 @@ class LoopModel:
         self.plant[L.PL_FSAT:L.PL_FSAT + 4] = np.inf
         self.plant[L.PL_VEPS] = 1e-3
         self.plant[L.PL_DT_SUB] = 1.0 / float(cfg["plant"]["substep_hz"])
+        drv = self.params[L.OFF_DRIVE:L.OFF_DRIVE + L.DRV_SIZE]   # the machine's drive train
+        self.plant[L.PL_ETA:L.PL_ETA + 4] = drv[L.DRV_ETA:L.DRV_ETA + 4]
+        self.plant[L.PL_FOFF:L.PL_FOFF + 4] = drv[L.DRV_FOFF:L.DRV_FOFF + 4]
+        self.plant[L.PL_AMP_BW:L.PL_AMP_BW + 4] = drv[L.DRV_AMP_BW:L.DRV_AMP_BW + 4]
+        self.lag = bool(np.any(np.isfinite(drv[L.DRV_AMP_BW:L.DRV_AMP_BW + 4])))
         self.adaptive = int(self.opts[L.OPT_CONTROLLER]) == L.CTRL_ASMC
         self.tracker = int(self.opts[L.OPT_VEL_EST]) == L.VEL_TRACK
         self.cstate = np.zeros(L.CS_SIZE)
@@ -189,7 +203,8 @@ class LoopModel:
 
     def size(self, delay: int) -> int:
         """Length of the state vector for ``delay`` cycles."""
-        return 12 + 4 * delay + (6 if self.tracker else 0) + (3 if self.adaptive else 0)
+        return (12 + 4 * delay + (6 if self.tracker else 0) + (3 if self.adaptive else 0)
+                + (4 if self.lag else 0))
 
     def hold(self, pose) -> np.ndarray:
         """Hold ``pose`` (3,); returns its slider positions (4,); ValueError if outside."""
@@ -206,7 +221,8 @@ class LoopModel:
         """The one-cycle map (module docstring) from state ``x``; returns the next state.
 
         ``x = [q (3), qd (3), q_prev (3), qdot_filt (3), zs_{k-1} .. zs_{k-d} (4 d), q_hat (3),
-        a_hat (3) (tracker only), tau_hat (3, adaptive SMC only)]``.
+        a_hat (3) (tracker only), tau_hat (3, adaptive SMC only), F_amp (4, amplifier lag
+        only)]``.
         """
         cs, ps = self.cstate, self.pstate
         cs[:] = 0.0
@@ -229,6 +245,9 @@ class LoopModel:
         control_step(self.params, self.opts, cs, self.inp, self.ws, self.out)
         ps[0:6] = x[0:6]
         ps[L.PS_T] = 0.0
+        a = t + (3 if self.adaptive else 0)     # F_amp
+        if self.lag:
+            ps[L.PS_FAMP:L.PS_FAMP + 4] = x[a:a + 4]
         plant_step(self.model, self.plant, ps, self.out[L.OUT_F:L.OUT_F + 4], dt, self.pws)
         nxt = np.empty_like(x)
         nxt[0:6] = ps[0:6]
@@ -242,6 +261,8 @@ class LoopModel:
             nxt[o + 3:o + 6] = cs[L.CS_AHAT:L.CS_AHAT + 3]
         if self.adaptive:
             nxt[t:t + 3] = cs[L.CS_TAUHAT:L.CS_TAUHAT + 3]
+        if self.lag:
+            nxt[a:a + 4] = ps[L.PS_FAMP:L.PS_FAMP + 4]
         return nxt
 
 
@@ -249,7 +270,8 @@ def loop_jacobian(lm: LoopModel, pose, alpha: float, rate_hz: float, delay: int)
     """Central-difference Jacobian (n, n) of the one-cycle map at the equilibrium of ``pose``.
 
     Steps: 1e-7 m (rad) for positions and readings, 1e-5 m/s for velocities, 1e-3 m/s^2 for
-    the tracker's acceleration, 1e-3 N for ``tau_hat``.
+    the tracker's acceleration, 1e-3 N for ``tau_hat`` and the amplifier forces (whose
+    equilibrium is the hold command).
     """
     pose = np.asarray(pose, dtype=np.float64)
     zs = lm.hold(pose)
@@ -266,8 +288,14 @@ def loop_jacobian(lm: LoopModel, pose, alpha: float, rate_hz: float, delay: int)
         o = 12 + 4 * delay
         x0[o:o + 3] = pose                  # q_hat = q at the equilibrium, a_hat = 0
         step[o + 3:o + 6] = 1e-3
+    a = 12 + 4 * delay + (6 if lm.tracker else 0)
     if lm.adaptive:
-        step[n - 3:] = 1e-3
+        step[a:a + 3] = 1e-3
+        a += 3
+    if lm.lag:
+        lm.step(x0, pose, alpha, dt, delay)    # the command at the equilibrium
+        x0[a:a + 4] = lm.out[L.OUT_F:L.OUT_F + 4]
+        step[a:a + 4] = 1e-3
     jac = np.empty((n, n))
     for i in range(n):
         xp, xm = x0.copy(), x0.copy()

@@ -146,6 +146,11 @@ def mass_matrix_twin(m, q):
         jk = complex_step_jacobian(lambda qc, n=name: body_points(m, qc)[0][n][0], q)
         mm += mass * jk.T @ jk
     mm[2, 2] += m[L.MODEL_IP]
+    # rotors: 1/2 m_r,i zs_i_dot^2 with zs_dot = J qd (complex-step J of the slider positions)
+    mr = m[L.MODEL_MR1:L.MODEL_MR4 + 1]
+    if np.any(mr):
+        js = jacobian_twin(m, q)
+        mm += js.T @ np.diag(mr) @ js
     if m[L.MODEL_LEG_ROT]:
         ml = m[L.MODEL_ML1:L.MODEL_ML3 + 1]
         for i in range(3):
@@ -186,6 +191,17 @@ def gravity_twin(m, q):
 
 def kinetic_twin(m, q, qd):
     return 0.5 * qd @ mass_matrix_twin(m, q) @ qd
+
+
+def drive_slider_force_twin(drive, jac, qd_ref, command):
+    """The slider forces the controller's drive-train model expects from ``command`` (4,):
+    ``eta F_cmd + F_off - (F_v v + F_c tanh(v / v_eps))`` at ``v = J qd_ref``; ``drive`` is the
+    DRV_* vector."""
+    v = jac @ np.asarray(qd_ref, float)
+    fr = (drive[L.DRV_VISC:L.DRV_VISC + 4] * v
+          + drive[L.DRV_COUL:L.DRV_COUL + 4] * np.tanh(v / drive[L.DRV_VEPS]))
+    return (drive[L.DRV_ETA:L.DRV_ETA + 4] * np.asarray(command, float)
+            + drive[L.DRV_FOFF:L.DRV_FOFF + 4] - fr)
 
 
 # ----------------------------------------------------------------------------- plant
