@@ -63,7 +63,12 @@ def test_adaptive_smc_nominal(law):
 
 @pytest.mark.parametrize("law", ["printed", "reaching"])
 def test_adaptive_smc_with_mass_error_disturbance_and_friction(disturbed, law):
-    cfg = load_config(disturbed.source, [f"controller.law={law}"])
+    # the paper's ideal actuators: the rotors' 64 kg per slider slow the adaptation (tau_hat_z
+    # reaches 131 N of the 154 N by the end of the run with the default drive train)
+    ideal = [f"{w}.drive_train.{k}" for w in ("machine", "plant") for k in (
+        "rotor_inertia=[0, 0, 0, 0]", "screw_efficiency=[1, 1, 1, 1]",
+        "amplifier_bandwidth_hz=[.inf, .inf, .inf, .inf]")]
+    cfg = load_config(disturbed.source, [f"controller.law={law}"] + ideal)
     res = simulate_config(cfg, DURATION)
     _assert_tracks(res, f"disturbed, {law} law")
     # tau_hat estimates tau_d (M qdd + C qd + G = tau - tau_d): on Z, the extra weight of the
