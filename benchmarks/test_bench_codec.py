@@ -26,8 +26,6 @@ from report import BUDGETS, RESULTS, assert_budget, figures_from, sample_calls
 
 backend_mod = pytest.importorskip("hal.umac.backend", reason="hal.umac.backend not available")
 proto = pytest.importorskip("hal.umac.protocol", reason="hal.umac.protocol not available")
-from hal.umac.backend import STATUS_AMP_ENABLED  # noqa: E402
-from hal.umac.backend import _FAULT_MASK as FAULT_MASK  # noqa: E402
 from hal.umac.scaling import (counts_from_metres, force_from_percent,  # noqa: E402
                               percent_from_force)
 
@@ -149,32 +147,24 @@ CODEC_KERNEL_BLOCKS = 3
 
 
 class KernelCycleCodec:
-    """The same cycle with :mod:`hal.umac.cycle_codec`, as the backend uses it.
+    """The same cycle on the backend's own compiled path (:mod:`hal.umac.cycle`).
 
-    Encode: the forces converted straight into the line's inputs (``percent_from_force`` into a
-    view), the heartbeat, the request packed into its buffer. Decode: the reply bytes (a
-    ``uint8`` array, as the transport's receive buffer is) parsed into the reply's arrays, the
-    counts mapped to metres in the same pass (``metres_from_counts``' arithmetic), the status
-    words checked against the fault bits and the amplifier-enabled bit (flags), and the
-    backend's remaining check (servo counter: a stale reading).
+    Encode: the forces converted straight into the line's inputs (``percent_from_force`` into
+    ``hw._pct``, a view of ``hw._line_write.inputs``, as ``write`` does), the heartbeat, the
+    request packed into its buffer (``hw._line_write.encode()``, as ``read`` does). Decode: the
+    reply bytes (a ``uint8`` array, as the transport's receive buffer is) parsed into
+    ``hw._reply`` (counts mapped to metres in the same pass, the status words checked against
+    the fault bits and the amplifier-enabled bit), then ``hw._accept()``: the positions taken
+    and every check the backend makes of a cycle reply (servo counter, P101, status words).
     """
 
     def __init__(self, hw, codec: CycleCodec) -> None:
-        from hal.umac.cycle_codec import CycleLine, CycleReply
-        from hal.umac.scaling import SC_M_PER_COUNT, SC_OFFSET
         self.hw = hw
-        self.line = CycleLine(hw._fmt_write)
-        self.reply = CycleReply("fffff" + "xxxx" * (hw.n_reply == 9))
-        for i in range(4):
-            self.reply.set_affine(1 + i, hw.scale[SC_M_PER_COUNT + i], hw.scale[SC_OFFSET + i])
-            if hw.n_reply == 9:
-                self.reply.set_masks(5 + i, FAULT_MASK, STATUS_AMP_ENABLED)
-        self.pct = self.line.inputs[1:5]
-        self.zs = self.reply.values[1:5]
+        self.line, self.reply = hw._line_write, hw._reply
+        self.pct = hw._pct
+        self.zs = hw._zs
         self.forces, self.n = codec.forces, codec.n
         self.replies = [np.frombuffer(r, dtype=np.uint8) for r in codec.replies]
-        self.servo = -1.0
-        self.stale = 0
 
     def encode(self, forces):
         hw = self.hw
@@ -186,13 +176,7 @@ class KernelCycleCodec:
         flags = self.reply.decode(buf, n)
         if flags:
             raise AssertionError(f"the bench's reply left the fast path or flagged ({flags})")
-        servo = self.reply.values[0]
-        status = 0
-        if servo == self.servo:
-            status = 2
-            self.stale += 1
-        self.servo = servo
-        return status
+        return self.hw._accept()
 
     def exchange(self, forces, buf, n) -> int:
         self.encode(forces)
@@ -212,7 +196,8 @@ def test_codec_cycle_kernels(cfg, period_s, closed_loop):
         assert request == codec.encode(codec.forces[k])
         codec.parser.reset()
         fast.decode(fast.replies[k], fast.replies[k].shape[0])
-        np.testing.assert_array_equal(fast.zs, _decoded_zs(codec, k))
+        z_fast = fast.zs.copy()
+        np.testing.assert_array_equal(z_fast, _decoded_zs(codec, k))
     state = {"k": -1}
 
     def setup_fast():
@@ -351,19 +336,21 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
     parse), all sending the cycle's read line. Medians are compared; the budget is on the
     cycle's path.
     """
-    from hal.umac.cycle_codec import CycleReply
     from hal.umac.transport import Transport
     emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
     with unpinned():
         handle = emulator.start_emulator_process(cfg, port=0)
     try:
         hw = _backend(cfg, period_s)
+        hw._line_read.inputs[0] = 1
+        cycle_request = hw._line_read.encode()        # the backend's own request buffer
         request = proto.getresponse_request(hw._fmt_read % 1)
+        assert bytes(cycle_request) == request
         link = Transport(handle.host, handle.port, sync_command="I3=2 I6=1 I4=0")
         link.connect()
         parser = proto.ReplyParser()
         assert link.reset(parser) == 0, link.latch_reason
-        reply = CycleReply("fffff" + "xxxx" * (hw.n_reply == 9))
+        reply = hw._reply                             # the backend's own reply arrays
         sock = link.sock
         clock = time.perf_counter_ns
         mono = time.monotonic_ns
@@ -375,7 +362,7 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
             return not isinstance(replies, int) and len(replies[0].lines) == hw.n_reply
 
         def cycle() -> bool:
-            return link.exchange_cycle(request, reply, parser, mono() + 10**9) == 0
+            return link.exchange_cycle(cycle_request, reply, parser, mono() + 10**9) == 0
 
         def minimal() -> bool:
             sock.sendall(request)

@@ -14,7 +14,13 @@ State machine (``HalState``)::
   [N] (the forces that hold the measured start pose; zero when ``None``), so the first servo
   cycle after it already holds the platform. Only now does ``write`` drive forces.
 * ``read(t_ns, out_zs)``: fill ``out_zs`` (4,) with the slider positions in metres, as the
-  encoders see them; returns a ``HAL_*`` status (0 = ok).
+  encoders see them, and ``sample_time_s[0]`` with the time [s] at which they were sampled,
+  on the backend's own clock, 0 at the activation's first reading; returns a ``HAL_*``
+  status (0 = ok). ``sample_time_s`` is a (1,) float64 array the backend owns (written in
+  place: no allocation); a reading that is not new (``HAL_STALE``, a fault) leaves it
+  unchanged. The UMAC backend dates by the card's servo counter, the simulated plant by its
+  own grid. The loop uses it for the reference's time, the velocity estimate's ``dt`` and
+  the record's ``t_s``; an object without the attribute is dated by the loop's grid.
 * ``write(t_ns, forces)``: command the four slider forces in newtons; returns a status.
 * ``deactivate()``: zero the outputs, disable (kill) the amplifiers. Never raises, callable in
   any state, idempotent: it is the last thing every exit path does before ``close()``. It sets
@@ -102,6 +108,8 @@ class Hardware(abc.ABC):
         # acknowledged, amplifiers read back off); False = unconfirmed, reason below
         self.stop_confirmed: bool | None = None
         self.stop_unconfirmed_reason: str | None = None
+        #: the sample time [s] of the last reading (see the module docstring), written by read
+        self.sample_time_s = np.zeros(1)
 
     # -- lifecycle ---------------------------------------------------------------------
     @abc.abstractmethod

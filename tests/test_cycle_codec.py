@@ -239,7 +239,49 @@ def test_exchange_cycle_returns_what_exchange_returns_otherwise(answer):
     assert values is None and got == general
 
 
-def test_exchange_cycle_refuses_stale_bytes_like_exchange():
+def _duplicate_then_silent():
+    """A card that answers the first "A B" line twice (the second 20 ms later) and the next
+    one not at all: the next receive holds nothing but the stale duplicate."""
+    seen = []
+
+    def handler(req, conn):
+        if req.request != P.VR_PMAC_GETRESPONSE or req.payload != b"A B":
+            return ScriptServer.echo(req, conn)
+        seen.append(req)
+        if len(seen) > 1:
+            return []
+        reply = P.format_text_reply(["1", "2"])
+        return [(0, reply), (0.02, reply)]
+    return handler
+
+
+def test_exchange_cycle_refuses_stale_bytes():
+    """Bytes that came before the request are stale: latched, nothing parsed. The check is the
+    kernel's receive time (no system call of its own), so this request has gone out; nothing
+    after it does."""
+    srv = ScriptServer(_duplicate_then_silent())
+    try:
+        tr = _link(srv)
+        assert tr._stamped, "the kernel gives no receive time here: the FIONREAD path is used"
+        parser, reply = P.ReplyParser(), CycleReply("ff")
+        request = P.getresponse_request("A B")
+        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
+        assert tr.n_exchanges == 1 and tr.rtt_ns[0] > 0 and tr.n_stamp_checks == 1
+        assert select.select([tr.sock], [], [], 2.0)[0]        # the duplicate is waiting
+        n = len(srv.requests)
+        reply.values[:] = -1.0
+        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
+        assert "stale" in tr.latch_reason and tr.n_exchanges == 1, tr.latch_reason
+        assert reply.values.tolist() == [-1.0, -1.0]            # nothing parsed
+        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
+        assert len(srv.requests) <= n + 1
+    finally:
+        srv.close()
+
+
+def test_stale_bytes_with_the_reply_behind_them_are_a_protocol_error():
+    """The duplicate and this request's reply in one receive (the receive time is the
+    reply's): two replies where one is due, a protocol error all the same."""
     def twice(req, conn):
         reply = P.format_text_reply(["1", "2"])
         return [(0, reply), (0.02, reply)]
@@ -249,7 +291,26 @@ def test_exchange_cycle_refuses_stale_bytes_like_exchange():
         parser, reply = P.ReplyParser(), CycleReply("ff")
         request = P.getresponse_request("A B")
         assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
-        assert tr.n_exchanges == 1 and tr.rtt_ns[0] > 0
+        assert select.select([tr.sock], [], [], 2.0)[0]
+        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
+        assert "stale" in tr.latch_reason or "unexpected byte" in tr.latch_reason, \
+            tr.latch_reason
+        assert tr.n_exchanges == 1
+    finally:
+        srv.close()
+
+
+def test_exchange_cycle_without_receive_times_checks_before_the_send():
+    """Where the kernel gives no receive time, the FIONREAD check runs before the send, as
+    in :meth:`Transport.exchange`: the request is not sent."""
+    srv = ScriptServer(_duplicate_then_silent())
+    try:
+        tr = _link(srv)
+        tr._stamped = False
+        parser, reply = P.ReplyParser(), CycleReply("ff")
+        request = P.getresponse_request("A B")
+        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
+        assert tr.n_stamp_checks == 0
         assert select.select([tr.sock], [], [], 2.0)[0]
         n = len(srv.requests)
         assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL

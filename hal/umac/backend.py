@@ -24,8 +24,10 @@ before the first) and waits for its reply (bounded by ``exchange_timeout_fractio
 period); ``write(t_ns, forces)`` only converts and holds the forces (``HAL_CLIPPED`` when a
 force was clipped to the output range). So the forces computed from a reading go out with the
 next exchange, ``measurement_delay_cycles = 1``; a reply accepted up to f periods late is
-``max_delay_cycles = ceil(f)``. Every reading is taken when ``read`` runs. In INACTIVE the
-line has no outputs (``P100=<n> M0 #1P... P101 ...``).
+``max_delay_cycles = ceil(f)``. Every reading is dated by the servo counter of its reply
+(``sample_time_s``, :mod:`hal.umac.cycle`). In INACTIVE the line has no outputs
+(``P100=<n> M0 #1P... P101 ...``). The per-cycle path (line and reply packed and parsed in
+place by compiled kernels, the checks of every reply) is :class:`hal.umac.cycle.CyclePath`.
 
 A card kill is final within a run (docs/umac.md): the host sends no output once its last
 confirmed exchange is older than the heartbeat timeout less ``send_margin_servo_cycles`` (it
@@ -55,29 +57,21 @@ from collections.abc import Mapping
 import numpy as np
 import structlog
 
-from hal.interface import (HAL_AMP_FAULT, HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR,
-                           HAL_NOT_ACTIVE, HAL_OK, HAL_PROTOCOL, HAL_STALE, HAL_TIMEOUT, Hardware,
-                           HalError, HalState)
+from hal.interface import HAL_OK, Hardware, HalError, HalState
 from hal.umac import protocol as proto
+from hal.umac.cycle import (FAULT_MASK, HEARTBEAT_WRAP, SERVO_COUNTER_WRAP, STATUS_AMP_ENABLED,
+                            STATUS_FAULT_BITS, STATUS_OPEN_LOOP, CyclePath)
 from hal.umac.scaling import (SC_PCT_LIMIT, SC_PCT_PER_N, build_scale, metres_from_counts,
                               percent_from_force)
 from hal.umac.transport import Transport
-from rtctl.layout import ST_FORCE_SATURATED, ST_NONFINITE
+from rtctl.layout import ST_FORCE_SATURATED
 
 __all__ = ["UmacHardware", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
-           "check_force_range", "force_clip_newtons"]
+           "HEARTBEAT_WRAP", "SERVO_COUNTER_WRAP", "check_force_range", "force_clip_newtons"]
 
 log = structlog.get_logger("hal.umac.backend")
-
-# `#n?` = word 1 (bits 47..24 here) and word 2 (bits 23..0)
-STATUS_AMP_ENABLED = 1 << (24 + 19)
-STATUS_OPEN_LOOP = 1 << (24 + 18)
-STATUS_FAULT_BITS = {1 << 6: "integrated fatal following error", 1 << 5: "I2T amplifier fault",
-                     1 << 3: "amplifier fault", 1 << 2: "fatal following error"}
-_FAULT_MASK = sum(STATUS_FAULT_BITS)
+_FAULT_MASK = FAULT_MASK
 _PVAR = re.compile(r"^[PMQ]\d+$")
-HEARTBEAT_WRAP = 1_000_000
-SERVO_COUNTER_WRAP = 1 << 24
 
 
 def force_clip_newtons(scale) -> np.ndarray:
@@ -110,7 +104,7 @@ def check_force_range(force_max, umac: Mapping) -> None:
                 "allocation.force_max or correct hal.umac.drive")
 
 
-class UmacHardware(Hardware):
+class UmacHardware(CyclePath, Hardware):
     """The UMAC backend (see the module docstring for the cycle and the fault handling).
 
     Parameters
@@ -180,17 +174,14 @@ class UmacHardware(Hardware):
         # (twice the per-cycle deadline, at least 5 ms, at most half the set-up timeout)
         self._quiet_s = min(0.5 * self._setup_s, max(0.005, 2e-9 * self._deadline_ns))
         self._build_lines()
-        self._pct = np.zeros(4)
-        self._counts = np.zeros(4)
-        self._zs = np.zeros(4)
-        self._status = [0, 0, 0, 0]
+        # DAC units per percent of Ixx69 of each motor (set from the card's Ixx69)
+        self._dac_per_pct = tuple(float(x) / 100.0 for x in umac["drive"]["ixx69"])
+        self._build_codec()
         self._stopped = True
         self._killed = True         # a kill went out since the last activation (no O0 after it)
         self._hb = 0
         self._servo = -1
         self._servo_active = False  # self._servo is from an exchange of this activation
-        # DAC units per percent of Ixx69 of each motor (set from the card's Ixx69)
-        self._dac_per_pct = tuple(float(x) / 100.0 for x in umac["drive"]["ixx69"])
         # the time before the send of the last exchange whose reply was confirmed [ns], and
         # how old it may get before the host refuses to send outputs (set from the card's I10)
         self._last_ok_ns = 0
@@ -267,10 +258,6 @@ class UmacHardware(Hardware):
             raise ValueError(f"the cycle line has {longest} characters: more than "
                              f"hal.umac.max_line_chars = {self.u['max_line_chars']}")
 
-    def _next_heartbeat(self) -> int:
-        self._hb = self._hb % (HEARTBEAT_WRAP - 1) + 1
-        return self._hb
-
     # ------------------------------------------------------------------ start-up checks
     def _query(self, line: str, n_lines: int | None, what: str) -> list[str]:
         """One start-up exchange; raises HalError unless it answers OK with ``n_lines``."""
@@ -322,6 +309,7 @@ class UmacHardware(Hardware):
                            f"{card['expected_i10']}")
         servo_s = i10 / 8388608.0 * 1e-3
         self.card = {"firmware": version, "cid": cid, "i10": i10, "servo_period_s": servo_s}
+        self._servo_s = servo_s
         hb = self.u["heartbeat"]
         hb_s = hb["timeout_servo_cycles"] * servo_s
         self._stall_ns = int((hb["timeout_servo_cycles"] - hb["send_margin_servo_cycles"])
@@ -362,6 +350,7 @@ class UmacHardware(Hardware):
                                 f"I{n}58 = {ixx58:g})")
         self.scale = build_scale(self.u, ixx69=i69)
         self._dac_per_pct = tuple(x / 100.0 for x in i69)
+        self._set_codec_scale()
         self.card["ixx69"] = i69
         self._warm_up()
         return problems + self._check_heartbeat_plc()
@@ -503,6 +492,8 @@ class UmacHardware(Hardware):
             self._safe_stop()
             raise HalError(f"enable: unreadable servo counter {lines!r}") from None
         self._servo_active = True
+        self._ticks = -1                      # the next reply dates the activation (t = 0)
+        self.sample_time_s[0] = 0.0
         self._last_ok_ns = t_send
         self.transport.allow_reconnect = False
         self.n_cycles = 0
@@ -595,142 +586,11 @@ class UmacHardware(Hardware):
             tripped = float("nan")
         log.info("umac_stopped", heartbeat_plc_tripped=tripped)
 
-    # ------------------------------------------------------------------ the cycle
-    def _fail(self, status: int, reason: str) -> int:
-        if self.state == HalState.ACTIVE:
-            self.transport.send_now(self._emergency)
-            self._killed = True
-        self._stopped = False
-        self.transport.latch(status, reason)
-        return self._latch(status, reason)
-
-    def _exchange_read(self) -> int:
-        """One cycle exchange: the outputs (when ACTIVE), the heartbeat and the reads."""
-        t_send = self.clock()
-        if self.state == HalState.ACTIVE:
-            # never send into a stall: past the heartbeat timeout (less a margin) since the last
-            # confirmed exchange, the card's PLC may have killed the motors, or is about to
-            age = t_send - self._last_ok_ns
-            if age > self._stall_ns:
-                return self._fail(HAL_TIMEOUT, f"host stalled: {age * 1e-6:.1f} ms since the last "
-                                  f"confirmed exchange, more than the heartbeat timeout less its "
-                                  f"margin ({self._stall_ns * 1e-6:.1f} ms); no output sent")
-            p, k = self._pct, self._dac_per_pct
-            line = self._fmt_write % (self._next_heartbeat(), p[0] * k[0], p[1] * k[1],
-                                      p[2] * k[2], p[3] * k[3])
-        else:
-            line = self._fmt_read % self._next_heartbeat()
-        replies = self.transport.exchange(proto.getresponse_cycle_request(line), self.parser,
-                                          t_send + self._deadline_ns)
-        if isinstance(replies, int):
-            return self._fail(replies, self.transport.latch_reason)
-        reply = replies[-1]
-        if len(replies) != 1 or reply.kind != proto.ReplyKind.OK:
-            if reply.kind == proto.ReplyKind.ERROR:
-                return self._fail(HAL_DEVICE_ERROR, f"the card answered ERR{reply.error_code:03d}"
-                                  " to the cycle line")
-            return self._fail(HAL_PROTOCOL, f"cycle reply {reply.kind.name}")
-        status = self._parse(reply.lines)
-        if self.state != HalState.ERROR:
-            self._last_ok_ns = t_send
-        return status
-
-    def _parse(self, lines) -> int:
-        if len(lines) != self.n_reply:
-            return self._fail(HAL_PROTOCOL, f"{len(lines)} reply lines, expected {self.n_reply}")
-        try:
-            servo = int(float(lines[0]))
-            self._counts[:] = (float(lines[1]), float(lines[2]), float(lines[3]), float(lines[4]))
-            tripped = float(lines[5])
-            if self.n_reply == 10:
-                st = self._status
-                st[0], st[1], st[2], st[3] = (int(lines[6], 16), int(lines[7], 16),
-                                              int(lines[8], 16), int(lines[9], 16))
-        except ValueError:
-            return self._fail(HAL_PROTOCOL, f"unreadable cycle reply {list(lines)!r}")
-        if metres_from_counts(self.scale, self._counts, self._zs) & ST_NONFINITE:
-            return self._fail(HAL_BAD_VALUE, f"non-finite position {self._counts.tolist()}")
-        if not math.isfinite(tripped):
-            return self._fail(HAL_BAD_VALUE, f"non-finite {self.u['heartbeat']['tripped_variable']}"
-                              f" = {tripped!r}")
-        active = self.state == HalState.ACTIVE
-        status = HAL_OK
-        if servo == self._servo:
-            status |= HAL_STALE
-            self.n_stale += 1
-        elif active and self._servo_active:
-            # a jump of the card's clock larger than the heartbeat timeout: the host was away
-            # long enough for the heartbeat PLC to kill the motors
-            gap = (servo - self._servo) % SERVO_COUNTER_WRAP
-            if gap > self.u["heartbeat"]["timeout_servo_cycles"]:
-                self._servo = servo
-                return self._fail(HAL_TIMEOUT, f"card kill: the servo counter advanced {gap} "
-                                  "servo cycles since the last reply, more than the heartbeat "
-                                  f"timeout ({self.u['heartbeat']['timeout_servo_cycles']}): the "
-                                  "host stalled")
-        self._servo = servo
-        self.n_cycles += 1
-        if active and tripped != 0.0:
-            return self._fail(HAL_AMP_FAULT, f"card kill: the heartbeat PLC killed the motors "
-                              f"({self.u['heartbeat']['tripped_variable']} = {tripped:g})")
-        if self.n_reply == 10:
-            faults = 0
-            for w in self._status:
-                faults |= w & _FAULT_MASK
-                if active and not w & STATUS_AMP_ENABLED:
-                    faults |= 1 << 24
-            if faults:
-                if active:
-                    return self._fail(HAL_AMP_FAULT, "card kill: " + self._kill_cause())
-                status |= HAL_AMP_FAULT
-        return status
-
-    def _kill_cause(self) -> str:
-        """Names what disabled the amplifiers, from the status words of the last reply."""
-        parts = []
-        for n, w in zip(self.numbers, self._status):
-            names = [name for bit, name in STATUS_FAULT_BITS.items() if w & bit]
-            if names:
-                parts.append(f"motor {n}: " + ", ".join(names))
-            elif not w & STATUS_AMP_ENABLED:
-                parts.append(f"motor {n}: amplifier disabled without a fault bit (a kill from "
-                             "another connection or the card)")
-        return ("; ".join(parts) + " (status " + " ".join(f"{w:012X}" for w in self._status)
-                + ")")
-
-    def read(self, t_ns: int, out_zs: np.ndarray) -> int:
-        """Exchange the cycle line; slider positions [m] into ``out_zs`` (4,); a ``HAL_*``
-        status. Never raises."""
-        try:
-            if self.state not in (HalState.INACTIVE, HalState.ACTIVE):
-                out_zs[:] = self._zs
-                return self.error_status if self.state == HalState.ERROR else HAL_NOT_ACTIVE
-            status = self._exchange_read()
-            out_zs[:] = self._zs
-            return status
-        except Exception as exc:  # never raise inside the cycle
-            return self._fail(HAL_PROTOCOL, f"read failed: {exc!r}")
-
-    def write(self, t_ns: int, forces: np.ndarray) -> int:
-        """Hold the four slider forces [N] for the next exchange. Never raises."""
-        try:
-            if self.state != HalState.ACTIVE:
-                return HAL_NOT_ACTIVE | (self.error_status if self.state == HalState.ERROR else 0)
-            st = percent_from_force(self.scale, forces, self._pct)
-            if st & ST_NONFINITE:
-                self._pct[:] = 0.0
-                return self._fail(HAL_BAD_VALUE, f"non-finite force command {list(forces)!r}")
-            if st:
-                self.n_saturated += 1
-                return HAL_CLIPPED
-            return HAL_OK
-        except Exception as exc:  # never raise inside the cycle
-            return self._fail(HAL_BAD_VALUE, f"write failed: {exc!r}")
-
     def info(self) -> dict:
         """Card identity, settings, problems found and link statistics."""
         out = super().info()
         out.update(host=self.u["host"], port=self.u["port"], card=dict(self.card),
                    problems=list(self.problems), cycles=self.n_cycles, stale=self.n_stale,
-                   saturated=self.n_saturated, link=self.transport.stats(), error=self.error)
+                   saturated=self.n_saturated, general_replies=self.n_general,
+                   link=self.transport.stats(), error=self.error)
         return out

@@ -1,0 +1,99 @@
+"""The per-cycle path of the UMAC backend keeps no memory in steady state, within one real run.
+
+:func:`rtctl.runner.run` drives the real loop (core, supervisor, telemetry row) with
+:class:`hal.umac.backend.UmacHardware` against the card emulator in its own process, its servo
+clock in lockstep (one host period of card time per cycle line), the loop in fast mode. The
+probe of ``tests/test_cycle_allocation.py`` (the loop's injected clock: reading ``1 + 4 k`` is
+the start of cycle ``k``) counts the interpreter's allocated blocks at cycle ``START`` and at
+cycle ``START + N_CYCLES``. Each cycle: the line packed into its preallocated request, one
+``send``, one receive into the preallocated buffer, the reply parsed in place by the kernel,
+the checks, the control step, the supervisor, the telemetry row.
+
+The allowed slack, from the design: everything a cycle keeps from one cycle to the next is a
+slot that is overwritten (the heartbeat, the servo counter and its unwrapped count, the time of
+the last confirmed exchange, the link's counters: each an int replaced by another, one block
+for one block) or an array element; every other object (the reply's tuple from
+``recvmsg_into``, floats of the arithmetic) dies within the cycle. So the design's count is 0,
+and a block kept per cycle shows as 10^4. The only difference left between two samples at the
+same point of two identical cycles is the occupancy of the interpreter's free lists (floats,
+tuples) and of pymalloc's partially used pools, which hold what the last few cycles released:
+a reply that arrives in two segments takes the general path once (a list, a Reply, a tuple of
+lines: about six blocks, released again) and can leave such blocks cached at one sample and
+not at the other. Two such events between the samples bound it at 12 blocks, three orders of
+magnitude below a per-cycle leak.
+
+Counts, not times: part of the default run (about 10 s: 12,500 loopback exchanges).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from rtctl.config.loader import load_default
+from sim_hal.emulator import start_emulator_process
+from tests.test_cycle_allocation import CLOCK_CALLS_PER_CYCLE, N_CYCLES, _Probe
+
+START = 500                # the first sample (past the start-up exchanges and the first cycles)
+
+SLACK_BLOCKS = 12
+RATE_HZ = 1000
+BASE = [f"loop.rate_hz={RATE_HZ}", "loop.mode=fast", "controller.type=pd_gravity",
+        "trajectory.kind=circle", "trajectory.radius=0.0", "trajectory.frequency=0.0",
+        "controller.gains.kp=[20000.0, 20000.0, 200.0]",
+        "controller.gains.kd=[800.0, 800.0, 8.0]",
+        "supervisor.following_error_max=[0.03, 0.03, 0.2]", "telemetry.csv=false",
+        # a 100 ms reply deadline against loopback replies of ~0.3 ms; a heartbeat timeout of
+        # 1.8 s of card time (card time runs one period per line, so no stall can reach it)
+        "hal.umac.exchange_timeout_fraction=100", "hal.umac.heartbeat.timeout_servo_cycles=4000",
+        "gain_check.enabled=false"]
+
+
+@pytest.fixture(scope="module")
+def emu():
+    handle = start_emulator_process(load_default(BASE), port=0, lockstep_s=1.0 / RATE_HZ)
+    yield handle
+    handle.stop()
+
+
+class _UmacProbe(_Probe):
+    def __init__(self, sample):
+        super().__init__(sample)
+        self.first = 1 + CLOCK_CALLS_PER_CYCLE * START
+        self.last = 1 + CLOCK_CALLS_PER_CYCLE * (START + N_CYCLES)
+
+
+def _run(emu, probe, tmp_path):
+    from rtctl.runner import run
+    emu.reset(lockstep_s=1.0 / RATE_HZ)
+    cfg = load_default([*BASE, f"hal.umac.port={emu.port}"])
+    res = run(cfg, hal="umac", duration=(START + N_CYCLES + 500) / RATE_HZ,
+              record_path=tmp_path / "alloc.npz", clock=probe, signals=False, status=False)
+    assert res.exit_code == 0 and res.fault is None, res.fault
+    n = len(res.record)
+    assert probe.calls == 2 + CLOCK_CALLS_PER_CYCLE * n, (probe.calls, n)
+    assert all(t is not None for t in probe.taken)
+    link = res.record.meta["hal_info"]["link"]
+    return res, link
+
+
+def test_umac_cycle_keeps_no_blocks_over_10k_cycles(emu, tmp_path):
+    blocks = np.zeros(2, dtype=np.int64)
+    at = np.zeros(1, dtype=np.int64)
+
+    def sample() -> bool:
+        blocks[at[0]] = sys.getallocatedblocks()
+        at[0] = 1
+        return True
+    res, link = _run(emu, _UmacProbe(sample), tmp_path)
+    grown = int(blocks[1] - blocks[0])
+    # the cycles measured ran the compiled path (a run that fell back to the general parser
+    # every cycle would measure something else)
+    hal_info = res.record.meta["hal_info"]
+    assert hal_info["cycles"] >= START + N_CYCLES, hal_info
+    assert hal_info["general_replies"] <= 0.01 * hal_info["cycles"], hal_info
+    if grown > SLACK_BLOCKS:
+        raise AssertionError(f"{grown} blocks kept over {N_CYCLES} cycles of the UMAC loop "
+                             f"(allowed: {SLACK_BLOCKS}); link {link}")
