@@ -24,6 +24,15 @@ Fast mode (``mode="fast"``)
     virtual grid ``g * period``, so the simulated plant runs in lockstep, faster than real time.
     Stage timings are still measured with the clock.
 
+Sample time
+    The HAL gets the grid time (``t_ns``); the core, the supervisor and the record get the
+    time of the reading, ``hal.sample_time_s[0]`` after ``read`` (:mod:`hal.interface`: the
+    card's servo counter on the UMAC, the plant's grid in the simulation), and ``dt`` is the
+    time between two readings. A reading that brings no new time (stale, failed: ``dt <= 0``)
+    is dated one grid step (``dt`` of the grid) after the previous one, so the core always
+    gets ``dt > 0``; the next new reading's ``dt`` then spans the rest. A HAL without
+    ``sample_time_s`` is dated by the grid, ``g * period``.
+
 Record blocks: when the telemetry completed a block (``Telemetry.flush_due``), the loop hands
 it to writeback (:meth:`rtctl.telemetry.Telemetry.flush_blocks`, which does not wait for the
 disk) before waiting for the next deadline, and in real-time mode only when sleep time is left
@@ -257,6 +266,10 @@ class Loop:
         self.tel.warm_up()
 
     # ------------------------------------------------------------------ the loop
+    def _sample_clock(self):
+        """The HAL's sample-time array (1,), or None: date the readings by the grid."""
+        return getattr(self.hal, "sample_time_s", None)
+
     def run(self, n_cycles: int) -> LoopStats:
         """Run up to ``n_cycles`` cycles (fewer after a trip or a stop request).
 
@@ -288,6 +301,9 @@ class Loop:
         deadline = t_first + period
         t_ns = 0
         t_s = 0.0
+        sample = self._sample_clock()
+        t_prev = -period_s            # the first reading is one grid step after "before"
+        dt = period_s
         try:
             while True:
                 # a completed record block goes to writeback in the slack before the deadline
@@ -324,7 +340,7 @@ class Loop:
                     now = clock()
                     late = wake = 0
                     t_ns = g * period
-                t_s = g * period_s
+                t_s = g * period_s if sample is None else t_prev + (g - prev_g) * period_s
                 if self._stop_flag and state == RUNNING:
                     sup.request_stop(self._stop_text(), t_s)
                     state = sup.state
@@ -333,7 +349,16 @@ class Loop:
                 # ---------------------------------------------------------- the cycle
                 hs = read(t_ns, zs)
                 t1 = clock()
-                cs = core_step(zs, t_s, (g - prev_g) * period_s)
+                if sample is None:
+                    dt = (g - prev_g) * period_s
+                else:                             # dated by the HAL's clock
+                    ts = sample.item(0)
+                    dt = ts - t_prev
+                    if dt > 0.0:
+                        t_s = ts
+                    else:                         # no new time: one grid step on (t_s)
+                        dt = (g - prev_g) * period_s
+                cs = core_step(zs, t_s, dt)
                 t2 = clock()
                 state = check(g, t_s, cs, hs)
                 if state == RUNNING:
@@ -352,7 +377,7 @@ class Loop:
                 # ---------------------------------------------------------- record
                 cyc[0] = g
                 cyc[1] = t_s
-                cyc[2] = (g - prev_g) * period_s
+                cyc[2] = dt
                 cyc[3] = cs
                 cyc[4] = hs
                 cyc[5] = hw
@@ -368,6 +393,7 @@ class Loop:
                 append(cyc, zs, fw, out)
                 n += 1
                 prev_g = g
+                t_prev = t_s
                 g += 1
                 deadline += period
                 if wrote == STOPPED:

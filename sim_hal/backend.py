@@ -345,6 +345,7 @@ class SimHardware(Hardware):
                     return HAL_STALE              # out_zs keeps the previous reading
             if self.pacing == "realtime" and self._origin_ns >= 0:
                 self._catch_up(t_ns)
+            self.sample_time_s[0] = self._tick * self.period_s     # the plant's grid time
         elif state == _ERROR:
             status = self.error_status
         idx = self._head - self.delay_cycles

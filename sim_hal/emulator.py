@@ -35,7 +35,7 @@ Faults that act on "the next" reply skip empty command lines (the link's sync pr
 Control commands (a GETRESPONSE line starting with ``EMU``, any connection): ``EMU STATE``
 (one JSON line: servo cycle, outputs, amplifiers, heartbeat kill, ...), ``EMU INJECT spec``,
 ``EMU CLEAR`` (clear faults, stalls and the heartbeat-kill record; restart the service-time
-statistics), ``EMU RESET [LOCKSTEP period_us]``, ``EMU ADVANCE n``, ``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
+statistics), ``EMU RESET [LOCKSTEP period_us [JITTER us SEED n]]``, ``EMU ADVANCE n``, ``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
 (receive to reply ready: ``service_median_us``, ``service_p99_us``, ``service_max_us``).
 
 ``EMU RESET`` returns the card to its power-on state: a new card built from the configuration
@@ -164,6 +164,7 @@ class Emulator:
         self.cfg, self.clock = cfg, clock
         self._cycle_prefix = str(u["heartbeat"]["variable"]).upper() + "="
         self.lockstep_ns, self._virtual_ns = 0, 0
+        self._set_lockstep_jitter(0.0, 0)
         self.card = self._power_on(lockstep_s)
         self.byteorder = emu["wvalue_byteorder"]
         self.error_ack = bool(emu["error_reply_ends_with_ack"])
@@ -203,8 +204,30 @@ class Emulator:
             card.download(plc.read_text(encoding="ascii"))
         return card
 
-    def reset(self, lockstep_s: float | None = None) -> None:
-        """``EMU RESET``: the card in its power-on state (see the module docstring)."""
+    def _set_lockstep_jitter(self, jitter_s: float, seed: int) -> None:
+        """Lockstep with reply jitter: cycle line n reaches the card at ``n p + u_n``, ``u_n``
+        uniform in [0, ``jitter_s``) from a generator seeded with ``seed`` (``u_0 = 0``)."""
+        self.lockstep_jitter_ns = int(round(jitter_s * 1e9))
+        self._jitter_rng = np.random.default_rng(int(seed))
+        self._jitter_last = 0
+
+    def _lockstep_step(self) -> int:
+        """The card time [ns] one cycle line adds in lockstep: ``p + u_n - u_(n-1)``."""
+        if not self.lockstep_jitter_ns:
+            return self.lockstep_ns
+        u = int(self._jitter_rng.integers(0, self.lockstep_jitter_ns))
+        step = self.lockstep_ns + u - self._jitter_last
+        self._jitter_last = u
+        return step
+
+    def reset(self, lockstep_s: float | None = None, jitter_s: float = 0.0,
+              jitter_seed: int = 0) -> None:
+        """``EMU RESET``: the card in its power-on state (see the module docstring);
+        ``jitter_s`` (< ``lockstep_s``) jitters the lockstep (:meth:`_set_lockstep_jitter`)."""
+        if jitter_s and (lockstep_s is None or not 0.0 <= jitter_s < lockstep_s):
+            raise ValueError(f"lockstep jitter = {jitter_s!r} s: must be in [0, lockstep "
+                             f"period = {lockstep_s!r} s)")
+        self._set_lockstep_jitter(jitter_s, jitter_seed)
         with self._lock:
             self._next = dict.fromkeys(self._next, 0)
             self._timed = []
@@ -435,7 +458,7 @@ class Emulator:
             card = self.card
             if self.lockstep_ns and line.lstrip().upper().startswith(self._cycle_prefix):
                 with card.lock:                  # no PLC scan between the step and the line
-                    self._virtual_ns += self.lockstep_ns      # one host period per cycle line
+                    self._virtual_ns += self._lockstep_step()  # one host period per cycle line
                     lines, err = card.execute(line, c.port)
             else:
                 lines, err = card.execute(line, c.port)
@@ -478,6 +501,9 @@ class Emulator:
                     self.reset()
                 elif verb == "RESET" and len(args) == 2 and args[0].upper() == "LOCKSTEP":
                     self.reset(float(args[1]) * 1e-6)
+                elif (verb == "RESET" and len(args) == 6 and args[0].upper() == "LOCKSTEP"
+                      and args[2].upper() == "JITTER" and args[4].upper() == "SEED"):
+                    self.reset(float(args[1]) * 1e-6, float(args[3]) * 1e-6, int(args[5]))
                 else:
                     return proto.format_error_reply(3)
             except ValueError:

@@ -97,11 +97,17 @@ class EmulatorHandle:
         """``EMU CLEAR``: faults, stalls and the heartbeat-kill record (the plant stays)."""
         self.command("EMU CLEAR")
 
-    def reset(self, lockstep_s: float | None = None) -> None:
+    def reset(self, lockstep_s: float | None = None, jitter_s: float = 0.0,
+              jitter_seed: int = 0) -> None:
         """``EMU RESET``: the card in its power-on state, plant pose included; with
-        ``lockstep_s`` its servo clock advances by exactly that per cycle line."""
+        ``lockstep_s`` its servo clock advances by exactly that per cycle line; with
+        ``jitter_s`` too, line n reaches the card at ``n lockstep_s + u_n`` (``u_n`` uniform in
+        [0, jitter_s), seeded by ``jitter_seed``)."""
         if lockstep_s is None:
             self.command("EMU RESET")
+        elif jitter_s:
+            self.command(f"EMU RESET LOCKSTEP {lockstep_s * 1e6:.3f} JITTER "
+                         f"{jitter_s * 1e6:.3f} SEED {int(jitter_seed)}")
         else:
             self.command(f"EMU RESET LOCKSTEP {lockstep_s * 1e6:.3f}")
 
