@@ -326,15 +326,18 @@ LINK_MAX_RATIO = 1.0
 
 
 def test_transport_vs_minimal_client(cfg, period_s, unpinned):
-    """The transport's exchange <= 1.0x a minimal blocking client, same emulator, same socket.
+    """The transport's round trip <= 1.0x a minimal blocking client, same emulator, same socket.
 
     One connection to the emulator (own process); each round runs, in a shuffled order,
     ``Transport.exchange`` (stale-byte check, send, bounded receive, reply parse into a
-    :class:`Reply`), ``Transport.exchange_cycle`` (the same, the reply parsed into a
-    :class:`hal.umac.cycle_codec.CycleReply` by the kernel: the backend's cycle) and the
-    plainest client on the same socket (``sendall`` the packet, ``recv`` until the ACK, no
-    parse), all sending the cycle's read line. Medians are compared; the budget is on the
-    cycle's path.
+    :class:`Reply`), ``Transport.exchange_cycle`` (the backend's cycle: the round trip, then
+    the reply parsed into a :class:`hal.umac.cycle_codec.CycleReply` by the kernel),
+    ``Transport.round_trip`` (its I/O alone: the stale-byte check by receive time, one
+    ``send``, bounded receives until the ACK) and the plainest client on the same socket
+    (``sendall`` the packet, ``recv`` until the ACK), all sending the cycle's read line.
+    Medians are compared; the budget is on the round trip, like for like with the minimal
+    client (the decode is the codec's budget, ``test_codec_cycle_kernels``); the ratio with
+    the decode is recorded beside it.
     """
     from hal.umac.transport import Transport
     emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
@@ -354,8 +357,9 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
         sock = link.sock
         clock = time.perf_counter_ns
         mono = time.monotonic_ns
-        times = np.empty((3, LINK_ROUNDS))
-        bad = [0, 0, 0]
+        times = np.empty((4, LINK_ROUNDS))
+        bad = [0, 0, 0, 0]
+        buf = link._buf
 
         def general() -> bool:
             replies = link.exchange(request, parser, mono() + 10**9)
@@ -364,14 +368,20 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
         def cycle() -> bool:
             return link.exchange_cycle(cycle_request, reply, parser, mono() + 10**9) == 0
 
+        def round_trip() -> bool:
+            n = link.round_trip(cycle_request, mono() + 10**9)
+            while n and buf[n - 1] != 6:           # (a reply in two segments: the rest)
+                n = link._recv(mono() + 10**9)
+            return n > 0
+
         def minimal() -> bool:
             sock.sendall(request)
             data = sock.recv(4096)
             while data[-1] != 6:
                 data += sock.recv(4096)
             return True
-        clients = (general, cycle, minimal)
-        orders = [np.random.default_rng(i).permutation(3) for i in range(LINK_ROUNDS)]
+        clients = (general, cycle, minimal, round_trip)
+        orders = [np.random.default_rng(i).permutation(4) for i in range(LINK_ROUNDS)]
         for _ in range(50):
             for c in clients:
                 c()
@@ -393,16 +403,20 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
         link.close()
     finally:
         handle.stop()
-    fl, fc, fm = (figures_from(t) for t in times)
+    fl, fc, fm, fr = (figures_from(t) for t in times)
     RESULTS.add_bench("transport_exchange", fl, period_s=period_s, max_ns=float(times[0].max()))
     RESULTS.add_bench("transport_exchange_cycle", fc, period_s=period_s,
                       max_ns=float(times[1].max()))
     RESULTS.add_bench("minimal_client_exchange", fm, period_s=period_s,
                       max_ns=float(times[2].max()))
-    ratio = fc.median / fm.median
+    RESULTS.add_bench("transport_round_trip", fr, period_s=period_s,
+                      max_ns=float(times[3].max()))
+    ratio = fr.median / fm.median
     RESULTS.add_ratio("transport_over_minimal_client", ratio, ceiling=LINK_MAX_RATIO,
-                      request_bytes=len(request), general_path_ratio=fl.median / fm.median)
-    assert bad == [0, 0, 0], f"failed exchanges (general, cycle, minimal): {bad}"
+                      request_bytes=len(request), general_path_ratio=fl.median / fm.median,
+                      with_decode_ratio=fc.median / fm.median)
+    assert bad == [0, 0, 0, 0], f"failed exchanges (general, cycle, minimal, round trip): {bad}"
     assert ratio <= LINK_MAX_RATIO, (
-        f"transport (cycle) {fc.median / 1e3:.1f} us, minimal client {fm.median / 1e3:.1f} us "
-        f"(median): ratio {ratio:.3f}; the general exchange {fl.median / 1e3:.1f} us")
+        f"transport round trip {fr.median / 1e3:.1f} us, minimal client {fm.median / 1e3:.1f} us "
+        f"(median): ratio {ratio:.3f}; with the in-place decode {fc.median / 1e3:.1f} us, the "
+        f"general exchange {fl.median / 1e3:.1f} us")

@@ -266,7 +266,7 @@ def test_exchange_cycle_refuses_stale_bytes():
         parser, reply = P.ReplyParser(), CycleReply("ff")
         request = P.getresponse_request("A B")
         assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
-        assert tr.n_exchanges == 1 and tr.rtt_ns[0] > 0 and tr.n_stamp_checks == 1
+        assert tr.n_exchanges == 1 and tr.rtt_ns[0] > 0 and tr._stamped   # still checked by time
         assert select.select([tr.sock], [], [], 2.0)[0]        # the duplicate is waiting
         n = len(srv.requests)
         reply.values[:] = -1.0
@@ -310,7 +310,6 @@ def test_exchange_cycle_without_receive_times_checks_before_the_send():
         parser, reply = P.ReplyParser(), CycleReply("ff")
         request = P.getresponse_request("A B")
         assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
-        assert tr.n_stamp_checks == 0
         assert select.select([tr.sock], [], [], 2.0)[0]
         n = len(srv.requests)
         assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL

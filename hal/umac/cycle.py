@@ -75,6 +75,7 @@ class CyclePath:
         self._servo_s = 0.0             # the card's servo period [s] (from I10 at configure)
         self._ticks = -1                # servo cycles since the activation's first reply
         self.n_general = 0              # cycle replies the general path parsed
+        self._hb_timeout = int(self.u["heartbeat"]["timeout_servo_cycles"])
         self._set_codec_scale()
 
     def _set_codec_scale(self) -> None:
@@ -133,9 +134,9 @@ class CyclePath:
     def _accept(self) -> int:
         """The reply the kernel parsed in place (every value finite, the word flags set):
         the positions taken, then the checks of :meth:`_check`; a ``HAL_*`` status."""
-        z, zv = self._zs, self._zview
-        z[0], z[1], z[2], z[3] = zv[0], zv[1], zv[2], zv[3]
-        return self._check(int(self._values[0]), self._values[5])
+        self._zs[:] = self._zview
+        v = self._values
+        return self._check(int(v.item(0)), v.item(5))
 
     def _parse(self, lines) -> int:
         """The general path: the reply's text lines parsed with ``float`` / ``int``, then the
@@ -179,7 +180,7 @@ class CyclePath:
             # a jump of the card's clock larger than the heartbeat timeout: the host was away
             # long enough for the heartbeat PLC to kill the motors
             gap = (servo - self._servo) % SERVO_COUNTER_WRAP
-            if gap > self.u["heartbeat"]["timeout_servo_cycles"]:
+            if gap > self._hb_timeout:
                 self._servo = servo
                 return self._fail(HAL_TIMEOUT, f"card kill: the servo counter advanced {gap} "
                                   "servo cycles since the last reply, more than the heartbeat "

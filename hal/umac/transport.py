@@ -26,7 +26,6 @@ import fcntl
 import select
 import socket
 import struct
-import sys
 import termios
 import time
 from typing import Callable
@@ -36,24 +35,19 @@ import structlog
 
 from hal.interface import HAL_IO_ERROR, HAL_OK, HAL_PROTOCOL, HAL_TIMEOUT, HalError
 from hal.umac import protocol as proto
+from hal.umac.transport_cycle import (RCVTIMEO_STEP_NS, RTT_RING, CycleLink,
+                                     enable_receive_times)
 
 __all__ = ["Transport", "FLUSH_ACKS"]
 
 log = structlog.get_logger("hal.umac.transport")
 
 FLUSH_ACKS = (proto.FLUSH_ACK, proto.CTRL_X)   # bytes accepted as the FLUSH answer
-RTT_RING = 4096                                # round trips kept for statistics
-RCVTIMEO_STEP_NS = 50_000                      # the receive timeout moves in these steps
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux: 35 (= SCM_TIMESTAMPNS)
-_ANC_SIZE = socket.CMSG_SPACE(16)              # one struct timespec
 _DONTWAIT = socket.MSG_DONTWAIT
-_wall_ns = time.time_ns                        # the clock of SO_TIMESTAMPNS
-_from_bytes = int.from_bytes
-_ORDER = sys.byteorder
 _OK = proto.ReplyKind.OK
 
 
-class Transport:
+class Transport(CycleLink):
     """A TCP client for the card's Ethernet port.
 
     Parameters
@@ -112,7 +106,6 @@ class Transport:
         self._rcv_steps = -1                       # SO_RCVTIMEO set, in RCVTIMEO_STEP_NS
         self._stamped = False                      # receives carry the kernel's receive time
         self._bufs = [self._buf]
-        self.n_stamp_checks = 0                    # cycle replies checked by receive time
 
     # ------------------------------------------------------------------ link
     @property
@@ -134,11 +127,7 @@ class Transport:
             raise HalError(f"cannot connect to the card at {self.host}:{self.port} "
                            f"(timeout {self.connect_timeout_s} s): {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        try:            # the kernel's receive time of each segment, for the stale-byte check
-            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-            self._stamped = sock.getsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS) == 1
-        except OSError:
-            self._stamped = False
+        self._stamped = enable_receive_times(sock)   # for the cycle's stale-byte check
         sock.settimeout(None)          # blocking; receives are bounded by SO_RCVTIMEO
         self.sock = sock
         self._rcv_steps = -1
@@ -304,95 +293,6 @@ class Transport:
     def _record_rtt(self) -> None:
         self.rtt_ns[self.n_exchanges % RTT_RING] = self.clock() - self._t_sent
         self.n_exchanges += 1
-
-    def exchange_cycle(self, data, reply, parser: proto.ReplyParser,
-                       deadline_ns: int) -> list[proto.Reply] | int:
-        """The cycle's exchange: like :meth:`exchange`, with the reply parsed in place.
-
-        ``reply`` is a :class:`hal.umac.cycle_codec.CycleReply`. When the first receive holds
-        the whole plain reply it expects, it is parsed into ``reply.values`` / ``reply.words``
-        (and ``reply.flags``) and the result is ``HAL_OK`` (0). Otherwise the bytes go to
-        ``parser`` as in :meth:`exchange`, and the result is the same: the list of replies, or
-        the ``HAL_*`` status of a failure (latched).
-
-        System calls are what a round trip costs beyond the card's own time (one takes about
-        8 us on a virtual machine), so the usual case makes two, as the plainest client does:
-        one ``send`` and one receive. The stale-byte check of :meth:`exchange` (a ``FIONREAD``
-        before the send, a third call) is made instead from the kernel's receive time of the
-        received bytes (``SO_TIMESTAMPNS``, the time of the last segment read): bytes received
-        before the request was sent are stale, and latch ``HAL_PROTOCOL`` before anything is
-        parsed; stale bytes followed by the reply in the same receive are two replies (or
-        garbage) to the parser, a protocol error too. Where the kernel gives no receive time,
-        the ``FIONREAD`` check runs before the send as in :meth:`exchange`.
-        """
-        sock = self.sock
-        if self.latched or sock is None:
-            return self.latched or self.latch(HAL_IO_ERROR, "not connected")
-        stamped = self._stamped
-        if not stamped:
-            status = self._before_send()
-            if status:
-                return status
-        t_wall = _wall_ns()
-        t0 = self._t_sent = self.clock()
-        try:
-            sent = sock.send(data, _DONTWAIT)
-        except BlockingIOError:
-            sent = 0
-        except OSError as exc:
-            return self.latch(HAL_IO_ERROR, f"send failed: {exc}")
-        if sent != len(data):
-            status = self.send(data[sent:], deadline_ns)
-            if status:
-                return status
-        if stamped:
-            n, t_rx = self._recv_stamped(deadline_ns)
-            if not n:
-                return self.latched
-            if t_rx < t_wall:
-                return self.latch(HAL_PROTOCOL, f"{n} stale byte(s) before the cycle's reply "
-                                  f"(received {(t_wall - t_rx) * 1e-3:.0f} us before the "
-                                  "request was sent)")
-            self.n_stamp_checks += 1
-        else:
-            n = self._recv(deadline_ns)
-            if not n:
-                return self.latched
-        if reply.decode(self._array, n) >= 0:
-            self.rtt_ns[self.n_exchanges % RTT_RING] = self.clock() - t0
-            self.n_exchanges += 1
-            return HAL_OK
-        parser.expect(data[1])
-        return self.receive(parser, deadline_ns, self._view[:n])
-
-    def _recv_stamped(self, deadline_ns: int) -> tuple[int, int]:
-        """:meth:`_recv` with the kernel's receive time [ns, CLOCK_REALTIME] of the last
-        segment read: (bytes, time); (0, 0) after a failure (then latched). A receive without
-        the time stops these checks (the next exchanges check with ``FIONREAD``)."""
-        sock = self.sock
-        while True:
-            remaining = deadline_ns - self.clock()
-            if remaining <= 0:
-                self.latch(HAL_TIMEOUT, "reply missed its deadline")
-                return 0, 0
-            try:
-                steps = remaining // RCVTIMEO_STEP_NS
-                if steps != self._rcv_steps or steps == 0:
-                    self._set_rcvtimeo(remaining, steps)
-                n, anc, _, _ = sock.recvmsg_into(self._bufs, _ANC_SIZE)
-            except BlockingIOError:
-                continue                  # the receive timeout expired: check the deadline
-            except OSError as exc:
-                self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
-                return 0, 0
-            if n == 0:
-                self.latch(HAL_IO_ERROR, "connection closed by the card")
-                return 0, 0
-            if not anc:
-                self._stamped = False
-                return n, 1 << 62         # no time given: accepted this once (see above)
-            d = anc[0][2]
-            return n, _from_bytes(d[0:8], _ORDER) * 1_000_000_000 + _from_bytes(d[8:16], _ORDER)
 
     def _set_rcvtimeo(self, remaining_ns: int, steps: int) -> None:
         """Kernel receive timeout: whole steps below ``remaining_ns`` (so the deadline is never
