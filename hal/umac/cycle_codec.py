@@ -380,8 +380,11 @@ class CycleReply:
         self.words = np.zeros(self.n, dtype=np.int64)
         self.n_general = 0
         self.flags = 0
-        probe = np.frombuffer(proto.format_text_reply(["0"] * self.n), dtype=np.uint8)
-        self.decode(probe, probe.shape[0])     # compile (or load) the kernel now
+        # compile (or load) the kernel now, for read-only bytes and for a receive buffer
+        text = proto.format_text_reply(["0"] * self.n)
+        for probe in (np.frombuffer(text, dtype=np.uint8),
+                      np.frombuffer(bytearray(text), dtype=np.uint8)):
+            self.decode(probe, probe.shape[0])
 
     def set_affine(self, line: int, mul: float, add: float) -> None:
         """Decimal ``line`` is stored as ``value * mul + add``."""
