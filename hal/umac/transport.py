@@ -35,19 +35,19 @@ import structlog
 
 from hal.interface import HAL_IO_ERROR, HAL_OK, HAL_PROTOCOL, HAL_TIMEOUT, HalError
 from hal.umac import protocol as proto
+from hal.umac.transport_cycle import (RCVTIMEO_STEP_NS, RTT_RING, CycleLink,
+                                     enable_receive_times)
 
 __all__ = ["Transport", "FLUSH_ACKS"]
 
 log = structlog.get_logger("hal.umac.transport")
 
 FLUSH_ACKS = (proto.FLUSH_ACK, proto.CTRL_X)   # bytes accepted as the FLUSH answer
-RTT_RING = 4096                                # round trips kept for statistics
-RCVTIMEO_STEP_NS = 50_000                      # the receive timeout moves in these steps
 _DONTWAIT = socket.MSG_DONTWAIT
 _OK = proto.ReplyKind.OK
 
 
-class Transport:
+class Transport(CycleLink):
     """A TCP client for the card's Ethernet port.
 
     Parameters
@@ -104,6 +104,8 @@ class Transport:
         self._t_sent = 0
         self._nread = array.array("i", [0])       # FIONREAD answer
         self._rcv_steps = -1                       # SO_RCVTIMEO set, in RCVTIMEO_STEP_NS
+        self._stamped = False                      # receives carry the kernel's receive time
+        self._bufs = [self._buf]
 
     # ------------------------------------------------------------------ link
     @property
@@ -125,6 +127,7 @@ class Transport:
             raise HalError(f"cannot connect to the card at {self.host}:{self.port} "
                            f"(timeout {self.connect_timeout_s} s): {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._stamped = enable_receive_times(sock)   # for the cycle's stale-byte check
         sock.settimeout(None)          # blocking; receives are bounded by SO_RCVTIMEO
         self.sock = sock
         self._rcv_steps = -1
@@ -290,32 +293,6 @@ class Transport:
     def _record_rtt(self) -> None:
         self.rtt_ns[self.n_exchanges % RTT_RING] = self.clock() - self._t_sent
         self.n_exchanges += 1
-
-    def exchange_cycle(self, data, reply, parser: proto.ReplyParser,
-                       deadline_ns: int) -> list[proto.Reply] | int:
-        """The cycle's exchange: like :meth:`exchange`, with the reply parsed in place.
-
-        ``reply`` is a :class:`hal.umac.cycle_codec.CycleReply`. When the first receive holds
-        the whole plain reply it expects, it is parsed into ``reply.values`` / ``reply.words``
-        (and ``reply.flags``) and the result is ``HAL_OK`` (0). Otherwise the bytes go to ``parser`` as in
-        :meth:`exchange`, and the result is the same: the list of replies, or the ``HAL_*``
-        status of a failure (latched).
-        """
-        status = self._before_send()
-        if status:
-            return status
-        self._t_sent = self.clock()
-        status = self.send(data, deadline_ns)
-        if status:
-            return status
-        n = self._recv(deadline_ns)
-        if not n:
-            return self.latched
-        if reply.decode(self._array, n) >= 0:
-            self._record_rtt()
-            return HAL_OK
-        parser.expect(data[1])
-        return self.receive(parser, deadline_ns, self._view[:n])
 
     def _set_rcvtimeo(self, remaining_ns: int, steps: int) -> None:
         """Kernel receive timeout: whole steps below ``remaining_ns`` (so the deadline is never
