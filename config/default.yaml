@@ -234,3 +234,43 @@ gain_check:
     - [0.0, -0.05, 0.0]
   # largest allowed spectral radius of the sampled loop (assumption); in (0, 1)
   max_spectral_radius: 0.999
+
+# --- rtctl tune: gain design for a rate and a delay (docs/tuning.md).
+tune:
+  # [s] simulated time per candidate and plant; the error is scored after the lead-in + 0.5 s;
+  # > 0
+  duration_s: 3.0
+  # The gains searched: log-spaced grid, then local refinement.
+  search:
+    # [1/s] [lowest, highest] sliding-surface slope (y axis; the other axes keep their
+    # configured ratio to it); each > 0
+    Lambda: [10.0, 1000.0]
+    # [1/s] [lowest, highest] reaching gain k when controller.law = reaching; each > 0
+    k_reaching: [5.0, 500.0]
+    # [N s/m] [lowest, highest] reaching gain k when controller.law = printed; each > 0
+    k_printed: [40.0, 4000.0]
+    # [N/m] [lowest, highest] adaptation rate of tau_hat (y axis; asmc only), searched when
+    # gamma_points > 0; each > 0
+    gamma: [200.0, 20000.0]
+    gamma_points: 0   # grid points of gamma; 0 keeps the configured gamma; in [0, 50]
+    points: 7   # grid points per searched gain (log-spaced); in [1, 50]
+    # local refinement rounds around the best (each halves the log step); in [0, 10]
+    refine_steps: 2
+  # The plants every candidate must pass and is scored on: the corners of these ranges (they
+  # replace the configured plant keys).
+  uncertainty:
+    mass_scale: [0.7, 1.3]   # [lowest, highest] plant.mass_scale (+-30 %); each in [0.1, 10]
+    # [N s/m] [lowest, highest] plant.friction.viscous, every slider (config/disturbed.yaml: 20);
+    # each >= 0
+    viscous: [0.0, 20.0]
+    # [N] [lowest, highest] plant.friction.coulomb, every slider, simulation only
+    # (config/disturbed.yaml: 5); each >= 0
+    coulomb: [0.0, 5.0]
+  # How far inside the stability boundary a candidate must stay.
+  margin:
+    # largest fast-mode spectral radius of the sampled loop at every corner
+    # (gain_check.max_spectral_radius is 0.999); in (0, 1)
+    max_spectral_radius: 0.995
+    # the check also runs with up to this many more cycles of delay (a UMAC reply deadline of 2
+    # periods accepts one more); in [0, 5]
+    extra_delay_cycles: 1

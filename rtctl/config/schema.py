@@ -306,6 +306,51 @@ GAIN_CHECK = Section("Sampled-data stability check of the gains at the loop rate
                                doc=f"largest allowed spectral radius of the sampled loop ({_ASSUME})"),
 })
 
+# ----------------------------------------------------------------------------- tune
+TUNE = Section("rtctl tune: gain design for a rate and a delay (docs/tuning.md).", {
+    "duration_s": Key(float, 3.0, unit="s", lo=0, lo_open=True,
+                      doc="simulated time per candidate and plant; the error is scored after the "
+                          "lead-in + 0.5 s"),
+    "search": Section("The gains searched: log-spaced grid, then local refinement.", {
+        "Lambda": _v(float, [10.0, 1000.0], 2, unit="1/s", lo=0, lo_open=True,
+                     doc="[lowest, highest] sliding-surface slope (y axis; the other axes keep "
+                         "their configured ratio to it)"),
+        "k_reaching": _v(float, [5.0, 500.0], 2, unit="1/s", lo=0, lo_open=True,
+                         doc="[lowest, highest] reaching gain k when controller.law = reaching"),
+        "k_printed": _v(float, [40.0, 4000.0], 2, unit="N s/m", lo=0, lo_open=True,
+                        doc="[lowest, highest] reaching gain k when controller.law = printed"),
+        "gamma": _v(float, [200.0, 20000.0], 2, unit="N/m", lo=0, lo_open=True,
+                    doc="[lowest, highest] adaptation rate of tau_hat (y axis; asmc only), "
+                        "searched when gamma_points > 0"),
+        "gamma_points": Key(int, 0, lo=0, hi=50,
+                            doc="grid points of gamma; 0 keeps the configured gamma"),
+        "points": Key(int, 7, lo=1, hi=50, doc="grid points per searched gain (log-spaced)"),
+        "refine_steps": Key(int, 2, lo=0, hi=10,
+                            doc="local refinement rounds around the best (each halves the "
+                                "log step)"),
+    }),
+    "uncertainty": Section("The plants every candidate must pass and is scored on: the corners "
+                           "of these ranges (they replace the configured plant keys).", {
+        "mass_scale": _v(float, [0.7, 1.3], 2, lo=0.1, hi=10,
+                         doc="[lowest, highest] plant.mass_scale (+-30 %)"),
+        "viscous": _v(float, [0.0, 20.0], 2, unit="N s/m", lo=0,
+                      doc="[lowest, highest] plant.friction.viscous, every slider "
+                          "(config/disturbed.yaml: 20)"),
+        "coulomb": _v(float, [0.0, 5.0], 2, unit="N", lo=0,
+                      doc="[lowest, highest] plant.friction.coulomb, every slider, simulation only "
+                          "(config/disturbed.yaml: 5)"),
+    }),
+    "margin": Section("How far inside the stability boundary a candidate must stay.", {
+        "max_spectral_radius": Key(float, 0.995, lo=0, lo_open=True, hi=1, hi_open=True,
+                                   doc="largest fast-mode spectral radius of the sampled loop at "
+                                       "every corner (gain_check.max_spectral_radius is 0.999)"),
+        "extra_delay_cycles": Key(int, 1, lo=0, hi=5,
+                                  doc="the check also runs with up to this many more cycles of "
+                                      "delay (a UMAC reply deadline of 2 periods accepts one more)"),
+    }),
+})
+
+
 SCHEMA = Section("rtctl configuration.", {
     "machine": MACHINE,
     "controller": CONTROLLER,
@@ -317,6 +362,7 @@ SCHEMA = Section("rtctl configuration.", {
     "hal": HAL,
     "telemetry": TELEMETRY,
     "gain_check": GAIN_CHECK,
+    "tune": TUNE,
 })
 
 
