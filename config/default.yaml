@@ -307,10 +307,13 @@ tune:
   # replace the configured plant keys).
   uncertainty:
     mass_scale: [0.7, 1.3]   # [lowest, highest] plant.mass_scale (+-30 %); each in [0.1, 10]
-    # [N s/m] [lowest, highest] plant.friction.viscous, every slider (config/disturbed.yaml: 20);
-    # each >= 0
+    # [kg m^2] [lowest, highest] plant.drive_train.rotor_inertia, every slider (HF-KP73 without /
+    # with brake, VERIFY); each >= 0
+    rotor_inertia: [0.000143, 0.000163]
+    # [N s/m] [lowest, highest] plant.drive_train.friction.viscous, every slider
+    # (config/disturbed.yaml: 20); each >= 0
     viscous: [0.0, 20.0]
-    # [N] [lowest, highest] plant.friction.coulomb, every slider, simulation only
+    # [N] [lowest, highest] plant.drive_train.friction.coulomb, every slider, simulation only
     # (config/disturbed.yaml: 5); each >= 0
     coulomb: [0.0, 5.0]
   # How far inside the stability boundary a candidate must stay.

@@ -20,7 +20,8 @@ REPO = Path(__file__).resolve().parents[1]
 BASE = [str(REPO / "config" / "default.yaml"), str(REPO / "config" / "umac.yaml")]
 ONE_POSE = "gain_check.poses=[[0.0, 0.0, 0.0]]"
 # a small problem: one pose, the mass range and Coulomb friction, short runs
-TINY = [ONE_POSE, "tune.duration_s=1.2", "tune.uncertainty.viscous=[0, 0]",
+ROTOR = "tune.uncertainty.rotor_inertia=[0.000163, 0.000163]"
+TINY = [ONE_POSE, ROTOR, "tune.duration_s=1.2", "tune.uncertainty.viscous=[0, 0]",
         "tune.search.points=2", "tune.search.refine_steps=0",
         "tune.search.Lambda=[10, 60]", "tune.search.k_reaching=[40, 50]"]
 
@@ -76,20 +77,23 @@ def test_bad_search_settings_name_the_key(sets, named):
 
 
 def test_corners_of_the_uncertainty_set():
-    cfg = load_config(BASE, ["tune.uncertainty.mass_scale=[0.7, 1.3]",
+    cfg = load_config(BASE, ["tune.uncertainty.mass_scale=[0.7, 1.3]", ROTOR,
                              "tune.uncertainty.viscous=[0, 20]", "tune.uncertainty.coulomb=[5, 5]"])
     sim = robust.corner_patches(cfg)
     assert len(sim) == 4                                   # equal ends give one value
-    assert {"plant": {"mass_scale": 1.3, "friction": {"viscous": [20.0] * 4,
-                                                      "coulomb": [5.0] * 4}}} in sim
+    assert {"plant": {"mass_scale": 1.3, "drive_train": {
+        "rotor_inertia": [1.63e-4] * 4,
+        "friction": {"viscous": [20.0] * 4, "coulomb": [5.0] * 4}}}} in sim
     check = robust.corner_values(cfg, for_check=True)      # Coulomb stays out of the check
-    assert check == [{"mass_scale": 0.7, "viscous": 0.0}, {"mass_scale": 0.7, "viscous": 20.0},
-                     {"mass_scale": 1.3, "viscous": 0.0}, {"mass_scale": 1.3, "viscous": 20.0}]
+    assert [(v["mass_scale"], v["viscous"]) for v in check] == [(0.7, 0.0), (0.7, 20.0),
+                                                                (1.3, 0.0), (1.3, 20.0)]
+    assert all("coulomb" not in v and v["rotor_inertia"] == 1.63e-4 for v in check)
+    assert len(robust.corner_values(load_config(BASE))) == 16      # the default set: 2^4
 
 
 # ----------------------------------------------------------------------------- gain check
 def test_check_at_the_nominal_plant_equals_the_product_gain_check():
-    cfg = load_config(BASE, [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]",
+    cfg = load_config(BASE, [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]", ROTOR,
                              "tune.uncertainty.viscous=[0, 0]", "tune.margin.extra_delay_cycles=0",
                              "tune.margin.max_spectral_radius=0.999"])
     verdict = robust.robust_check(cfg, 250.0, 1)
@@ -101,7 +105,8 @@ def test_check_at_the_nominal_plant_equals_the_product_gain_check():
 def test_check_rejects_gains_that_only_the_nominal_plant_holds():
     """Lambda = 60, k = 40 at 250 Hz, delay 1 pass the product's check (nominal plant) but
     not with half the mass in the plant, nor with one more cycle of delay."""
-    sets = [ONE_POSE, "tune.uncertainty.viscous=[0, 0]", "tune.margin.max_spectral_radius=0.999"]
+    sets = [ONE_POSE, ROTOR, "tune.uncertainty.viscous=[0, 0]",
+            "tune.margin.max_spectral_radius=0.999"]
     assert check_gains(load_config(BASE, sets), 1, 250.0).ok
     light = robust.robust_check(load_config(BASE, sets + ["tune.uncertainty.mass_scale=[0.5, 1]",
                                                           "tune.margin.extra_delay_cycles=0"]),
@@ -139,9 +144,10 @@ def test_score_is_the_worst_corner_of_the_closed_loop(tiny_cfg):
     errs = [e for _, e, _ in ev.per_plant]
     assert ev.worst_error == max(errs) and min(errs) < ev.worst_error
     label, err, peak = ev.per_plant[0]                     # the same run as rtctl compare's
-    cfg = setup.config(gains, {"plant": {"mass_scale": 0.7, "friction": {"coulomb": [0.0] * 4}}})
+    cfg = setup.config(gains, {"plant": {"mass_scale": 0.7, "drive_train": {
+        "rotor_inertia": [1.63e-4] * 4, "friction": {"viscous": [0.0] * 4, "coulomb": [0.0] * 4}}}})
     m = simulate_config(cfg, 1.2, record=False).metrics
-    assert label == "mass x0.7, visc 0, coul 0"
+    assert label == "mass x0.7, rotor 0.000163, visc 0, coul 0"
     assert err == max(m.max_abs_ey, m.max_abs_ez) and peak == float(m.peak_force.max())
 
 

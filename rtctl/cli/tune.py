@@ -48,11 +48,12 @@ def _header(result, paths, argv_rates) -> str:
         f"rtctl tune {cfg_args} {argv_rates}".rstrip(),
         f"gains for {s.base['controller']['type']} ({s.base['controller']['law']} law) at "
         f"{s.rate_hz:g} Hz with {s.delay} cycle(s) of delay",
-        f"gain check passed at mass_scale {u['mass_scale']}, viscous {u['viscous']} N s/m, "
-        f"delays {s.delay}..{s.delay + m['extra_delay_cycles']}, fast-mode radius "
+        "gain check passed at every corner of " + ", ".join(
+            f"{k} {list(v)}" for k, v in u.items() if k != "coulomb")
+        + f", delays {s.delay}..{s.delay + m['extra_delay_cycles']}: fast-mode radius "
         f"{e.radius:.5f} < {m['max_spectral_radius']:g}",
-        f"worst max tracking error {1e3 * e.worst_error:.4f} mm ({e.worst_plant}; also "
-        f"coulomb {u['coulomb']} N), peak force {e.peak_force:.0f} N",
+        f"worst max tracking error {1e3 * e.worst_error:.4f} mm ({e.worst_plant}; coulomb "
+        f"{list(u['coulomb'])} N in the simulations), peak force {e.peak_force:.0f} N",
         "use: rtctl run --config BASE --config THIS_FILE",
     ])
 

@@ -371,12 +371,15 @@ TUNE = Section("rtctl tune: gain design for a rate and a delay (docs/tuning.md).
                            "of these ranges (they replace the configured plant keys).", {
         "mass_scale": _v(float, [0.7, 1.3], 2, lo=0.1, hi=10,
                          doc="[lowest, highest] plant.mass_scale (+-30 %)"),
+        "rotor_inertia": _v(float, [1.43e-4, 1.63e-4], 2, unit="kg m^2", lo=0,
+                            doc="[lowest, highest] plant.drive_train.rotor_inertia, every slider "
+                                "(HF-KP73 without / with brake, VERIFY)"),
         "viscous": _v(float, [0.0, 20.0], 2, unit="N s/m", lo=0,
-                      doc="[lowest, highest] plant.friction.viscous, every slider "
+                      doc="[lowest, highest] plant.drive_train.friction.viscous, every slider "
                           "(config/disturbed.yaml: 20)"),
         "coulomb": _v(float, [0.0, 5.0], 2, unit="N", lo=0,
-                      doc="[lowest, highest] plant.friction.coulomb, every slider, simulation only "
-                          "(config/disturbed.yaml: 5)"),
+                      doc="[lowest, highest] plant.drive_train.friction.coulomb, every slider, "
+                          "simulation only (config/disturbed.yaml: 5)"),
     }),
     "margin": Section("How far inside the stability boundary a candidate must stay.", {
         "max_spectral_radius": Key(float, 0.995, lo=0, lo_open=True, hi=1, hi_open=True,

@@ -8,10 +8,13 @@ saturation, substeps) stays.
 
 Gain check over the set (:func:`robust_check`). The sampled loop of
 :mod:`rtctl.control.gaincheck` is linearised with the controller on the nominal ``machine``
-model and the *plant* of the corner: its masses (``plant.mass_scale``) and its viscous
-friction; Coulomb friction is left out of the check (its linearisation at rest, the slope
-``F_c / v_eps`` of the smoothed sign, is a large damping that a moving slider does not have)
-and enters the simulations only. The check runs at the rate for every delay from the given
+model and the *plant* of the corner (:func:`perturbed_loop`): its model (masses,
+``plant.mass_scale``, and whatever of the drive train the plant model carries, e.g. the
+reflected rotor inertia ``plant.drive_train.rotor_inertia``) and its plant vector without
+the parts the gain check leaves out (Coulomb friction, encoder noise and quantisation, the
+disturbance, force saturation). Coulomb friction's linearisation at rest, the slope
+``F_c / v_eps`` of the smoothed sign, is a large damping that a moving slider does not have,
+so it enters the simulations only. The check runs at the rate for every delay from the given
 one to ``tune.margin.extra_delay_cycles`` more, at every ``gain_check.poses`` entry (and, for
 the adaptive SMC, every tangent angle of ``gaincheck.ALPHAS``), and passes when every fast
 mode is inside ``tune.margin.max_spectral_radius`` and every slow mode inside the unit circle.
@@ -33,8 +36,9 @@ __all__ = ["corner_patches", "check_corners", "robust_check", "RobustVerdict", "
 
 # (tune.uncertainty key, plant path, broadcast to the 4 sliders, enters the gain check)
 UNCERTAIN_KEYS = (("mass_scale", ("mass_scale",), False, True),
-                  ("viscous", ("friction", "viscous"), True, True),
-                  ("coulomb", ("friction", "coulomb"), True, False))
+                  ("rotor_inertia", ("drive_train", "rotor_inertia"), True, True),
+                  ("viscous", ("drive_train", "friction", "viscous"), True, True),
+                  ("coulomb", ("drive_train", "friction", "coulomb"), True, False))
 
 
 def _ends(cfg, name: str) -> list[float]:
@@ -57,6 +61,12 @@ def _patch(values: dict) -> dict:
     return {"plant": plant}
 
 
+# plant slots the check leaves as gaincheck.LoopModel sets them (zero, or its saturation)
+_LEFT_OUT = ((L.PL_COUL, 4), (L.PL_VEPS, 1), (L.PL_FSAT, 4), (L.PL_CPM, 4), (L.PL_NOISE, 4),
+             (L.PL_DIST_AMP, 3), (L.PL_DIST_FREQ, 3), (L.PL_DIST_PHASE, 3), (L.PL_DIST_BIAS, 3),
+             (L.PL_DT_SUB, 1), (L.PL_ENC_OFFSET, 4))
+
+
 def corner_values(cfg, for_check: bool = False) -> list[dict]:
     """The corners as ``{key: value}`` (only the keys of the gain check when ``for_check``)."""
     names = [n for n, _, _, chk in UNCERTAIN_KEYS if chk or not for_check]
@@ -70,8 +80,9 @@ def corner_patches(cfg, for_check: bool = False) -> list[dict]:
 
 
 def corner_label(values: dict) -> str:
-    """Short text of a corner: ``mass x1.3, visc 20, coul 5``."""
-    parts = {"mass_scale": "mass x{:g}", "viscous": "visc {:g}", "coulomb": "coul {:g}"}
+    """Short text of a corner: ``mass x1.3, rotor 0.000163, visc 20, coul 5``."""
+    parts = {"mass_scale": "mass x{:g}", "rotor_inertia": "rotor {:.3g}", "viscous": "visc {:g}",
+             "coulomb": "coul {:g}"}
     return ", ".join(parts[k].format(v) for k, v in values.items())
 
 
@@ -105,13 +116,17 @@ class RobustVerdict:
 def perturbed_loop(cfg, plant_cfg) -> LoopModel:
     """The linearised loop of ``cfg`` (controller, gains, rate) with the plant of ``plant_cfg``.
 
-    The controller keeps ``cfg``'s nominal model; the plant takes the masses and the viscous
-    friction of ``plant_cfg`` (:func:`rtctl.config.build.build_plant_arrays`).
+    The controller keeps ``cfg``'s nominal model; the plant takes the model and the plant
+    vector of ``plant_cfg`` (:func:`rtctl.config.build.build_plant_arrays`) except the slots
+    of ``_LEFT_OUT`` (module docstring).
     """
     lm = LoopModel(cfg)
     pa = build_plant_arrays(plant_cfg)
     lm.model = np.array(pa.model, dtype=np.float64)
-    lm.plant[L.PL_VISC:L.PL_VISC + 4] = pa.plant[L.PL_VISC:L.PL_VISC + 4]
+    keep = lm.plant.copy()                      # the check's own saturation, v_eps, substep
+    lm.plant[:] = pa.plant
+    for slot, n in _LEFT_OUT:
+        lm.plant[slot:slot + n] = keep[slot:slot + n]
     return lm
 
 
