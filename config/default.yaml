@@ -310,6 +310,9 @@ tune:
     # [kg m^2] [lowest, highest] plant.drive_train.rotor_inertia, every slider (HF-KP73 without /
     # with brake, VERIFY); each >= 0
     rotor_inertia: [0.000143, 0.000163]
+    # [Hz] [lowest, highest] plant.drive_train.amplifier_bandwidth_hz, every slider (MR-J3-70A:
+    # the catalogue's 900 Hz speed response as the upper end, VERIFY); each >= 1
+    amplifier_bandwidth: [600.0, 900.0]
     # [N s/m] [lowest, highest] plant.drive_train.friction.viscous, every slider
     # (config/disturbed.yaml: 20); each >= 0
     viscous: [0.0, 20.0]

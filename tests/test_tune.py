@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from rtctl import layout as L
 from rtctl.cli.main import main
 from rtctl.config.loader import load_config
 from rtctl.control.gaincheck import check_gains
@@ -21,7 +22,8 @@ BASE = [str(REPO / "config" / "default.yaml"), str(REPO / "config" / "umac.yaml"
 ONE_POSE = "gain_check.poses=[[0.0, 0.0, 0.0]]"
 # a small problem: one pose, the mass range and Coulomb friction, short runs
 ROTOR = "tune.uncertainty.rotor_inertia=[0.000163, 0.000163]"
-TINY = [ONE_POSE, ROTOR, "tune.duration_s=1.2", "tune.uncertainty.viscous=[0, 0]",
+AMP = "tune.uncertainty.amplifier_bandwidth=[900, 900]"
+TINY = [ONE_POSE, ROTOR, AMP, "tune.duration_s=1.2", "tune.uncertainty.viscous=[0, 0]",
         "tune.search.points=2", "tune.search.refine_steps=0",
         "tune.search.Lambda=[10, 60]", "tune.search.k_reaching=[40, 50]"]
 
@@ -77,23 +79,26 @@ def test_bad_search_settings_name_the_key(sets, named):
 
 
 def test_corners_of_the_uncertainty_set():
-    cfg = load_config(BASE, ["tune.uncertainty.mass_scale=[0.7, 1.3]", ROTOR,
+    cfg = load_config(BASE, ["tune.uncertainty.mass_scale=[0.7, 1.3]", ROTOR, AMP,
                              "tune.uncertainty.viscous=[0, 20]", "tune.uncertainty.coulomb=[5, 5]"])
     sim = robust.corner_patches(cfg)
     assert len(sim) == 4                                   # equal ends give one value
     assert {"plant": {"mass_scale": 1.3, "drive_train": {
-        "rotor_inertia": [1.63e-4] * 4,
+        "rotor_inertia": [1.63e-4] * 4, "amplifier_bandwidth_hz": [900.0] * 4,
         "friction": {"viscous": [20.0] * 4, "coulomb": [5.0] * 4}}}} in sim
     check = robust.corner_values(cfg, for_check=True)      # Coulomb stays out of the check
     assert [(v["mass_scale"], v["viscous"]) for v in check] == [(0.7, 0.0), (0.7, 20.0),
                                                                 (1.3, 0.0), (1.3, 20.0)]
     assert all("coulomb" not in v and v["rotor_inertia"] == 1.63e-4 for v in check)
-    assert len(robust.corner_values(load_config(BASE))) == 16      # the default set: 2^4
+    default = load_config(BASE)
+    assert len(robust.corner_values(default)) == 32                # the default set: 2^5
+    assert {v["amplifier_bandwidth"] for v in robust.corner_values(default)} == {600.0, 900.0}
+    assert len(robust.corner_values(default, for_check=True)) == 16
 
 
 # ----------------------------------------------------------------------------- gain check
 def test_check_at_the_nominal_plant_equals_the_product_gain_check():
-    cfg = load_config(BASE, [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]", ROTOR,
+    cfg = load_config(BASE, [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]", ROTOR, AMP,
                              "tune.uncertainty.viscous=[0, 0]", "tune.margin.extra_delay_cycles=0",
                              "tune.margin.max_spectral_radius=0.999"])
     verdict = robust.robust_check(cfg, 250.0, 1)
@@ -102,23 +107,54 @@ def test_check_at_the_nominal_plant_equals_the_product_gain_check():
     assert verdict.radius_fast == pytest.approx(report.radius, abs=1e-9)
 
 
+def test_the_amplifier_lag_of_the_check_is_the_corner_plants():
+    """A machine modelled with ideal amplifiers, a plant with 600 Hz ones: the check over that
+    corner equals the product's check of a machine whose amplifiers lag at 600 Hz (the
+    controller does not use the bandwidth; the lag states must follow the plant). Lambda =
+    400, k = 200 at 1 kHz, delay 1: stable with ideal amplifiers, not with the lag."""
+    sets = [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]", ROTOR, "tune.uncertainty.viscous=[0, 0]",
+            "tune.margin.extra_delay_cycles=0", "tune.margin.max_spectral_radius=0.999",
+            "controller.gains.Lambda=[400, 400, 400]", "controller.gains.k=[200, 200, 200]"]
+    inf4, bw4 = "[.inf, .inf, .inf, .inf]", "[600, 600, 600, 600]"
+    ideal = load_config(BASE, sets + [f"machine.drive_train.amplifier_bandwidth_hz={inf4}",
+                                      "tune.uncertainty.amplifier_bandwidth=[600, 600]"])
+    slow = load_config(BASE, sets + [f"machine.drive_train.amplifier_bandwidth_hz={bw4}",
+                                     f"plant.drive_train.amplifier_bandwidth_hz={bw4}"])
+    verdict, report = robust.robust_check(ideal, 1000.0, 1), check_gains(slow, 1, 1000.0)
+    assert verdict.radius_fast == pytest.approx(report.radius, abs=1e-9)
+    assert not verdict.ok and "amp 600 Hz" in verdict.failed
+    assert check_gains(ideal, 1, 1000.0).ok                 # the same gains, no lag: stable
+
+
+def test_the_check_takes_the_plants_drive_train_but_not_its_constant_offset():
+    """config/drive_train.yaml's plant: its screw efficiency and the legs' rotation enter the
+    check's plant; its force offset (a constant, no linear term) is the machine's."""
+    cfg = load_config(BASE + [str(REPO / "config" / "drive_train.yaml")], [ONE_POSE])
+    lm = robust.perturbed_loop(cfg, cfg)
+    assert list(lm.plant[L.PL_ETA:L.PL_ETA + 4]) == [0.85] * 4
+    assert list(lm.plant[L.PL_AMP_BW:L.PL_AMP_BW + 4]) == [600.0] * 4 and lm.lag
+    assert list(lm.plant[L.PL_FOFF:L.PL_FOFF + 4]) == [0.0] * 4
+    assert lm.model[L.MODEL_LEG_ROT] == 1.0
+    assert lm.model[L.MODEL_MR1] == pytest.approx(1.956e-4 * (2 * math.pi / 0.01) ** 2)
+
+
 def test_check_rejects_gains_that_only_the_nominal_plant_holds():
-    """Lambda = 60, k = 40 at 250 Hz, delay 1 pass the product's check (nominal plant) but
-    not with half the mass in the plant, nor with one more cycle of delay."""
-    sets = [ONE_POSE, ROTOR, "tune.uncertainty.viscous=[0, 0]",
+    """Lambda = 60, k = 40 at 250 Hz, delay 1 pass the product's check (nominal plant) at
+    delays 1 and 2, and every corner at delay 1, but not the lighter plants (30 % less
+    rigid-body mass, or the rotor without brake) with the second cycle of delay."""
+    sets = [ONE_POSE, AMP, "tune.uncertainty.viscous=[0, 0]",
             "tune.margin.max_spectral_radius=0.999"]
     assert check_gains(load_config(BASE, sets), 1, 250.0).ok
-    light = robust.robust_check(load_config(BASE, sets + ["tune.uncertainty.mass_scale=[0.5, 1]",
+    assert check_gains(load_config(BASE, sets), 2, 250.0).ok
+    light = sets + ["tune.uncertainty.mass_scale=[0.7, 0.7]"]
+    assert robust.robust_check(load_config(BASE, light + [ROTOR,
                                                           "tune.margin.extra_delay_cycles=0"]),
-                                250.0, 1)
-    assert not light.ok and "mass x0.5" in light.failed and "delay 1" in light.failed
-    light7 = sets + ["tune.uncertainty.mass_scale=[0.7, 0.7]"]
-    assert robust.robust_check(load_config(BASE, light7 + ["tune.margin.extra_delay_cycles=0"]),
                                250.0, 1).ok
-    late = robust.robust_check(load_config(BASE, light7 + ["tune.margin.extra_delay_cycles=1"]),
-                               250.0, 1)
+    late = robust.robust_check(load_config(BASE, light + [ROTOR]), 250.0, 1)
     assert not late.ok and "mass x0.7" in late.failed and "delay 2" in late.failed
-    assert check_gains(load_config(BASE, sets), 2, 250.0).ok     # nominal plant, delay 2: ok
+    rotor = robust.robust_check(load_config(BASE, sets + ["tune.uncertainty.mass_scale=[1, 1]"]),
+                                250.0, 1)
+    assert not rotor.ok and "rotor 0.000143" in rotor.failed and "delay 2" in rotor.failed
 
 
 # ----------------------------------------------------------------------------- scoring, choice
@@ -145,9 +181,10 @@ def test_score_is_the_worst_corner_of_the_closed_loop(tiny_cfg):
     assert ev.worst_error == max(errs) and min(errs) < ev.worst_error
     label, err, peak = ev.per_plant[0]                     # the same run as rtctl compare's
     cfg = setup.config(gains, {"plant": {"mass_scale": 0.7, "drive_train": {
-        "rotor_inertia": [1.63e-4] * 4, "friction": {"viscous": [0.0] * 4, "coulomb": [0.0] * 4}}}})
+        "rotor_inertia": [1.63e-4] * 4, "amplifier_bandwidth_hz": [900.0] * 4,
+        "friction": {"viscous": [0.0] * 4, "coulomb": [0.0] * 4}}}})
     m = simulate_config(cfg, 1.2, record=False).metrics
-    assert label == "mass x0.7, rotor 0.000163, visc 0, coul 0"
+    assert label == "mass x0.7, rotor 0.000163, amp 900 Hz, visc 0, coul 0"
     assert err == max(m.max_abs_ey, m.max_abs_ez) and peak == float(m.peak_force.max())
 
 

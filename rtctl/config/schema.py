@@ -374,6 +374,10 @@ TUNE = Section("rtctl tune: gain design for a rate and a delay (docs/tuning.md).
         "rotor_inertia": _v(float, [1.43e-4, 1.63e-4], 2, unit="kg m^2", lo=0,
                             doc="[lowest, highest] plant.drive_train.rotor_inertia, every slider "
                                 "(HF-KP73 without / with brake, VERIFY)"),
+        "amplifier_bandwidth": _v(float, [600.0, 900.0], 2, unit="Hz", lo=1,
+                                  doc="[lowest, highest] plant.drive_train.amplifier_bandwidth_hz, "
+                                      "every slider (MR-J3-70A: the catalogue's 900 Hz speed "
+                                      "response as the upper end, VERIFY)"),
         "viscous": _v(float, [0.0, 20.0], 2, unit="N s/m", lo=0,
                       doc="[lowest, highest] plant.drive_train.friction.viscous, every slider "
                           "(config/disturbed.yaml: 20)"),

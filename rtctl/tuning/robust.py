@@ -9,16 +9,18 @@ saturation, substeps) stays.
 Gain check over the set (:func:`robust_check`). The sampled loop of
 :mod:`rtctl.control.gaincheck` is linearised with the controller on the nominal ``machine``
 model and the *plant* of the corner (:func:`perturbed_loop`): its model (masses,
-``plant.mass_scale``, and whatever of the drive train the plant model carries, e.g. the
-reflected rotor inertia ``plant.drive_train.rotor_inertia``) and its plant vector without
-the parts the gain check leaves out (Coulomb friction, encoder noise and quantisation, the
-disturbance, force saturation). Coulomb friction's linearisation at rest, the slope
+``plant.mass_scale``, the legs' rotation, the reflected rotor inertia
+``plant.drive_train.rotor_inertia``) and its plant vector (screw efficiency, amplifier
+bandwidth with its lag states, viscous friction) without the parts the gain check leaves out
+(Coulomb friction, encoder noise and quantisation, the disturbance, force saturation, and the
+force offset: a constant force, which has no linear term). Coulomb friction's linearisation at rest, the slope
 ``F_c / v_eps`` of the smoothed sign, is a large damping that a moving slider does not have,
 so it enters the simulations only. The check runs at the rate for every delay from the given
 one to ``tune.margin.extra_delay_cycles`` more, at every ``gain_check.poses`` entry (and, for
 the adaptive SMC, every tangent angle of ``gaincheck.ALPHAS``), and passes when every fast
 mode is inside ``tune.margin.max_spectral_radius`` and every slow mode inside the unit circle.
-It stops at the first failure (the largest delay and the lightest plant are tried first).
+It stops at the first failure (the largest delay first, then the lightest plant and the
+slowest amplifier).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ __all__ = ["corner_patches", "check_corners", "robust_check", "RobustVerdict", "
 # (tune.uncertainty key, plant path, broadcast to the 4 sliders, enters the gain check)
 UNCERTAIN_KEYS = (("mass_scale", ("mass_scale",), False, True),
                   ("rotor_inertia", ("drive_train", "rotor_inertia"), True, True),
+                  ("amplifier_bandwidth", ("drive_train", "amplifier_bandwidth_hz"), True, True),
                   ("viscous", ("drive_train", "friction", "viscous"), True, True),
                   ("coulomb", ("drive_train", "friction", "coulomb"), True, False))
 
@@ -61,10 +64,11 @@ def _patch(values: dict) -> dict:
     return {"plant": plant}
 
 
-# plant slots the check leaves as gaincheck.LoopModel sets them (zero, or its saturation)
+# plant slots the check leaves as gaincheck.LoopModel sets them (zero, its saturation, or the
+# machine's force offset, which the feedforward cancels: a constant force has no linear term)
 _LEFT_OUT = ((L.PL_COUL, 4), (L.PL_VEPS, 1), (L.PL_FSAT, 4), (L.PL_CPM, 4), (L.PL_NOISE, 4),
              (L.PL_DIST_AMP, 3), (L.PL_DIST_FREQ, 3), (L.PL_DIST_PHASE, 3), (L.PL_DIST_BIAS, 3),
-             (L.PL_DT_SUB, 1), (L.PL_ENC_OFFSET, 4))
+             (L.PL_DT_SUB, 1), (L.PL_ENC_OFFSET, 4), (L.PL_FOFF, 4))
 
 
 def corner_values(cfg, for_check: bool = False) -> list[dict]:
@@ -81,8 +85,8 @@ def corner_patches(cfg, for_check: bool = False) -> list[dict]:
 
 def corner_label(values: dict) -> str:
     """Short text of a corner: ``mass x1.3, rotor 0.000163, visc 20, coul 5``."""
-    parts = {"mass_scale": "mass x{:g}", "rotor_inertia": "rotor {:.3g}", "viscous": "visc {:g}",
-             "coulomb": "coul {:g}"}
+    parts = {"mass_scale": "mass x{:g}", "rotor_inertia": "rotor {:.3g}",
+             "amplifier_bandwidth": "amp {:g} Hz", "viscous": "visc {:g}", "coulomb": "coul {:g}"}
     return ", ".join(parts[k].format(v) for k, v in values.items())
 
 
@@ -117,8 +121,10 @@ def perturbed_loop(cfg, plant_cfg) -> LoopModel:
     """The linearised loop of ``cfg`` (controller, gains, rate) with the plant of ``plant_cfg``.
 
     The controller keeps ``cfg``'s nominal model; the plant takes the model and the plant
-    vector of ``plant_cfg`` (:func:`rtctl.config.build.build_plant_arrays`) except the slots
-    of ``_LEFT_OUT`` (module docstring).
+    vector of ``plant_cfg`` (:func:`rtctl.config.build.build_plant_arrays`: the rigid-body
+    masses, the legs' rotation, the reflected rotor inertia, the screw efficiency, the
+    amplifier bandwidth, viscous friction) except the slots of ``_LEFT_OUT`` (module
+    docstring). The amplifier-lag states follow the plant's bandwidth, not the machine's.
     """
     lm = LoopModel(cfg)
     pa = build_plant_arrays(plant_cfg)
@@ -127,6 +133,8 @@ def perturbed_loop(cfg, plant_cfg) -> LoopModel:
     lm.plant[:] = pa.plant
     for slot, n in _LEFT_OUT:
         lm.plant[slot:slot + n] = keep[slot:slot + n]
+    lm.lag = bool(np.any(np.isfinite(lm.plant[L.PL_AMP_BW:L.PL_AMP_BW + 4])))
+    lm.pstate[L.PS_FAMP:L.PS_FAMP + 4] = 0.0
     return lm
 
 
@@ -165,7 +173,8 @@ def robust_check(cfg, rate_hz: float, delay: int) -> RobustVerdict:
     """
     from rtctl.config.loader import config_from_dict, merge_overlay
     base = cfg.to_dict()
-    values = sorted(corner_values(cfg, for_check=True), key=lambda v: v["mass_scale"])
+    values = sorted(corner_values(cfg, for_check=True),
+                    key=lambda v: (v["mass_scale"], v["rotor_inertia"], v["amplifier_bandwidth"]))
     cfgs = [config_from_dict(merge_overlay(base, _patch(v)), cfg.source) for v in values]
     extra = int(cfg["tune"]["margin"]["extra_delay_cycles"])
     delays = list(range(delay, min(delay + extra, 10) + 1))
