@@ -199,6 +199,8 @@ def test_tune_writes_gains_that_pass_and_load_as_an_overlay(tmp_path, capsys):
     assert main(args) == 0
     text = capsys.readouterr().out
     assert "chosen:" in text and "configured" in text and out.exists()
+    command = out.read_text().splitlines()[0]               # the header repeats the command
+    assert command.startswith("# rtctl tune --config ") and f"--set {TINY[-1]}" in command
     tuned = load_config(BASE + [str(out)], TINY)
     assert tuned.controller.law == "reaching" and tuned.loop.rate_hz == 250.0
     chosen = (tuned.controller.gains.Lambda[0], tuned.controller.gains.k[0])

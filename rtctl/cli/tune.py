@@ -39,9 +39,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
-def _header(result, paths, argv_rates) -> str:
+def _header(result, paths, argv_rates, overrides=()) -> str:
     e, s = result.chosen, result.setup
-    cfg_args = " ".join(f"--config {p}" for p in paths)
+    cfg_args = " ".join([f"--config {p}" for p in paths] + [f"--set {o}" for o in overrides])
     u = s.base["tune"]["uncertainty"]
     m = s.base["tune"]["margin"]
     return "\n".join([
@@ -84,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or f"tuned-{s.rate_hz:g}hz-d{s.delay}.yaml"
     rates = f"--rate {s.rate_hz:g} --delay {s.delay}"
     path = write_overlay(out, overlay_data(result),
-                         header=_header(result, config_paths(args), rates))
+                         header=_header(result, config_paths(args), rates,
+                                        getattr(args, "overrides", None) or ()))
     e = result.chosen
     write_out(f"chosen: {result.space.label(e.point)} (worst max error "
               f"{1e3 * e.worst_error:.4f} mm, radius {e.radius:.5f}); overlay: {path}")

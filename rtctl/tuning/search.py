@@ -6,8 +6,9 @@ Per candidate (:func:`evaluate`):
    rate and delay; a candidate that fails is not simulated;
 2. the offline closed loop (:func:`rtctl.simulate.simulate_config`, as ``rtctl compare`` runs
    it: the configured trajectory, lead-in, encoder noise, disturbance) for ``tune.duration_s``
-   at the rate and delay against every corner of ``tune.uncertainty`` (mass, viscous and
-   Coulomb friction), stopping at the first trip;
+   at the rate and delay against every corner of ``tune.uncertainty`` (mass, rotor inertia,
+   amplifier bandwidth, viscous and Coulomb friction; the rest of the configured plant, e.g.
+   its screw efficiency and force offset, stays), stopping at the first trip;
 3. the score: the worst over the corners of ``max(max|e_y|, max|e_z|)`` after the transient
    (lead-in + 0.5 s) [m]; a trip, a run that ended early or a non-finite error disqualifies.
 
