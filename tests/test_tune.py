@@ -80,7 +80,8 @@ def test_bad_search_settings_name_the_key(sets, named):
 
 def test_corners_of_the_uncertainty_set():
     cfg = load_config(BASE, ["tune.uncertainty.mass_scale=[0.7, 1.3]", ROTOR, AMP,
-                             "tune.uncertainty.viscous=[0, 20]", "tune.uncertainty.coulomb=[5, 5]"])
+                             "tune.uncertainty.viscous=[0, 20]",
+                             "tune.uncertainty.coulomb=[5, 5]"])
     sim = robust.corner_patches(cfg)
     assert len(sim) == 4                                   # equal ends give one value
     assert {"plant": {"mass_scale": 1.3, "drive_train": {
@@ -112,8 +113,9 @@ def test_the_amplifier_lag_of_the_check_is_the_corner_plants():
     corner equals the product's check of a machine whose amplifiers lag at 600 Hz (the
     controller does not use the bandwidth; the lag states must follow the plant). Lambda =
     400, k = 200 at 1 kHz, delay 1: stable with ideal amplifiers, not with the lag."""
-    sets = [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]", ROTOR, "tune.uncertainty.viscous=[0, 0]",
-            "tune.margin.extra_delay_cycles=0", "tune.margin.max_spectral_radius=0.999",
+    sets = [ONE_POSE, "tune.uncertainty.mass_scale=[1, 1]", ROTOR,
+            "tune.uncertainty.viscous=[0, 0]", "tune.margin.extra_delay_cycles=0",
+            "tune.margin.max_spectral_radius=0.999",
             "controller.gains.Lambda=[400, 400, 400]", "controller.gains.k=[200, 200, 200]"]
     inf4, bw4 = "[.inf, .inf, .inf, .inf]", "[600, 600, 600, 600]"
     ideal = load_config(BASE, sets + [f"machine.drive_train.amplifier_bandwidth_hz={inf4}",

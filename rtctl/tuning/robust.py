@@ -13,12 +13,13 @@ model and the *plant* of the corner (:func:`perturbed_loop`): its model (masses,
 ``plant.drive_train.rotor_inertia``) and its plant vector (screw efficiency, amplifier
 bandwidth with its lag states, viscous friction) without the parts the gain check leaves out
 (Coulomb friction, encoder noise and quantisation, the disturbance, force saturation, and the
-force offset: a constant force, which has no linear term). Coulomb friction's linearisation at rest, the slope
-``F_c / v_eps`` of the smoothed sign, is a large damping that a moving slider does not have,
-so it enters the simulations only. The check runs at the rate for every delay from the given
-one to ``tune.margin.extra_delay_cycles`` more, at every ``gain_check.poses`` entry (and, for
-the adaptive SMC, every tangent angle of ``gaincheck.ALPHAS``), and passes when every fast
-mode is inside ``tune.margin.max_spectral_radius`` and every slow mode inside the unit circle.
+force offset: a constant force, which has no linear term). Coulomb friction's linearisation
+at rest, the slope ``F_c / v_eps`` of the smoothed sign, is a large damping that a moving
+slider does not have, so it enters the simulations only. The check runs at the rate for every
+delay from the given one to ``tune.margin.extra_delay_cycles`` more, at every
+``gain_check.poses`` entry (and, for the adaptive SMC, every tangent angle of
+``gaincheck.ALPHAS``), and passes when every fast mode is inside
+``tune.margin.max_spectral_radius`` and every slow mode inside the unit circle.
 It stops at the first failure (the largest delay first, then the lightest plant and the
 slowest amplifier).
 """
