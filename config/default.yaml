@@ -234,3 +234,56 @@ gain_check:
     - [0.0, -0.05, 0.0]
   # largest allowed spectral radius of the sampled loop (assumption); in (0, 1)
   max_spectral_radius: 0.999
+
+# --- Identification of the machine's parameters (rtctl identify, docs/identification.md).
+identify:
+  # overlay with the identified machine.* keys, written only when every check passes; null = none
+  output: runs/identified.yaml
+  # folder of the excitation and validation runs' records; null = in memory only
+  record_dir: runs/identify
+  # parameter groups fitted: rigid (masses, I_p), viscous and coulomb (slider friction), offset
+  # (slider force offsets), reflected (rotor inertia reflected to each slider); each one of:
+  # rigid, viscous, coulomb, offset, reflected
+  parameters: [rigid, viscous, coulomb, offset]
+  # [m/s] v_eps of the Coulomb term Fc tanh(v / v_eps) in the fit (assumption); > 0
+  coulomb_smoothing_speed: 0.001
+  # a parameter whose column of the measured regressor (unit-norm columns, QR in order) keeps
+  # less than this share off the earlier ones is grouped with them (not told apart by the
+  # excitation); in (0, 1)
+  rank_tolerance: 0.03
+  # Excitation runs: circles and point moves within the limits, the set with the
+  # best-conditioned regressor of a random search.
+  excitation:
+    segments: 6   # runs of the excitation; in [1, 100]
+    segment_s: 2.0   # [s] length of each run, lead-in included; in [0.5, 600]
+    candidates: 12   # random segment sets compared; in [1, 10000]
+    seed: 0   # seed of the random search; >= 0
+    radius: [0.005, 0.04]   # [m] range [min, max] of the circle radius; each >= 0
+    frequency: [0.3, 3.0]   # [Hz] range [min, max] of the circle rate; each >= 0
+    center_max: 0.03   # [m] largest |centre| per axis; >= 0
+    beta_max: 0.3   # [rad] largest |beta| of a run; in [0, 1.5]
+    points_fraction: 0.3   # share of runs on the points trajectory (quintic moves); in [0, 1]
+    # share of the force bounds / trips the nominal forces may use; in (0, 1]
+    force_fraction: 0.8
+    position_margin: 0.005   # [m, rad] distance kept from the supervisor's position limits; >= 0
+    # [Hz] sampling of the reference for the limit checks and the design; in [1, 10000]
+    sample_hz: 50.0
+  # The second, different trajectory the fit is checked on.
+  validation:
+    segments: 2   # runs of the validation; in [1, 100]
+    seed: 1   # seed of its random design (differs from the excitation's); >= 0
+  # Signal processing of the recorded runs.
+  filter:
+    # [Hz] cutoff of the zero-phase Butterworth low pass on pose and forces; > 0
+    cutoff_hz: 25.0
+    order: 4   # order of the low pass (run forwards and backwards); in [1, 10]
+    trim_s: 0.15   # [s] dropped at both ends of each run (filter transients); >= 0
+    sample_hz: 200.0   # [Hz] rate the samples are decimated to; >= 1
+  # The overlay is written only when the fit passes all of these.
+  checks:
+    # condition number of the measured base regressor (columns scaled to unit norm); >= 1
+    max_condition: 200.0
+    # fit residual, rms over rms of the task forces' variation; > 0
+    max_residual: 0.05
+    # validation force prediction error, rms over rms of the task forces' variation; > 0
+    max_validation_error: 0.1
