@@ -24,7 +24,8 @@ from rtctl.config.spec import ConfigErrors
 
 __all__ = ["main", "build_parser", "load_verbs", "VERBS"]
 
-VERBS = ["run", "check_config", "plot", "compare", "emulate", "gain_check", "soak", "recover", "latency"]
+VERBS = ["run", "check_config", "plot", "compare", "emulate", "gain_check", "soak", "recover", "latency",
+         "identify"]
 
 
 def load_verbs(names: list[str] | None = None) -> dict[str, ModuleType]:

@@ -1,0 +1,166 @@
+"""``rtctl identify``: the regressor against the dynamics kernels, the base parameters, the
+least squares on synthetic data, and the procedure end to end on tiny runs (sim, and the UMAC
+backend against the lockstep emulator). The recovery of a plant that differs from the model
+(+30 % masses, friction) is ``-m slow``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtctl.config.build import build_core_arrays, build_plant_arrays
+from rtctl.config.loader import load_config, load_default
+from rtctl.dynamics import dynamics_terms_checked
+from rtctl.identification import regressor as R
+from rtctl.identification.fit import fit, full_parameters
+from rtctl.identification.signals import Samples
+from rtctl.kinematics import jacobian_checked
+
+ROOT = Path(__file__).resolve().parents[1]
+ALL = {"rigid", "viscous", "coulomb", "offset", "reflected"}
+LIMITS = ([-0.1, -0.1, -0.4], [0.1, 0.1, 0.4])
+# tiny procedure: one 1 s excitation run, one validation run, one candidate, in memory
+TINY = ["identify.excitation.segments=1", "identify.excitation.segment_s=1.0",
+        "identify.excitation.candidates=1", "identify.validation.segments=1",
+        "identify.record_dir=null", "identify.filter.trim_s=0.1"]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return np.array(build_core_arrays(load_default()).model)
+
+
+def _states(model, n, seed):
+    rng = np.random.default_rng(seed)
+    q, qd, qdd = R._structural_samples(model, n, rng, *LIMITS, 0.02, 200.0)
+    return q, qd * 0.2, qdd * 0.2
+
+
+def test_regressor_times_the_parameters_is_the_inverse_dynamics_plus_the_drive_terms(model):
+    q, qd, qdd = _states(model, 20, 1)
+    visc, coul, off = np.array([20., 25, 15, 30]), np.array([5., 6, 4, 8]), np.array([1., -2, 3, -4])
+    refl, v_eps = np.array([3., 4, 5, 6]), 2e-3
+    theta = R.nominal_theta(model, visc, coul, refl, off)
+    Y, st = R.regressor(model, q, qd, qdd, v_eps)
+    assert st == 0
+    no_g = model.copy()
+    no_g[18] = 0.0                                   # MODEL_G
+    for k in range(len(q)):
+        M, C, G = dynamics_terms_checked(model, q[k], qd[k])
+        J = jacobian_checked(model, q[k])
+        v = J @ qd[k]
+        Mr = sum(refl[i] * np.outer(J[i], J[i]) for i in range(4))   # 1/2 sum m_ri v_i^2
+        # d/dt (Mr qd) - dT/dq: the reflected inertia's force, from J and Jdot
+        from rtctl.kinematics import jacobian_dot_checked
+        Jd = jacobian_dot_checked(model, q[k], qd[k])
+        f_refl = sum(refl[i] * J[i] * (J[i] @ qdd[k] + Jd[i] @ qd[k]) for i in range(4))
+        drive = J.T @ (visc * v + coul * np.tanh(v / v_eps) - off)
+        expect = M @ qdd[k] + C @ qd[k] + G + drive + f_refl
+        np.testing.assert_allclose(Y[k] @ theta, expect, rtol=1e-10, atol=1e-9)
+        assert Mr.shape == (3, 3)
+
+
+def test_base_parameters_group_what_only_appears_together(model):
+    b = R.base_structure(model, R.param_groups(ALL), 1e-3, *LIMITS)
+    # slider 4 is horizontal: its mass and a rotor's are one; a rotor of sliders 1-3 differs
+    # from the slider's mass only by gravity, i.e. by a constant slider force (the offset)
+    assert b.dependent == ["m_r1", "m_r2", "m_r3", "m_r4"]
+    assert "m_b4 + m_r4" in b.names and "Fo1 + 9.81 m_r1" in b.names
+    b2 = R.base_structure(model, R.param_groups(ALL - {"reflected"}), 1e-3, *LIMITS)
+    assert b2.rank == 21 and not b2.dependent
+
+
+def test_least_squares_recovers_the_base_parameters_of_synthetic_data(model):
+    q, qd, qdd = _states(model, 300, 2)
+    fitted = R.param_groups(ALL - {"reflected"})
+    true = R.nominal_theta(model * np.r_[[1.3] * 9, [1.0] * 11], [20, 25, 15, 30], [5, 6, 4, 8],
+                           offsets=[1.0, -2.0, 3.0, -4.0])
+    Y, _ = R.regressor(model, q, qd, qdd, 1e-3)
+    tau = Y @ true + np.random.default_rng(3).normal(scale=0.005, size=(len(q), 3))
+    s = Samples(np.arange(len(q)), q, qd, qdd, np.zeros((len(q), 4)), tau)
+    f, base = fit(model, s, fitted, 1e-6, R.nominal_theta(model), 1e-3)
+    assert base.rank == 21
+    np.testing.assert_allclose(f.theta, base.B @ true, rtol=5e-3, atol=2e-2)
+    assert np.all(np.abs(f.theta - base.B @ true) < 6 * f.std + 1e-6)
+    full = full_parameters(base, f.theta, R.nominal_theta(model), fitted)
+    np.testing.assert_allclose(base.B @ full, f.theta, rtol=1e-9, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def tiny_sim(tmp_path_factory):
+    from rtctl.identification.procedure import identify
+    out = tmp_path_factory.mktemp("identify") / "identified.yaml"
+    cfg = load_default([*TINY, f"identify.output={out}", "plant.mass_scale=1.2",
+                        "identify.checks.max_condition=1e6", "identify.checks.max_residual=1",
+                        "identify.checks.max_validation_error=1"])
+    return identify(cfg, "sim", signals=False), out
+
+
+def test_tiny_sim_identification_writes_a_valid_overlay_only_when_it_passes(tiny_sim, tmp_path):
+    from rtctl.identification.procedure import identify
+    result, out = tiny_sim
+    assert result.fit.passed and result.overlay_path == out and out.exists()
+    cfg = load_config([ROOT / "config" / "default.yaml", out])     # loads as an overlay
+    assert cfg["machine"]["masses"]["platform"] == pytest.approx(result.theta_full[0])
+    # the identified model is heavier, as the plant is (+20 %): the total moving mass
+    total = sum(result.theta_full[:8]) - result.theta_full[4]
+    nominal = sum(build_core_arrays(load_default()).model[[0, 1, 2, 3, 5, 6, 7]])
+    assert total == pytest.approx(1.2 * nominal, rel=0.03)
+    # a check that fails: no overlay
+    fail = tmp_path / "never.yaml"
+    cfg = load_default([*TINY, f"identify.output={fail}", "identify.checks.max_condition=1.0"])
+    r = identify(cfg, "sim", signals=False)
+    assert not r.fit.passed and r.overlay_path is None and not fail.exists()
+    assert not r.fit.checks["condition"]["ok"]
+
+
+def test_cli_identify_rejects_a_bad_key(capsys):
+    from rtctl.cli.main import main
+    assert main(["identify", "--set", "identify.filter.cutoff_hz=-1"]) == 2
+    assert "identify.filter.cutoff_hz" in capsys.readouterr().err
+
+
+def test_umac_path_through_the_lockstep_emulator(tmp_path):
+    from rtctl.identification.procedure import identify
+    from sim_hal.emulator import start_emulator_process
+    umac = ROOT / "config" / "umac.yaml"
+    cfg = load_config(umac)
+    dt = 1.0 / float(cfg.loop.rate_hz)
+    card = start_emulator_process(cfg, port=0, lockstep_s=dt)
+    try:
+        over = [*TINY, "hal.umac.exchange_timeout_fraction=50",
+                "hal.umac.heartbeat.timeout_servo_cycles=1500", "gain_check.enabled=false",
+                f"hal.umac.port={card.port}", "loop.mode=fast", f"identify.output={tmp_path / 'u.yaml'}",
+                "identify.checks.max_condition=1e6", "identify.checks.max_residual=1",
+                "identify.checks.max_validation_error=1"]
+        r = identify(load_config(umac, over), "umac", signals=False)
+        state = card.state()
+    finally:
+        card.stop()
+    # every run went through the card: samples from both, amplifiers killed by the host's stop
+    assert r.fit.n_samples > 100 and np.isfinite(r.fit.residual) and np.isfinite(r.fit.validation)
+    assert r.overlay_path is not None and r.overlay_path.exists()
+    assert not any(state["amp_enabled"]) and not state["killed_by_heartbeat"]
+
+
+@pytest.mark.slow
+def test_recovers_a_plant_with_heavier_masses_and_friction(tmp_path):
+    """Plant +30 % masses, viscous and Coulomb friction: the well-excited base parameters
+    within 3 %, the friction within 15 %."""
+    from rtctl.identification.procedure import identify
+    cfg = load_default(["plant.mass_scale=1.3", "plant.friction.viscous=[20,25,15,30]",
+                        "plant.friction.coulomb=[5,6,4,8]", "identify.record_dir=null",
+                        f"identify.output={tmp_path / 'id.yaml'}"])
+    r = identify(cfg, "sim", signals=False)
+    assert r.fit.passed
+    pl = build_plant_arrays(cfg)
+    true = r.base.B @ R.nominal_theta(pl.model, [20, 25, 15, 30], [5, 6, 4, 8])
+    names = r.fit.names
+    err = np.abs(r.fit.theta - true) / np.maximum(np.abs(true), 1e-9)
+    for i, n in enumerate(names):
+        if n.startswith(("m_p", "m_b")):
+            assert err[i] < 0.03, (n, r.fit.theta[i], true[i])
+        if n.startswith(("Fv", "Fc")):
+            assert err[i] < 0.15, (n, r.fit.theta[i], true[i])
