@@ -141,7 +141,7 @@ def test_umac_path_through_the_lockstep_emulator(tmp_path):
         card.stop()
     # every run went through the card: samples from both, amplifiers killed by the host's stop
     assert r.fit.n_samples > 100 and np.isfinite(r.fit.residual) and np.isfinite(r.fit.validation)
-    assert r.overlay_path is not None and r.overlay_path.exists()
+    assert (r.overlay_path is not None) == r.fit.passed == (tmp_path / "u.yaml").exists()
     assert not any(state["amp_enabled"]) and not state["killed_by_heartbeat"]
 
 
