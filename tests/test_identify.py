@@ -29,7 +29,9 @@ TINY = ["identify.excitation.segments=1", "identify.excitation.segment_s=1.0",
 
 @pytest.fixture(scope="module")
 def model():
-    return np.array(build_core_arrays(load_default()).model)
+    m = np.array(build_core_arrays(load_default()).model)
+    m[list(R._ROTOR_SLOTS)] = 0.0      # the regressor's columns do not depend on the model's masses
+    return m
 
 
 def _states(model, n, seed):
@@ -75,8 +77,9 @@ def test_base_parameters_group_what_only_appears_together(model):
 def test_least_squares_recovers_the_base_parameters_of_synthetic_data(model):
     q, qd, qdd = _states(model, 300, 2)
     fitted = R.param_groups(ALL - {"reflected"})
-    true = R.nominal_theta(model * np.r_[[1.3] * 9, [1.0] * 11], [20, 25, 15, 30], [5, 6, 4, 8],
-                           offsets=[1.0, -2.0, 3.0, -4.0])
+    scaled = model.copy()
+    scaled[[s for _, s in R.RIGID]] *= 1.3
+    true = R.nominal_theta(scaled, [20, 25, 15, 30], [5, 6, 4, 8], offsets=[1.0, -2.0, 3.0, -4.0])
     Y, _ = R.regressor(model, q, qd, qdd, 1e-3)
     tau = Y @ true + np.random.default_rng(3).normal(scale=0.005, size=(len(q), 3))
     s = Samples(np.arange(len(q)), q, qd, qdd, np.zeros((len(q), 4)), tau)

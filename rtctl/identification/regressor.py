@@ -49,6 +49,8 @@ __all__ = ["PARAM_NAMES", "PARAM_UNITS", "RIGID", "BaseStructure", "regressor", 
 RIGID = (("m_p", L.MODEL_MP), ("m_b1", L.MODEL_MB1), ("m_b2", L.MODEL_MB2),
          ("m_b3", L.MODEL_MB3), ("m_b4", L.MODEL_MB4), ("m_l1", L.MODEL_ML1),
          ("m_l2", L.MODEL_ML2), ("m_l3", L.MODEL_ML3), ("I_p", L.MODEL_IP))
+#: the reflected rotor inertias of the model (kinetic energy only), when the layout has them
+_ROTOR_SLOTS = tuple(getattr(L, f"MODEL_MR{i}") for i in range(1, 5) if hasattr(L, f"MODEL_MR{i}"))
 _SLIDER_SLOTS = (L.MODEL_MB1, L.MODEL_MB2, L.MODEL_MB3, L.MODEL_MB4)
 # the order is the QR's preference: an earlier parameter represents its group (the force
 # offsets come before the reflected inertias, so that a slider's base parameters read as its
@@ -77,17 +79,20 @@ def _unit_models(model: np.ndarray) -> list[np.ndarray]:
     """One model per rigid parameter (that one = 1, every mass 0), then the four sliders
     without gravity (reflected inertia)."""
     base = np.array(model, dtype=np.float64)
-    base[list(_MASS_SLOTS)] = 0.0
+    base[list(_MASS_SLOTS + _ROTOR_SLOTS)] = 0.0
     base[L.MODEL_LEG_ROT] = 0.0
     out = []
     for slot in _MASS_SLOTS:
         m = base.copy()
         m[slot] = 1.0
         out.append(m)
-    for slot in _SLIDER_SLOTS:
+    for i, slot in enumerate(_SLIDER_SLOTS):
         m = base.copy()
-        m[slot] = 1.0
-        m[L.MODEL_G] = 0.0
+        if _ROTOR_SLOTS:              # the model's own rotor term
+            m[_ROTOR_SLOTS[i]] = 1.0
+        else:                         # a slider's mass without its weight
+            m[slot] = 1.0
+            m[L.MODEL_G] = 0.0
         out.append(m)
     return out
 
@@ -136,9 +141,11 @@ def task_forces(model, q, forces) -> np.ndarray:
 
 
 def nominal_theta(model, friction_viscous=(0.0,) * 4, friction_coulomb=(0.0,) * 4,
-                  reflected=(0.0,) * 4, offsets=(0.0,) * 4) -> np.ndarray:
+                  reflected=None, offsets=(0.0,) * 4) -> np.ndarray:
     """The standard parameter vector (N_PARAM,) of a MODEL_* vector plus drive terms."""
     m = np.asarray(model, dtype=np.float64)
+    if reflected is None:
+        reflected = m[list(_ROTOR_SLOTS)] if _ROTOR_SLOTS else np.zeros(4)
     return np.concatenate([m[list(_MASS_SLOTS)], np.broadcast_to(friction_viscous, 4),
                            np.broadcast_to(friction_coulomb, 4), np.broadcast_to(offsets, 4),
                            np.broadcast_to(reflected, 4)])
