@@ -50,7 +50,8 @@ def test_disturbed_config_is_the_specified_case(disturbed):
              zip(d.amplitude, d.frequency, d.phase, d.bias)]
     np.testing.assert_allclose(tau_d, [5 * np.sin(2 * np.pi * t), 5 * np.cos(2 * np.pi * t),
                                        0.5 * np.sin(4 * np.pi * t)], atol=1e-12)
-    assert min(p.friction.viscous) > 0 and min(p.friction.coulomb) > 0
+    fr = p.drive_train.friction
+    assert min(fr.viscous) > 0 and min(fr.coulomb) > 0
 
 
 @pytest.mark.parametrize("law", ["printed", "reaching"])
@@ -62,7 +63,12 @@ def test_adaptive_smc_nominal(law):
 
 @pytest.mark.parametrize("law", ["printed", "reaching"])
 def test_adaptive_smc_with_mass_error_disturbance_and_friction(disturbed, law):
-    cfg = load_config(disturbed.source, [f"controller.law={law}"])
+    # the paper's ideal actuators: the rotors' 64 kg per slider slow the adaptation (tau_hat_z
+    # reaches 131 N of the 154 N by the end of the run with the default drive train)
+    ideal = [f"{w}.drive_train.{k}" for w in ("machine", "plant") for k in (
+        "rotor_inertia=[0, 0, 0, 0]", "screw_efficiency=[1, 1, 1, 1]",
+        "amplifier_bandwidth_hz=[.inf, .inf, .inf, .inf]")]
+    cfg = load_config(disturbed.source, [f"controller.law={law}"] + ideal)
     res = simulate_config(cfg, DURATION)
     _assert_tracks(res, f"disturbed, {law} law")
     # tau_hat estimates tau_d (M qdd + C qd + G = tau - tau_d): on Z, the extra weight of the
