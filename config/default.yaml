@@ -120,8 +120,8 @@ allocation:
 
 # --- The reference trajectory.
 trajectory:
-  # circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the start pose); one
-  # of: circle, points, hold
+  # circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the start pose),
+  # sines (sums of sines about centre and beta: excitation); one of: circle, points, hold, sines
   kind: circle
   center: [0.0, 0.0]   # [m] circle centre (y, z) (paper Sec. 5)
   radius: 0.05   # [m] circle radius (paper Sec. 5); >= 0
@@ -140,6 +140,17 @@ trajectory:
     # [m/s^2] slider acceleration limit during the lead-in (paper Sec. 6); > 0
     max_slider_accel: 100.0
     min_duration: 0.2   # [s] shortest lead-in (assumption); >= 0
+  # Sums of 3 sines per axis about (center, beta) in a window that starts and ends at rest
+  # (trajectory.kind sines; the identification's excitation).
+  sines:
+    duration: 6.0   # [s] length of the window; the reference holds the centre after it; > 0
+    ramp: 1.0   # [s] quintic ramp of the window at each end, <= duration / 2; > 0
+    # [m, m, rad] amplitudes, one row per axis (y, z, beta), 3 sines each
+    amplitude: [[0.01, 0.005, 0.0025], [0.01, 0.005, 0.0025], [0.1, 0.05, 0.025]]
+    # [Hz] frequencies, rows as amplitude; each >= 0
+    frequency: [[0.5, 1.1, 1.7], [0.7, 1.3, 2.3], [0.4, 0.9, 1.9]]
+    # [rad] phases at the start of the window, rows as amplitude
+    phase: [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
 
 # --- The fixed-rate control loop.
 loop:
@@ -298,18 +309,22 @@ identify:
   # less than this share off the earlier ones is grouped with them (not told apart by the
   # excitation); in (0, 1)
   rank_tolerance: 0.03
-  # Excitation runs: circles and point moves within the limits, the set with the
-  # best-conditioned regressor of a random search.
+  # Excitation runs: sums of sines per axis (trajectory.kind sines) about the start pose,
+  # within the limits; frequencies and phases from a random search for the best-conditioned
+  # regressor.
   excitation:
-    segments: 6   # runs of the excitation; in [1, 100]
-    segment_s: 2.0   # [s] length of each run, lead-in included; in [0.5, 600]
+    segments: 4   # runs of the excitation; in [1, 100]
+    # [s] window of the sines in each run (trajectory.sines.duration); in [0.5, 600]
+    segment_s: 6.0
+    # [s] ramp of the window at each end (trajectory.sines.ramp), <= segment_s / 2; > 0
+    ramp_s: 0.8
     candidates: 12   # random segment sets compared; in [1, 10000]
     seed: 0   # seed of the random search; >= 0
-    radius: [0.005, 0.04]   # [m] range [min, max] of the circle radius; each >= 0
-    frequency: [0.3, 3.0]   # [Hz] range [min, max] of the circle rate; each >= 0
-    center_max: 0.03   # [m] largest |centre| per axis; >= 0
-    beta_max: 0.3   # [rad] largest |beta| of a run; in [0, 1.5]
-    points_fraction: 0.3   # share of runs on the points trajectory (quintic moves); in [0, 1]
+    # [m, m, rad] largest peak of each axis' sum of sines about the start pose (shrunk per run
+    # until the limits hold); each >= 0
+    amplitude: [0.03, 0.03, 0.3]
+    # [Hz] range [min, max] the sines' frequencies are drawn from; each > 0
+    frequency: [0.2, 2.0]
     # share of the force bounds / trips the nominal forces may use; in (0, 1]
     force_fraction: 0.8
     position_margin: 0.005   # [m, rad] distance kept from the supervisor's position limits; >= 0

@@ -66,6 +66,7 @@ from rtctl.layout import (
     SIG_QD, SIG_QDOT, SIG_QD_DDOT, SIG_QD_DOT, SIG_RHO, SIG_S, SIG_TAU, SIG_TAUHAT, ST_BAD_INPUT,
     ST_ENCODER_FAULT, ST_FOLLOWING_ERROR, ST_FORCE_LIMIT, ST_NONFINITE, ST_OK, ST_POSITION_LIMIT,
     ST_SINGULAR, ST_VELOCITY_LIMIT, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS,
+    TRAJ_KIND_SINES,
     TRAJ_LEAD_T, TRAJ_P0, TRAJ_SIZE, TRAJ_T0, VEL_DIFF, VEL_DIRTY, VEL_TRACK, WS_SIZE,
 )
 
@@ -168,7 +169,8 @@ def _check_inputs(opts, cstate, inp):
     if not (v == VEL_DIRTY or v == VEL_DIFF or v == VEL_TRACK):
         st |= ST_BAD_INPUT
     k = opts[OPT_TRAJ]
-    if not (k == TRAJ_KIND_CIRCLE or k == TRAJ_KIND_POINTS or k == TRAJ_KIND_HOLD):
+    if not (k == TRAJ_KIND_CIRCLE or k == TRAJ_KIND_POINTS or k == TRAJ_KIND_HOLD
+            or k == TRAJ_KIND_SINES):
         st |= ST_BAD_INPUT
     for i in range(4):
         if not math.isfinite(inp[IN_ZS + i]):

@@ -144,7 +144,13 @@ TRAJ_DWELL_T = 8   # dwell at each test point [s]
 TRAJ_LEAD_T = 9    # lead-in duration [s]; 0 = no lead-in (the paper's raw start)
 TRAJ_P0 = 10       # lead-in start pose (y, z, beta), set at activation from the measured pose
 TRAJ_T0 = 13       # time at which the trajectory (and the lead-in) starts [s]
-TRAJ_SIZE = 14
+TRAJ_SINES_N = 3   # sines per axis of the kind sines (count, not a slot)
+TRAJ_SINES_T = 14      # sines: length of the window [s] (at rest at the centre after it)
+TRAJ_SINES_RAMP = 15   # sines: quintic ramp of the window at each end [s]
+TRAJ_SINES_AMP = 16    # sines: amplitudes, axis-major (y, z, beta) x TRAJ_SINES_N [m, m, rad]
+TRAJ_SINES_FREQ = 25   # sines: frequencies, same order [Hz]
+TRAJ_SINES_PHASE = 34  # sines: phases, same order [rad]
+TRAJ_SIZE = 43
 
 # ----------------------------------------------------------------------------- drive train (controller)
 DRV_VISC = 0       # viscous friction per slider to compensate [N s/m] (4)
@@ -159,6 +165,7 @@ DRV_SIZE = 21
 TRAJ_KIND_CIRCLE = 0
 TRAJ_KIND_POINTS = 1
 TRAJ_KIND_HOLD = 2   # hold the pose TRAJ_P0 (used for start-up, tests and the gain check)
+TRAJ_KIND_SINES = 3  # sum of sines per axis in a smooth window (identification excitation)
 
 # ----------------------------------------------------------------------------- one parameter vector
 OFF_MODEL = 0

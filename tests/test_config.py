@@ -331,6 +331,9 @@ def test_every_numeric_key_rejects_out_of_range_and_wrong_type(dotted, key):
     if bad is not None:
         if key.shape == (None, 3):
             value, where = [[bad, 0, 0]], f"{dotted}[0][0]"
+        elif key.shape is not None and len(key.shape) == 2:      # a fixed matrix
+            rows = [list(r) for r in key.default]
+            value, where = [[bad] + rows[0][1:]] + rows[1:], f"{dotted}[0][0]"
         elif key.shape is not None:
             value, where = [bad] + list(key.default[1:]), f"{dotted}[0]"
         else:
@@ -520,7 +523,10 @@ def _distinct_config():
                        "radius": next(u) / 10, "frequency": next(u), "phase": next(u),
                        "beta": next(u), "points": {"count": 7, "move_time": next(u),
                                                    "dwell_time": next(u)},
-                       "lead_in": {"enabled": True, "min_duration": next(u)}},
+                       "lead_in": {"enabled": True, "min_duration": next(u)},
+                       "sines": {"duration": 5 + next(u), "ramp": next(u),
+                                 "amplitude": [v(3), v(3), v(3)],
+                                 "frequency": [v(3), v(3), v(3)], "phase": [v(3), v(3), v(3)]}},
         "loop": {"rate_hz": 1234.0},
         "supervisor": {"force_trip": [4000 + x for x in v(4)],
                        "position_min": [-0.1 - x for x in v(3)],
@@ -587,7 +593,16 @@ CORE_SLOTS = [
     (L.OFF_TRAJ + L.TRAJ_MOVE_T, 1, "trajectory.points.move_time"),
     (L.OFF_TRAJ + L.TRAJ_DWELL_T, 1, "trajectory.points.dwell_time"),
     (L.OFF_TRAJ + L.TRAJ_LEAD_T, 1, "trajectory.lead_in.min_duration"),
+    (L.OFF_TRAJ + L.TRAJ_SINES_T, 1, "trajectory.sines.duration"),
+    (L.OFF_TRAJ + L.TRAJ_SINES_RAMP, 1, "trajectory.sines.ramp"),
+    (L.OFF_TRAJ + L.TRAJ_SINES_AMP, 9, "trajectory.sines.amplitude"),
+    (L.OFF_TRAJ + L.TRAJ_SINES_FREQ, 9, "trajectory.sines.frequency"),
+    (L.OFF_TRAJ + L.TRAJ_SINES_PHASE, 9, "trajectory.sines.phase"),
 ]
+#: the drive train's slots, from machine.drive_train (the resolved configuration's values)
+DRIVE_SLOTS = [(L.DRV_VISC, 4, "friction.viscous"), (L.DRV_COUL, 4, "friction.coulomb"),
+               (L.DRV_VEPS, 1, "friction.smoothing_speed"), (L.DRV_ETA, 4, "screw_efficiency"),
+               (L.DRV_FOFF, 4, "force_offset"), (L.DRV_AMP_BW, 4, "amplifier_bandwidth_hz")]
 
 
 def _get(data: dict, dotted: str):
@@ -603,13 +618,24 @@ def distinct():
 
 
 def test_core_params_every_slot(distinct):
-    data, _, core, _ = distinct
+    data, cfg, core, _ = distinct
     assert core.params.shape == (L.PARAM_SIZE,) and core.params.dtype == np.float64
     covered = set()
     for slot, n, dotted in CORE_SLOTS:
-        expected = np.atleast_1d(np.asarray(_get(data, dotted), dtype=float))
+        expected = np.atleast_1d(np.asarray(_get(data, dotted), dtype=float)).ravel()
         np.testing.assert_array_equal(core.params[slot:slot + n], expected, err_msg=dotted)
         covered.update(range(slot, slot + n))
+    dt = cfg.to_dict()["machine"]["drive_train"]
+    for slot, n, dotted in DRIVE_SLOTS:
+        expected = np.atleast_1d(np.asarray(_get(dt, dotted), dtype=float))
+        np.testing.assert_array_equal(core.params[L.OFF_DRIVE + slot:L.OFF_DRIVE + slot + n],
+                                      expected, err_msg=dotted)
+        covered.update(range(L.OFF_DRIVE + slot, L.OFF_DRIVE + slot + n))
+    lead = np.asarray(dt["screw_lead"])
+    np.testing.assert_allclose(core.params[L.MODEL_MR1:L.MODEL_MR1 + 4],
+                               np.asarray(dt["rotor_inertia"]) * (2 * np.pi / lead) ** 2,
+                               rtol=1e-15)
+    covered.update(range(L.MODEL_MR1, L.MODEL_MR1 + 4))
     rest = sorted(set(range(L.PARAM_SIZE)) - covered)
     expected_rest = ([L.OFF_MODEL + L.MODEL_LEG_ROT]
                      + list(range(L.OFF_TRAJ + L.TRAJ_P0, L.OFF_TRAJ + L.TRAJ_P0 + 3))
@@ -617,7 +643,7 @@ def test_core_params_every_slot(distinct):
     assert rest == sorted(expected_rest)
     assert np.all(core.params[rest] == 0.0)
     np.testing.assert_array_equal(core.model, core.params[:L.MODEL_SIZE])
-    np.testing.assert_array_equal(core.traj, core.params[L.OFF_TRAJ:])
+    np.testing.assert_array_equal(core.traj, core.params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE])
 
 
 def test_core_opts_trip_mask_and_rate(distinct):
@@ -641,7 +667,7 @@ def test_default_opts(default_arrays):
     ("controller.type", {"asmc": L.CTRL_ASMC, "smc": L.CTRL_SMC, "pd_gravity": L.CTRL_PDG,
                          "computed_torque": L.CTRL_CTPD}),
     ("trajectory.kind", {"circle": L.TRAJ_KIND_CIRCLE, "points": L.TRAJ_KIND_POINTS,
-                         "hold": L.TRAJ_KIND_HOLD}),
+                         "hold": L.TRAJ_KIND_HOLD, "sines": L.TRAJ_KIND_SINES}),
     ("controller.velocity_estimator.kind", {"dirty": L.VEL_DIRTY, "difference": L.VEL_DIFF,
                                             "tracker": L.VEL_TRACK}),
 ])
@@ -684,7 +710,7 @@ def test_plant_arrays(distinct):
                            (L.PL_DIST_BIAS, 3, p["disturbance"]["bias"]),
                            (L.PL_DT_SUB, 1, [1 / 8000.0]), (L.PL_ENC_OFFSET, 4, [0.0] * 4)]:
         np.testing.assert_array_equal(pa.plant[slot:slot + n], value)
-    np.testing.assert_array_equal(pa.pstate0, [0.01, -0.01, 0.02, 0, 0, 0, 0])
+    np.testing.assert_array_equal(pa.pstate0, [0.01, -0.01, 0.02, 0, 0, 0, 0] + [0.0] * 4)   # PS_FAMP: 0
     assert pa.seed == 42 and pa.pstate0.flags.writeable
 
 

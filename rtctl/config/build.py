@@ -46,7 +46,7 @@ CHOICE_CODES = {
     L.OPT_RHO_NORM: ("controller.rho_norm", {"norm2": L.RHO_NORM2, "per_axis": L.RHO_PER_AXIS}),
     L.OPT_ALLOC: ("allocation.kind", {"min_norm": L.ALLOC_MIN_NORM, "bounded": L.ALLOC_BOUNDED}),
     L.OPT_TRAJ: ("trajectory.kind", {"circle": L.TRAJ_KIND_CIRCLE, "points": L.TRAJ_KIND_POINTS,
-                                     "hold": L.TRAJ_KIND_HOLD}),
+                                     "hold": L.TRAJ_KIND_HOLD, "sines": L.TRAJ_KIND_SINES}),
     L.OPT_VEL_EST: ("controller.velocity_estimator.kind", {"dirty": L.VEL_DIRTY,
                                                            "difference": L.VEL_DIFF,
                                                            "tracker": L.VEL_TRACK}),
@@ -250,6 +250,13 @@ def _traj(c: Config) -> np.ndarray:
     traj[L.TRAJ_MOVE_T] = t.points.move_time
     traj[L.TRAJ_DWELL_T] = t.points.dwell_time
     traj[L.TRAJ_LEAD_T] = t.lead_in.min_duration if t.lead_in.enabled else 0.0
+    sn = t.sines
+    traj[L.TRAJ_SINES_T] = sn.duration
+    traj[L.TRAJ_SINES_RAMP] = sn.ramp
+    n = 3 * L.TRAJ_SINES_N
+    for slot, key in ((L.TRAJ_SINES_AMP, "amplitude"), (L.TRAJ_SINES_FREQ, "frequency"),
+                      (L.TRAJ_SINES_PHASE, "phase")):
+        traj[slot:slot + n] = np.asarray(sn[key], dtype=np.float64).reshape(n)
     return traj
 
 

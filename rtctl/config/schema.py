@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 
+from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.spec import ConfigError, Key, Section
 from rtctl.layout import STATUS_NAMES
 
@@ -169,9 +170,9 @@ ALLOCATION = Section("Task-space command tau -> four slider forces F (J^T F = ta
 
 # ----------------------------------------------------------------------------- trajectory
 TRAJECTORY = Section("The reference trajectory.", {
-    "kind": Key(str, "circle", choices=("circle", "points", "hold"),
+    "kind": Key(str, "circle", choices=("circle", "points", "hold", "sines"),
                 doc="circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the "
-                    "start pose)"),
+                    "start pose), sines (sums of sines about centre and beta: excitation)"),
     "center": _v(float, [0.0, 0.0], 2, unit="m", doc=f"circle centre (y, z) ({_P5})"),
     "radius": Key(float, 0.05, unit="m", lo=0, doc=f"circle radius ({_P5})"),
     "frequency": Key(float, 1.0, unit="Hz", lo=0, doc=f"revolutions per second ({_P5}: 2 pi t)"),
@@ -192,6 +193,7 @@ TRAJECTORY = Section("The reference trajectory.", {
                                 doc="slider acceleration limit during the lead-in (paper Sec. 6)"),
         "min_duration": Key(float, 0.2, unit="s", lo=0, doc=f"shortest lead-in ({_ASSUME})"),
     }),
+    "sines": SINES,
 })
 
 # ----------------------------------------------------------------------------- loop
@@ -345,71 +347,6 @@ GAIN_CHECK = Section("Sampled-data stability check of the gains at the loop rate
 })
 
 # ----------------------------------------------------------------------------- identification
-IDENTIFY = Section("Identification of the machine's parameters (rtctl identify, "
-                   "docs/identification.md).", {
-    "output": Key("path", "runs/identified.yaml", nullable=True,
-                  doc="overlay with the identified machine.* keys, written only when every "
-                      "check passes; null = none"),
-    "record_dir": Key("path", "runs/identify", nullable=True,
-                      doc="folder of the excitation and validation runs' records; null = "
-                          "in memory only"),
-    "parameters": Key(str, ["rigid", "viscous", "coulomb", "offset"], shape=(None,),
-                      choices=("rigid", "viscous", "coulomb", "offset", "reflected"),
-                      doc="parameter groups fitted: rigid (masses, I_p), viscous and coulomb "
-                          "(slider friction), offset (slider force offsets), reflected (rotor "
-                          "inertia reflected to each slider)"),
-    "coulomb_smoothing_speed": Key(float, 1e-3, unit="m/s", lo=0, lo_open=True,
-                                   doc="v_eps of the Coulomb term Fc tanh(v / v_eps) in the fit "
-                                       f"({_ASSUME})"),
-    "rank_tolerance": Key(float, 0.03, lo=0, lo_open=True, hi=1, hi_open=True,
-                          doc="a parameter whose column of the measured regressor (unit-norm "
-                              "columns, QR in order) keeps less than this share off the earlier "
-                              "ones is grouped with them (not told apart by the excitation)"),
-    "excitation": Section("Excitation runs: circles and point moves within the limits, the set "
-                          "with the best-conditioned regressor of a random search.", {
-        "segments": Key(int, 6, lo=1, hi=100, doc="runs of the excitation"),
-        "segment_s": Key(float, 2.0, unit="s", lo=0.5, hi=600, doc="length of each run, "
-                         "lead-in included"),
-        "candidates": Key(int, 12, lo=1, hi=10000, doc="random segment sets compared"),
-        "seed": Key(int, 0, lo=0, doc="seed of the random search"),
-        "radius": _v(float, [0.005, 0.04], 2, unit="m", lo=0,
-                     doc="range [min, max] of the circle radius"),
-        "frequency": _v(float, [0.3, 3.0], 2, unit="Hz", lo=0,
-                        doc="range [min, max] of the circle rate"),
-        "center_max": Key(float, 0.03, unit="m", lo=0, doc="largest |centre| per axis"),
-        "beta_max": Key(float, 0.3, unit="rad", lo=0, hi=1.5, doc="largest |beta| of a run"),
-        "points_fraction": Key(float, 0.3, lo=0, hi=1,
-                               doc="share of runs on the points trajectory (quintic moves)"),
-        "force_fraction": Key(float, 0.8, lo=0, lo_open=True, hi=1,
-                              doc="share of the force bounds / trips the nominal forces may use"),
-        "position_margin": Key(float, 0.005, unit="m, rad", lo=0,
-                               doc="distance kept from the supervisor's position limits"),
-        "sample_hz": Key(float, 50.0, unit="Hz", lo=1, hi=10000,
-                         doc="sampling of the reference for the limit checks and the design"),
-    }),
-    "validation": Section("The second, different trajectory the fit is checked on.", {
-        "segments": Key(int, 2, lo=1, hi=100, doc="runs of the validation"),
-        "seed": Key(int, 1, lo=0, doc="seed of its random design (differs from the excitation's)"),
-    }),
-    "filter": Section("Signal processing of the recorded runs.", {
-        "cutoff_hz": Key(float, 25.0, unit="Hz", lo=0, lo_open=True,
-                         doc="cutoff of the zero-phase Butterworth low pass on pose and forces"),
-        "order": Key(int, 4, lo=1, hi=10, doc="order of the low pass (run forwards and backwards)"),
-        "trim_s": Key(float, 0.15, unit="s", lo=0, doc="dropped at both ends of each run "
-                      "(filter transients)"),
-        "sample_hz": Key(float, 200.0, unit="Hz", lo=1, doc="rate the samples are decimated to"),
-    }),
-    "checks": Section("The overlay is written only when the fit passes all of these.", {
-        "max_condition": Key(float, 200.0, lo=1, doc="condition number of the measured base "
-                             "regressor (columns scaled to unit norm)"),
-        "max_residual": Key(float, 0.05, lo=0, lo_open=True,
-                            doc="fit residual, rms over rms of the task forces' variation"),
-        "max_validation_error": Key(float, 0.1, lo=0, lo_open=True,
-                                    doc="validation force prediction error, rms over rms of "
-                                        "the task forces' variation"),
-    }),
-})
-
 SCHEMA = Section("rtctl configuration.", {
     "machine": MACHINE,
     "controller": CONTROLLER,
@@ -471,6 +408,7 @@ def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:
                 errors.append(ConfigError(
                     source, "trajectory.radius", f"the circle spans {axis} in [{c - r:g}, {c + r:g}]"
                     f", outside the supervisor position limits [{qmin[i]:g}, {qmax[i]:g}] (unit m)", r))
+    errors += check_sines(traj, qmin, qmax, source)
     for i, name in enumerate(sup["ignore"]):
         if name in CORRUPT_STATE_NAMES and not sup["unsafe_ignore"]:
             errors.append(ConfigError(

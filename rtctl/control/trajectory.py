@@ -13,6 +13,8 @@ Targets (``X(t)``, beta = TRAJ_BETA for circle and points)::
              then theta = theta_k + (2 pi / N) s(u), u = (tt - k seg - dwell) / move along the
              arc, s(u) = 10u^3 - 15u^4 + 6u^5; starts with a dwell at P1, cycles forever.
     hold:    P0.
+    sines:   a sum of sines per axis in a smooth window around (centre, beta), at rest at
+             both ends (:mod:`rtctl.control.sines`; the identification's excitation).
 
 Lead-in (LEAD = TRAJ_LEAD_T > 0): for 0 <= tt < LEAD the output is ``(1 - h) P0 + h X(t)``
 with ``h = s(tt / LEAD)`` and the exact derivatives
@@ -38,17 +40,19 @@ import structlog
 
 from rtctl import kinematics
 from rtctl._jit import kernel
+from rtctl.control.sines import sines_target
 from rtctl.layout import (
     MODEL_SIZE, ST_BAD_INPUT, ST_NONFINITE, ST_OK, TRAJ_BETA, TRAJ_CENTER, TRAJ_DWELL_T,
     TRAJ_FREQ, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_MOVE_T,
     TRAJ_NPOINTS, TRAJ_P0, TRAJ_PHASE, TRAJ_RADIUS, TRAJ_SIZE, TRAJ_T0, status_names,
 )
+from rtctl.layout import TRAJ_KIND_SINES, TRAJ_SINES_RAMP, TRAJ_SINES_T
 
 log = structlog.get_logger(__name__)
 
 TANGENT_SPEED_MIN = 1e-6  # [m/s] below this desired Y-Z speed the tangent angle is kept
 _TWO_PI = 2.0 * np.pi
-_KINDS = (TRAJ_KIND_CIRCLE, TRAJ_KIND_POINTS, TRAJ_KIND_HOLD)
+_KINDS = (TRAJ_KIND_CIRCLE, TRAJ_KIND_POINTS, TRAJ_KIND_HOLD, TRAJ_KIND_SINES)
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -68,7 +72,13 @@ def traj_tuple(traj, o):
     """The TRAJ_* vector ``traj[o:o + TRAJ_SIZE]`` as a tuple (``tr`` of :func:`reference_t`)."""
     return (traj[o], traj[o + 1], traj[o + 2], traj[o + 3], traj[o + 4], traj[o + 5],
             traj[o + 6], traj[o + 7], traj[o + 8], traj[o + 9], traj[o + 10], traj[o + 11],
-            traj[o + 12], traj[o + 13])
+            traj[o + 12], traj[o + 13],
+            # the sines' slots (TRAJ_SINES_T .. TRAJ_SIZE - 1)
+            traj[o + 14], traj[o + 15], traj[o + 16], traj[o + 17], traj[o + 18], traj[o + 19],
+            traj[o + 20], traj[o + 21], traj[o + 22], traj[o + 23], traj[o + 24], traj[o + 25],
+            traj[o + 26], traj[o + 27], traj[o + 28], traj[o + 29], traj[o + 30], traj[o + 31],
+            traj[o + 32], traj[o + 33], traj[o + 34], traj[o + 35], traj[o + 36], traj[o + 37],
+            traj[o + 38], traj[o + 39], traj[o + 40], traj[o + 41], traj[o + 42])
 
 
 @kernel
@@ -107,6 +117,13 @@ def _target(tr, kind, tt, prev):
         s, s1, s2 = quintic((local - dwell) / move)
         q, qd, qdd = _on_circle(tr, tr[TRAJ_PHASE] + step * (k + s), step * s1 / move,
                                 step * s2 / (move * move))
+        return ST_OK, q, qd, qdd
+    if kind == TRAJ_KIND_SINES:
+        ramp = tr[TRAJ_SINES_RAMP]
+        dur = tr[TRAJ_SINES_T]
+        if not (ramp > 0.0 and dur >= 2.0 * ramp):
+            return ST_BAD_INPUT, prev[0], prev[1], prev[2]
+        q, qd, qdd = sines_target(tr, tt, quintic(tt / ramp), quintic((dur - tt) / ramp), ramp)
         return ST_OK, q, qd, qdd
     p0 = (tr[TRAJ_P0], tr[TRAJ_P0 + 1], tr[TRAJ_P0 + 2])
     zero = (0.0, 0.0, 0.0)
@@ -248,7 +265,8 @@ def _check_traj(traj, kind):
     if not np.all(np.isfinite(traj)):
         raise ValueError(f"traj: {traj.tolist()} contains NaN or inf; allowed: finite values")
     if int(kind) not in _KINDS:
-        raise ValueError(f"kind: {kind}; allowed: {_KINDS} (TRAJ_KIND_CIRCLE, _POINTS, _HOLD)")
+        raise ValueError(f"kind: {kind}; allowed: {_KINDS} (TRAJ_KIND_CIRCLE, _POINTS, _HOLD, "
+                         "_SINES)")
     return traj, int(kind)
 
 
@@ -314,6 +332,8 @@ def _target_period(traj, kind):
         return 1.0 / f if f > 0 else 1.0
     if kind == TRAJ_KIND_POINTS:
         return round(traj[TRAJ_NPOINTS]) * (traj[TRAJ_MOVE_T] + traj[TRAJ_DWELL_T])
+    if kind == TRAJ_KIND_SINES:
+        return max(float(traj[TRAJ_SINES_T]), 1.0)
     return 1.0
 
 
