@@ -23,6 +23,7 @@ ALL = {"rigid", "viscous", "coulomb", "offset", "reflected"}
 LIMITS = ([-0.1, -0.1, -0.4], [0.1, 0.1, 0.4])
 # tiny procedure: one 1 s excitation run, one validation run, one candidate, in memory
 TINY = ["identify.excitation.segments=1", "identify.excitation.segment_s=1.0",
+        "identify.excitation.ramp_s=0.3",
         "identify.excitation.candidates=1", "identify.validation.segments=1",
         "identify.record_dir=null", "identify.filter.trim_s=0.1"]
 
@@ -148,22 +149,35 @@ def test_umac_path_through_the_lockstep_emulator(tmp_path):
     assert not any(state["amp_enabled"]) and not state["killed_by_heartbeat"]
 
 
+#: the plant of the slow recovery: masses +30 % (I_p +4 %), friction and offsets, the rotors
+#: and the amplifier lag of plant.drive_train on (as the controller's model has them)
+PLANT = ["plant.mass_scale=1.3", "plant.inertia_scale=0.8",
+         "plant.drive_train.friction.viscous=[20,25,15,30]",
+         "plant.drive_train.friction.coulomb=[5,6,4,8]",
+         "plant.drive_train.force_offset=[10,-10,10,-10]"]
+
+
 @pytest.mark.slow
-def test_recovers_a_plant_with_heavier_masses_and_friction(tmp_path):
-    """Plant +30 % masses, viscous and Coulomb friction: the well-excited base parameters
-    within 3 %, the friction within 15 %."""
+def test_recovers_a_plant_with_heavier_masses_friction_rotors_and_lag(tmp_path):
+    """The base parameters within 3 %, the friction within 15 %, the offsets within 1.5 N."""
     from rtctl.identification.procedure import identify
-    cfg = load_default(["plant.mass_scale=1.3", "plant.friction.viscous=[20,25,15,30]",
-                        "plant.friction.coulomb=[5,6,4,8]", "identify.record_dir=null",
+    cfg = load_default([*PLANT, "identify.record_dir=null",
                         f"identify.output={tmp_path / 'id.yaml'}"])
+    pdt = cfg.plant.drive_train
+    assert all(x > 0 for x in pdt.rotor_inertia) and all(np.isfinite(pdt.amplifier_bandwidth_hz))
     r = identify(cfg, "sim", signals=False)
+    print(r.table())
     assert r.fit.passed
     pl = build_plant_arrays(cfg)
-    true = r.base.B @ R.nominal_theta(pl.model, [20, 25, 15, 30], [5, 6, 4, 8])
-    names = r.fit.names
+    true = r.base.B @ R.nominal_theta(pl.model, pdt.friction.viscous, pdt.friction.coulomb,
+                                      offsets=pdt.force_offset)
     err = np.abs(r.fit.theta - true) / np.maximum(np.abs(true), 1e-9)
-    for i, n in enumerate(names):
-        if n.startswith(("m_p", "m_b")):
+    for i, n in enumerate(r.fit.names):
+        print(f"{n:<40} {r.fit.theta[i]:10.4g} {true[i]:10.4g} {100 * err[i]:6.2f} %")
+    for i, n in enumerate(r.fit.names):
+        if n.startswith(("m_", "I_p")):
             assert err[i] < 0.03, (n, r.fit.theta[i], true[i])
-        if n.startswith(("Fv", "Fc")):
+        elif n.startswith(("Fv", "Fc")):
             assert err[i] < 0.15, (n, r.fit.theta[i], true[i])
+        else:
+            assert abs(r.fit.theta[i] - true[i]) < 1.5, (n, r.fit.theta[i], true[i])

@@ -1,6 +1,6 @@
 """``rtctl identify --hal sim|umac [--config FILE ...] [--set KEY=VALUE ...] [--output PATH]``.
 
-Runs the excitation (``identify.excitation``: circles and point moves within the limits,
+Runs the excitation (``identify.excitation``: sums of sines on every axis within the limits,
 tracked by the configured controller through the same path as ``rtctl run``), records each
 run under ``identify.record_dir``, fits the base parameters of ``J^T F = Y theta`` by weighted
 least squares, validates them on a second trajectory and prints the table. The overlay with

@@ -3,8 +3,9 @@
 * :mod:`.regressor`: the linear-in-parameters model ``J^T F = Y(q, qd, qdd) theta``, its columns
   evaluated with the dynamics kernels of :mod:`rtctl.dynamics`, and the base parameters (the
   combinations the data can tell apart) by QR of a structural regressor.
-* :mod:`.excitation`: excitation segments within the configured limits, chosen for the
-  conditioning of the stacked base regressor by a small random search.
+* :mod:`.excitation`: excitation segments (``trajectory.kind: sines``) within the configured
+  limits, frequencies and phases chosen for the conditioning of the stacked base regressor by
+  a small random search.
 * :mod:`.signals`: the recorded runs turned into filtered pose, velocity, acceleration and
   task-space force samples.
 * :mod:`.fit`: weighted least squares, standard errors, validation, checks and the overlay.

@@ -89,10 +89,18 @@ def relative_error(err: np.ndarray, tau: np.ndarray, r3: float) -> float:
 
 def measured_regressor(model, samples, v_eps: float) -> np.ndarray:
     """The full regressor (n, 3, N_PARAM) at the samples; ValueError outside the workspace."""
-    Y, st = regressor(model, samples.q, samples.qd, samples.qdd, v_eps)
+    Y, st = regressor(model, samples.q, samples.qd, samples.qdd, v_eps,
+                      getattr(samples, "coulomb", None))
     if st & (L.ST_SINGULAR | L.ST_NONFINITE):
         raise ValueError(f"identify: samples outside the workspace ({L.status_names(st)})")
     return Y
+
+
+def known_forces(Y, fitted, theta_nominal) -> np.ndarray:
+    """The task forces (n, 3) of the parameters not fitted, at their configured values (e.g.
+    the model's reflected rotor inertia): moved to the measured side of the fit."""
+    nom = np.where(fitted, 0.0, np.asarray(theta_nominal, dtype=np.float64))
+    return np.einsum("nij,j->ni", Y, nom)
 
 
 def _solve(Y, tau, w, fitted, tol):
@@ -112,7 +120,7 @@ def fit(model, samples, fitted, tol: float, theta_nominal, v_eps: float):
     the base parameters are found (:func:`base_from_regressor`, tolerance ``tol``) on the
     regressor weighted as in the solve. Returns ``(Fit, BaseStructure)``."""
     Y = measured_regressor(model, samples, v_eps)
-    tau = samples.tau
+    tau = samples.tau - known_forces(Y, fitted, theta_nominal)
     r3 = float(model[L.MODEL_RP3])
     w = np.array([1.0, 1.0, 1.0 / r3])
     base, theta, res, Wn, norms = _solve(Y, tau, w, fitted, tol)
@@ -132,9 +140,12 @@ def predict(model, samples, base, theta, v_eps: float) -> np.ndarray:
     return np.einsum("nij,j->ni", base.columns(measured_regressor(model, samples, v_eps)), theta)
 
 
-def validate(f: Fit, model, samples, base, v_eps: float) -> None:
-    """Fill the validation figures of ``f`` from a second trajectory's samples."""
+def validate(f: Fit, model, samples, base, v_eps: float, fitted=None, theta_nominal=None) -> None:
+    """Fill the validation figures of ``f`` from a second trajectory's samples (the parameters
+    not ``fitted`` at ``theta_nominal``)."""
     err = samples.tau - predict(model, samples, base, f.theta, v_eps)
+    if fitted is not None:
+        err -= known_forces(measured_regressor(model, samples, v_eps), fitted, theta_nominal)
     f.validation_rms = np.sqrt(np.mean(err ** 2, axis=0))
     f.validation = relative_error(err, samples.tau, float(model[L.MODEL_RP3]))
 
@@ -168,9 +179,11 @@ def full_parameters(base, theta_base, theta_nominal, fitted) -> np.ndarray:
 _FLOOR = np.array([{"kg": 0.1, "kg m^2": 1e-3, "N s/m": 1.0, "N": 1.0}[u] for u in PARAM_UNITS])
 
 
-def overlay_data(theta_full, schema_machine_keys) -> dict:
+def overlay_data(theta_full, schema_machine_keys, v_eps: float = 1e-3, screw_lead=None,
+                 reflected: bool = False) -> dict:
     """The ``machine.*`` overlay of a standard parameter vector (the drive-train keys only
-    when the schema has them)."""
+    when the schema has them): masses, I_p, friction (with the fit's ``v_eps``), offsets, and
+    the rotor inertias ``m_r (lead / 2 pi)^2`` when ``reflected`` was fitted."""
     th = {n: float(v) for n, v in zip(PARAM_NAMES, theta_full)}
     machine = {
         "masses": {"platform": th["m_p"],
@@ -181,7 +194,11 @@ def overlay_data(theta_full, schema_machine_keys) -> dict:
     if "drive_train" in schema_machine_keys:
         machine["drive_train"] = {
             "friction": {"viscous": [th[f"Fv{i}"] for i in range(1, 5)],
-                         "coulomb": [th[f"Fc{i}"] for i in range(1, 5)]},
+                         "coulomb": [th[f"Fc{i}"] for i in range(1, 5)],
+                         "smoothing_speed": float(v_eps)},
             "force_offset": [th[f"Fo{i}"] for i in range(1, 5)],
         }
+        if reflected and screw_lead is not None:
+            machine["drive_train"]["rotor_inertia"] = [
+                th[f"m_r{i + 1}"] * (float(screw_lead[i]) / (2 * np.pi)) ** 2 for i in range(4)]
     return {"machine": machine}

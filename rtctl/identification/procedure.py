@@ -109,18 +109,21 @@ def identify(cfg, hal: str = "sim", *, signals: bool = True, write: bool = True,
                  condition=round(cond, 2), validation=[s.to_dict() for s in vsegs])
     rdir = None if ic["record_dir"] is None else Path(ic["record_dir"])
     fs = FilterSettings.from_config(ic["filter"])
+    dtr = cfg["machine"]["drive_train"]
     parts, vparts, paths = [], [], []
     for name, seglist, out in (("exc", segs, parts), ("val", vsegs, vparts)):
         for i, seg in enumerate(seglist):
             path = None if rdir is None else rdir / f"{name}-{i}.npz"
             res = _run_segment(cfg, hal, seg, path, signals)
             paths.append(res.record_path)
-            out.append(samples_from_record(res.record, model, fs))
+            out.append(samples_from_record(res.record, model, fs, dtr["screw_efficiency"],
+                                           dtr["amplifier_bandwidth_hz"], v_eps))
     f, base = fit(model, concat(parts), fitted, float(ic["rank_tolerance"]), nominal, v_eps)
-    validate(f, model, concat(vparts), base, v_eps)
+    validate(f, model, concat(vparts), base, v_eps, fitted, nominal)
     run_checks(f, ic["checks"])
     theta = full_parameters(base, f.theta, nominal, fitted)
-    data = overlay_data(theta, MACHINE)
+    data = overlay_data(theta, MACHINE, v_eps, dtr["screw_lead"],
+                        "reflected" in set(ic["parameters"]))
     result = Result(f, base, segs, vsegs, cond, theta, data, None, paths)
     masses_ok = theta[:9].min() >= 0.0 and theta[0] > 0.0
     f.checks["smallest_mass"] = {"value": float(theta[:9].min()), "limit": 0.0, "op": ">=",

@@ -97,11 +97,12 @@ def _unit_models(model: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def regressor(model, q, qd, qdd, v_eps: float) -> tuple[np.ndarray, int]:
+def regressor(model, q, qd, qdd, v_eps: float, coulomb=None) -> tuple[np.ndarray, int]:
     """The regressor Y (n, 3, N_PARAM) at the samples ``q``, ``qd``, ``qdd`` (n, 3).
 
     ``model`` gives the geometry and gravity (its masses are not used); ``v_eps`` [m/s] is
-    the smoothing speed of the Coulomb term. Returns ``(Y, status)``: the OR of the kernels'
+    the smoothing speed of the Coulomb term; ``coulomb`` (n, 4), when given, replaces
+    ``tanh(v_i / v_eps)`` (the filtered signal of :mod:`.signals`). Returns ``(Y, status)``: the OR of the kernels'
     statuses (ST_SINGULAR etc. when a sample lies outside the workspace).
     """
     q, qd, qdd = (np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3) for a in (q, qd, qdd))
@@ -122,7 +123,8 @@ def regressor(model, q, qd, qdd, v_eps: float) -> tuple[np.ndarray, int]:
         v = J @ vk
         for i in range(4):
             Y[k, :, I_VISC + i] = J[i] * v[i]
-            Y[k, :, I_COUL + i] = J[i] * np.tanh(v[i] / v_eps)
+            Y[k, :, I_COUL + i] = J[i] * (np.tanh(v[i] / v_eps) if coulomb is None
+                                          else coulomb[k, i])
             Y[k, :, I_OFF + i] = -J[i]
     return Y, st
 

@@ -5,15 +5,25 @@ How the signals are filtered (``identify.filter``):
 * the pose is the controller's forward kinematics of the encoder readings (``q_*`` of the
   record), shifted back by the backend's measurement delay so that row k is the pose at the
   time row k's force was written;
-* the force acting over the period after row k is the written command ``F*_cmd_n`` (zero-order
-  hold); the pose samples sit at the period boundaries, so the force at sample k is the mean
-  of the commands of rows k - 1 and k (the hold's half-period delay, removed);
+* the command ``F*_cmd_n`` of row k is held over the period after row k (zero-order hold) and
+  reaches the slider through the amplifier's first-order lag and the screw (docs/model.md
+  section 8). With the configured bandwidth ``f_a`` (``machine.drive_train.
+  amplifier_bandwidth_hz``) the amplifier's output at the period boundaries is exact:
+  ``F_amp,k+1 = F_k + (F_amp,k - F_k) exp(-2 pi f_a dt)`` (:func:`rtctl.drive_train.lag_factor`),
+  continuous, so the force at sample k is ``F_amp,k``; without a lag (``.inf``) it is the mean
+  of the commands of rows k - 1 and k (the hold's half-period delay, removed). Either is
+  multiplied by the configured screw efficiency ``eta`` (``machine.drive_train.
+  screw_efficiency``): the samples' forces are the screw's output ``eta F_amp`` (the offset
+  and the friction are in the regressor);
 * pose and forces pass through the same zero-phase low pass (Butterworth of order
   ``order``, cutoff ``cutoff_hz``, run forwards and backwards: no phase shift, the magnitude
   squared); velocity and acceleration are central differences of the filtered pose. Using
   the same filter on both sides keeps the two sides of ``J^T F = Y theta`` consistent;
   the cutoff sits well above the excitation's frequencies and well below the chattering of
   the switching law;
+* the Coulomb term ``tanh(v_i / v_eps)`` of the slider speeds ``v = J qd`` is formed at the
+  loop rate and passed through the same filter (its switching is faster than the cutoff: the
+  filtered forces carry it smoothed, so the regressor must too);
 * ``trim_s`` at both ends of each run (the filter's edge transients) and every row that is not
   a running cycle (stop ramp, faults) are dropped; the rest is decimated to ``sample_hz``.
 """
@@ -54,6 +64,7 @@ class Samples:
     qdd: np.ndarray
     forces: np.ndarray
     tau: np.ndarray
+    coulomb: np.ndarray | None = None    # filtered tanh(v_i / v_eps) (n, 4), see module
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -61,8 +72,11 @@ class Samples:
 
 def concat(parts: list) -> Samples:
     """Several runs' samples as one set (rows stacked)."""
-    return Samples(*(np.concatenate([getattr(p, k) for p in parts])
-                     for k in ("t", "q", "qd", "qdd", "forces", "tau")))
+    out = Samples(*(np.concatenate([getattr(p, k) for p in parts])
+                    for k in ("t", "q", "qd", "qdd", "forces", "tau")))
+    if all(p.coulomb is not None for p in parts):
+        out.coulomb = np.concatenate([p.coulomb for p in parts])
+    return out
 
 
 def _lowpass(x: np.ndarray, fs: float, fc: float, order: int) -> np.ndarray:
@@ -74,11 +88,32 @@ def _lowpass(x: np.ndarray, fs: float, fc: float, order: int) -> np.ndarray:
     return sosfiltfilt(sos, x, axis=0)
 
 
-def samples_from_record(rec, model, fs: FilterSettings) -> Samples:
+def amplifier_output(f: np.ndarray, dt: float, amp_bw) -> np.ndarray:
+    """The force at each period boundary k (rows of the held commands ``f`` (n, 4)) after
+    the amplifiers' lag of bandwidths ``amp_bw`` (4,) [Hz] (module text; the lag starts settled
+    on the first command)."""
+    from rtctl.drive_train import lag_factor
+    bw = np.broadcast_to(np.asarray(amp_bw, dtype=np.float64), (4,))
+    out = np.empty_like(f)
+    out[0] = f[0]
+    if np.all(np.isinf(bw)):
+        out[1:] = 0.5 * (f[1:] + f[:-1])
+        return out
+    lam = np.array([lag_factor(float(b), dt) for b in bw])
+    for k in range(f.shape[0] - 1):
+        out[k + 1] = f[k] + (out[k] - f[k]) * lam
+    mid = np.isinf(bw)                     # a slider without a lag: the hold's midpoint
+    out[1:, mid] = 0.5 * (f[1:, mid] + f[:-1, mid])
+    return out
+
+
+def samples_from_record(rec, model, fs: FilterSettings, eta=1.0, amp_bw=np.inf,
+                        v_eps: float | None = None) -> Samples:
     """The samples of one run record (:class:`rtctl.telemetry.Record`), see the module text.
 
-    ``model`` is the controller's MODEL_* vector (for ``J^T F``). Raises ValueError when the
-    run has too few running cycles for the filter.
+    ``model`` is the controller's MODEL_* vector (for ``J^T F``); ``eta`` (4,) and ``amp_bw``
+    (4,) [Hz] the configured screw efficiency and amplifier bandwidth. Raises ValueError when
+    the run has too few running cycles for the filter.
     """
     rate = float(rec.meta.get("rate_hz", 0.0))
     if not rate > 0:
@@ -92,9 +127,7 @@ def samples_from_record(rec, model, fs: FilterSettings) -> Samples:
     f = rec.cols("F", "_cmd_n")[:n]
     if delay:                     # row k's reading is the pose of row k - delay
         q, f = q[delay:], f[:-delay]
-    f_mid = np.empty_like(f)
-    f_mid[0] = f[0]
-    f_mid[1:] = 0.5 * (f[1:] + f[:-1])
+    f_mid = amplifier_output(f, dt, amp_bw) * np.broadcast_to(np.asarray(eta, float), (4,))
     trim = int(round(fs.trim_s * rate))
     step = max(1, int(round(rate / fs.sample_hz)))
     if q.shape[0] <= 2 * trim + 3 * step + 8:
@@ -107,4 +140,11 @@ def samples_from_record(rec, model, fs: FilterSettings) -> Samples:
     sl = slice(trim, q.shape[0] - trim, step)
     t = np.arange(q.shape[0]) * dt
     qs, fs_ = qf[sl], ff[sl]
-    return Samples(t[sl], qs, qd[sl], qdd[sl], fs_, task_forces(model, qs, fs_))
+    out = Samples(t[sl], qs, qd[sl], qdd[sl], fs_, task_forces(model, qs, fs_))
+    if v_eps is not None:
+        # the Coulomb term switches faster than the filter passes: its regressor signal goes
+        # through the same filter as the forces (at the loop rate), so both sides match
+        from rtctl.kinematics import jacobian_checked
+        v = np.array([jacobian_checked(model, qf[k]) @ qd[k] for k in range(qf.shape[0])])
+        out.coulomb = _lowpass(np.tanh(v / v_eps), rate, fs.cutoff_hz, fs.order)[sl]
+    return out
