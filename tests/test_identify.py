@@ -97,6 +97,7 @@ def tiny_sim(tmp_path_factory):
     from rtctl.identification.procedure import identify
     out = tmp_path_factory.mktemp("identify") / "identified.yaml"
     cfg = load_default([*TINY, f"identify.output={out}", "plant.mass_scale=1.2",
+                        "identify.parameters=[rigid, offset]",
                         "identify.checks.max_condition=1e6", "identify.checks.max_residual=1",
                         "identify.checks.max_validation_error=1"])
     return identify(cfg, "sim", signals=False), out
@@ -126,6 +127,7 @@ def test_cli_identify_rejects_a_bad_key(capsys):
     assert "identify.filter.cutoff_hz" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_umac_path_through_the_lockstep_emulator(tmp_path):
     from rtctl.identification.procedure import identify
     from sim_hal.emulator import start_emulator_process

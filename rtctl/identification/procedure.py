@@ -128,6 +128,9 @@ def identify(cfg, hal: str = "sim", *, signals: bool = True, write: bool = True,
     masses_ok = theta[:9].min() >= 0.0 and theta[0] > 0.0
     f.checks["smallest_mass"] = {"value": float(theta[:9].min()), "limit": 0.0, "op": ">=",
                                  "ok": bool(masses_ok)}
+    fr = theta[9:17][fitted[9:17]]           # the fitted friction coefficients
+    f.checks["smallest_friction"] = {"value": float(fr.min()) if fr.size else 0.0, "limit": 0.0,
+                                     "op": ">=", "ok": bool(fr.size == 0 or fr.min() >= 0.0)}
     if f.passed and write and ic["output"] is not None:
         header = (f"rtctl identify --hal {hal}: identified machine parameters\n"
                   f"from {getattr(cfg, 'source', '<dict>')}; condition {f.condition:.1f}, "
