@@ -1,7 +1,8 @@
 """``rtctl identify``: the regressor against the dynamics kernels, the base parameters, the
 least squares on synthetic data, and the procedure end to end on tiny runs (sim, and the UMAC
-backend against the lockstep emulator). The recovery of a plant that differs from the model
-(+30 % masses, friction) is ``-m slow``."""
+backend: one short run through the in-process lockstep emulator). The whole procedure through
+the emulator and the recovery of a plant that differs from the model (+30 % masses, friction,
+offsets, rotors, lag) are ``-m slow``."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from rtctl.config.loader import load_config, load_default
 from rtctl.dynamics import dynamics_terms_checked
 from rtctl.identification import regressor as R
 from rtctl.identification.fit import fit, full_parameters
+from rtctl.identification.procedure import nominal_from_config
 from rtctl.identification.signals import Samples
 from rtctl.kinematics import jacobian_checked
 
@@ -22,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 ALL = {"rigid", "viscous", "coulomb", "offset", "reflected"}
 LIMITS = ([-0.1, -0.1, -0.4], [0.1, 0.1, 0.4])
 # tiny procedure: one 1 s excitation run, one validation run, one candidate, in memory
-TINY = ["identify.excitation.segments=1", "identify.excitation.segment_s=1.0",
-        "identify.excitation.ramp_s=0.3",
+TINY = ["identify.excitation.segments=1", "identify.excitation.segment_s=0.8",
+        "identify.excitation.ramp_s=0.25",
         "identify.excitation.candidates=1", "identify.validation.segments=1",
         "identify.record_dir=null", "identify.filter.trim_s=0.1"]
 
@@ -66,17 +68,17 @@ def test_regressor_times_the_parameters_is_the_inverse_dynamics_plus_the_drive_t
 
 
 def test_base_parameters_group_what_only_appears_together(model):
-    b = R.base_structure(model, R.param_groups(ALL), 1e-3, *LIMITS)
+    b = R.base_structure(model, R.param_groups(ALL), 1e-3, *LIMITS, n=120)
     # slider 4 is horizontal: its mass and a rotor's are one; a rotor of sliders 1-3 differs
     # from the slider's mass only by gravity, i.e. by a constant slider force (the offset)
     assert b.dependent == ["m_r1", "m_r2", "m_r3", "m_r4"]
     assert "m_b4 + m_r4" in b.names and "Fo1 + 9.81 m_r1" in b.names
-    b2 = R.base_structure(model, R.param_groups(ALL - {"reflected"}), 1e-3, *LIMITS)
+    b2 = R.base_structure(model, R.param_groups(ALL - {"reflected"}), 1e-3, *LIMITS, n=120)
     assert b2.rank == 21 and not b2.dependent
 
 
 def test_least_squares_recovers_the_base_parameters_of_synthetic_data(model):
-    q, qd, qdd = _states(model, 300, 2)
+    q, qd, qdd = _states(model, 150, 2)
     fitted = R.param_groups(ALL - {"reflected"})
     scaled = model.copy()
     scaled[[s for _, s in R.RIGID]] *= 1.3
@@ -94,18 +96,17 @@ def test_least_squares_recovers_the_base_parameters_of_synthetic_data(model):
 
 @pytest.fixture(scope="module")
 def tiny_sim(tmp_path_factory):
+    """One tiny identification on the sim backend (+20 % masses), shared by the tests below."""
     from rtctl.identification.procedure import identify
     out = tmp_path_factory.mktemp("identify") / "identified.yaml"
-    cfg = load_default([*TINY, f"identify.output={out}", "plant.mass_scale=1.2",
-                        "identify.parameters=[rigid, offset]",
-                        "identify.checks.max_condition=1e6", "identify.checks.max_residual=1",
-                        "identify.checks.max_validation_error=1"])
-    return identify(cfg, "sim", signals=False), out
+    over = [*TINY, f"identify.output={out}", "plant.mass_scale=1.2",
+            "identify.parameters=[rigid, offset]", "identify.checks.max_condition=1e6",
+            "identify.checks.max_residual=1", "identify.checks.max_validation_error=1"]
+    return identify(load_default(over), "sim", signals=False), out, over
 
 
-def test_tiny_sim_identification_writes_a_valid_overlay_only_when_it_passes(tiny_sim, tmp_path):
-    from rtctl.identification.procedure import identify
-    result, out = tiny_sim
+def test_tiny_sim_identification_writes_a_valid_overlay(tiny_sim):
+    result, out, _ = tiny_sim
     assert result.fit.passed and result.overlay_path == out and out.exists()
     cfg = load_config([ROOT / "config" / "default.yaml", out])     # loads as an overlay
     assert cfg["machine"]["masses"]["platform"] == pytest.approx(result.theta_full[0])
@@ -113,12 +114,19 @@ def test_tiny_sim_identification_writes_a_valid_overlay_only_when_it_passes(tiny
     total = sum(result.theta_full[:8]) - result.theta_full[4]
     nominal = sum(build_core_arrays(load_default()).model[[0, 1, 2, 3, 5, 6, 7]])
     assert total == pytest.approx(1.2 * nominal, rel=0.03)
-    # a check that fails: no overlay
+
+
+def test_a_failed_check_writes_no_overlay(tiny_sim, tmp_path):
+    """The same samples concluded with a condition limit they cannot meet."""
+    import copy
+    from rtctl.identification.procedure import conclude
+    result, _, over = tiny_sim
     fail = tmp_path / "never.yaml"
-    cfg = load_default([*TINY, f"identify.output={fail}", "identify.checks.max_condition=1.0"])
-    r = identify(cfg, "sim", signals=False)
+    cfg = load_default([*over, f"identify.output={fail}", "identify.checks.max_condition=1.0"])
+    r = conclude(cfg, copy.copy(result), "sim")
     assert not r.fit.passed and r.overlay_path is None and not fail.exists()
-    assert not r.fit.checks["condition"]["ok"]
+    assert not r.fit.checks["condition"]["ok"] and r.fit.checks["residual"]["ok"]
+    assert r.fit.condition == pytest.approx(result.fit.condition)
 
 
 def test_cli_identify_rejects_a_bad_key(capsys):
@@ -127,8 +135,44 @@ def test_cli_identify_rejects_a_bad_key(capsys):
     assert "identify.filter.cutoff_hz" in capsys.readouterr().err
 
 
+_UMAC_LINK = ["hal.umac.exchange_timeout_fraction=50",
+              "hal.umac.heartbeat.timeout_servo_cycles=1500", "gain_check.enabled=false",
+              "loop.mode=fast"]
+
+
+def test_umac_segment_through_the_lockstep_emulator():
+    """One short excitation run through the card (in-process emulator, lockstep): its samples
+    are the nominal model's forces (the emulator's plant is the model), the amplifiers end
+    killed by the host's stop."""
+    from rtctl.identification import excitation as X
+    from rtctl.identification.fit import measured_regressor
+    from rtctl.identification.procedure import run_segments
+    from sim_hal.emulator import Emulator
+    umac = ROOT / "config" / "umac.yaml"
+    cfg = load_config(umac, TINY)
+    seg = X.Segment(center=(0.0, 0.0), beta=0.0, window=0.6, ramp=0.25, duration=1.0,
+                    amplitude=[[0.006, 0.0, 0.0], [0.006, 0.0, 0.0], [0.08, 0.0, 0.0]],
+                    frequency=[[1.5, 1, 1], [2.0, 1, 1], [1.0, 1, 1]],
+                    phase=[[0.0] * 3, [1.0, 0, 0], [0.5, 0, 0]])
+    with Emulator(cfg, port=0, lockstep_s=1.0 / float(cfg.loop.rate_hz)) as emu:
+        c = load_config(umac, [*TINY, *_UMAC_LINK, f"hal.umac.port={emu.port}"])
+        (s,), _ = run_segments(c, "umac", [seg], signals=False)
+        state = emu.state()
+    assert not any(state["amp_enabled"]) and not state["killed_by_heartbeat"]
+    model = np.array(build_core_arrays(c).model)
+    assert len(s) > 100 and np.ptp(s.q[:, 2]) > 0.08      # beta moved through the card
+    pred = measured_regressor(model, s, 1e-3) @ nominal_from_config(c)
+    dt, dp = s.tau - s.tau.mean(axis=0), pred - pred.mean(axis=0)
+    scale = np.sum(dt * dp, axis=0) / np.sum(dp * dp, axis=0)     # least-squares tau ~ a pred
+    rel = np.sqrt(np.mean((dt - dp) ** 2, axis=0)) / np.std(dt, axis=0)
+    # the card's units, screw efficiency and counts scale the forces: a 1:1 match per axis (the
+    # rest is the 25 Hz filter at 250 Hz during the 0.2 s lead-in)
+    np.testing.assert_allclose(scale, 1.0, atol=0.03)
+    assert np.all(rel < 0.2), rel
+
+
 @pytest.mark.slow
-def test_umac_path_through_the_lockstep_emulator(tmp_path):
+def test_umac_identification_through_the_lockstep_emulator(tmp_path):
     from rtctl.identification.procedure import identify
     from sim_hal.emulator import start_emulator_process
     umac = ROOT / "config" / "umac.yaml"
@@ -136,9 +180,8 @@ def test_umac_path_through_the_lockstep_emulator(tmp_path):
     dt = 1.0 / float(cfg.loop.rate_hz)
     card = start_emulator_process(cfg, port=0, lockstep_s=dt)
     try:
-        over = [*TINY, "hal.umac.exchange_timeout_fraction=50",
-                "hal.umac.heartbeat.timeout_servo_cycles=1500", "gain_check.enabled=false",
-                f"hal.umac.port={card.port}", "loop.mode=fast", f"identify.output={tmp_path / 'u.yaml'}",
+        over = [*TINY, *_UMAC_LINK, f"hal.umac.port={card.port}",
+                f"identify.output={tmp_path / 'u.yaml'}",
                 "identify.checks.max_condition=1e6", "identify.checks.max_residual=1",
                 "identify.checks.max_validation_error=1"]
         r = identify(load_config(umac, over), "umac", signals=False)

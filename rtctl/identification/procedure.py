@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl import layout as L
 from rtctl.identification import excitation as X
 from rtctl.identification.fit import (Fit, fit, full_parameters, overlay_data, run_checks,
                                       validate)
@@ -23,7 +22,8 @@ from rtctl.identification.regressor import (PARAM_NAMES, BaseStructure, base_str
                                             nominal_theta, param_groups)
 from rtctl.identification.signals import FilterSettings, concat, samples_from_record
 
-__all__ = ["Result", "identify", "IdentifyError", "nominal_from_config"]
+__all__ = ["Result", "identify", "conclude", "run_segments", "IdentifyError",
+           "nominal_from_config"]
 
 
 class IdentifyError(RuntimeError):
@@ -47,6 +47,8 @@ class Result:
     overlay: dict
     overlay_path: Path | None = None
     records: list = field(default_factory=list)
+    samples: object = None             # the excitation's samples (signals.Samples)
+    validation_samples: object = None
 
     def table(self) -> str:
         lines = [self.fit.table(), "", f"{'standard parameter':<10} {'value':>12}"]
@@ -82,22 +84,37 @@ def _run_segment(cfg, hal: str, seg, path, signals: bool):
     return res
 
 
+def run_segments(cfg, hal: str, segments, name: str = "exc", *, signals: bool = True):
+    """Each segment as one run on ``hal``, its record turned into samples (the configured
+    filter, screw efficiency, amplifier lag): ``(samples list, record paths)``. Records go to
+    ``identify.record_dir / <name>-<i>.npz`` (none when it is null)."""
+    from rtctl.config.build import build_core_arrays
+    ic = cfg["identify"]
+    model = np.array(build_core_arrays(cfg).model)
+    v_eps = float(ic["coulomb_smoothing_speed"])
+    rdir = None if ic["record_dir"] is None else Path(ic["record_dir"])
+    fs = FilterSettings.from_config(ic["filter"])
+    dtr = cfg["machine"]["drive_train"]
+    parts, paths = [], []
+    for i, seg in enumerate(segments):
+        path = None if rdir is None else rdir / f"{name}-{i}.npz"
+        res = _run_segment(cfg, hal, seg, path, signals)
+        paths.append(res.record_path)
+        parts.append(samples_from_record(res.record, model, fs, dtr["screw_efficiency"],
+                                         dtr["amplifier_bandwidth_hz"], v_eps))
+    return parts, paths
+
+
 def identify(cfg, hal: str = "sim", *, signals: bool = True, write: bool = True,
              log=None) -> Result:
     """The whole procedure (module docstring); the overlay goes to ``identify.output`` when
     the fit passes its checks and ``write`` is true."""
     from rtctl.config.build import build_core_arrays
-    from rtctl.config.loader import write_overlay
-    from rtctl.config.schema import MACHINE
 
     ic = cfg["identify"]
     model = np.array(build_core_arrays(cfg).model)
-    fitted = param_groups(set(ic["parameters"]))
     v_eps = float(ic["coulomb_smoothing_speed"])
-    sup = cfg["supervisor"]
-    base = base_structure(model, fitted, v_eps, sup["position_min"], sup["position_max"],
-                          margin_min=float(sup["margin_min"]), cond_max=float(sup["cond_max"]))
-    nominal = nominal_from_config(cfg)
+    base = _structure(cfg, model)
     p0 = np.asarray(cfg["plant"]["initial_pose"], dtype=np.float64)
     ex, va = ic["excitation"], ic["validation"]
     segs, cond, _ = X.design(cfg, model, base, int(ex["segments"]), int(ex["seed"]), p0,
@@ -107,34 +124,53 @@ def identify(cfg, hal: str = "sim", *, signals: bool = True, write: bool = True,
     if log is not None:
         log.info("identify_design", segments=[s.to_dict() for s in segs],
                  condition=round(cond, 2), validation=[s.to_dict() for s in vsegs])
-    rdir = None if ic["record_dir"] is None else Path(ic["record_dir"])
-    fs = FilterSettings.from_config(ic["filter"])
+    parts, paths = run_segments(cfg, hal, segs, "exc", signals=signals)
+    vparts, vpaths = run_segments(cfg, hal, vsegs, "val", signals=signals)
+    result = Result(None, base, segs, vsegs, cond, None, {}, None, paths + vpaths,
+                    concat(parts), concat(vparts))
+    return conclude(cfg, result, hal, write=write)
+
+
+def _structure(cfg, model):
+    ic, sup = cfg["identify"], cfg["supervisor"]
+    return base_structure(model, param_groups(set(ic["parameters"])),
+                          float(ic["coulomb_smoothing_speed"]), sup["position_min"],
+                          sup["position_max"], margin_min=float(sup["margin_min"]),
+                          cond_max=float(sup["cond_max"]))
+
+
+def conclude(cfg, result: Result, hal: str = "sim", *, write: bool = True) -> Result:
+    """Fit ``result``'s samples with ``cfg``'s identify settings (parameters, rank tolerance,
+    checks), validate, check, and write the overlay when every check passes and ``write``:
+    fills and returns ``result`` (the runs are not repeated)."""
+    from rtctl.config.build import build_core_arrays
+    from rtctl.config.loader import write_overlay
+    from rtctl.config.schema import MACHINE
+
+    ic = cfg["identify"]
+    model = np.array(build_core_arrays(cfg).model)
+    fitted = param_groups(set(ic["parameters"]))
+    v_eps = float(ic["coulomb_smoothing_speed"])
+    nominal = nominal_from_config(cfg)
     dtr = cfg["machine"]["drive_train"]
-    parts, vparts, paths = [], [], []
-    for name, seglist, out in (("exc", segs, parts), ("val", vsegs, vparts)):
-        for i, seg in enumerate(seglist):
-            path = None if rdir is None else rdir / f"{name}-{i}.npz"
-            res = _run_segment(cfg, hal, seg, path, signals)
-            paths.append(res.record_path)
-            out.append(samples_from_record(res.record, model, fs, dtr["screw_efficiency"],
-                                           dtr["amplifier_bandwidth_hz"], v_eps))
-    f, base = fit(model, concat(parts), fitted, float(ic["rank_tolerance"]), nominal, v_eps)
-    validate(f, model, concat(vparts), base, v_eps, fitted, nominal)
+    f, base = fit(model, result.samples, fitted, float(ic["rank_tolerance"]), nominal, v_eps)
+    validate(f, model, result.validation_samples, base, v_eps, fitted, nominal)
     run_checks(f, ic["checks"])
     theta = full_parameters(base, f.theta, nominal, fitted)
-    data = overlay_data(theta, MACHINE, v_eps, dtr["screw_lead"],
-                        "reflected" in set(ic["parameters"]))
-    result = Result(f, base, segs, vsegs, cond, theta, data, None, paths)
     masses_ok = theta[:9].min() >= 0.0 and theta[0] > 0.0
     f.checks["smallest_mass"] = {"value": float(theta[:9].min()), "limit": 0.0, "op": ">=",
                                  "ok": bool(masses_ok)}
     fr = theta[9:17][fitted[9:17]]           # the fitted friction coefficients
     f.checks["smallest_friction"] = {"value": float(fr.min()) if fr.size else 0.0, "limit": 0.0,
                                      "op": ">=", "ok": bool(fr.size == 0 or fr.min() >= 0.0)}
+    result.fit, result.base, result.theta_full = f, base, theta
+    result.overlay = overlay_data(theta, MACHINE, v_eps, dtr["screw_lead"],
+                                  "reflected" in set(ic["parameters"]))
+    result.overlay_path = None
     if f.passed and write and ic["output"] is not None:
         header = (f"rtctl identify --hal {hal}: identified machine parameters\n"
                   f"from {getattr(cfg, 'source', '<dict>')}; condition {f.condition:.1f}, "
                   f"residual {100 * f.residual:.2f} %, validation {100 * f.validation:.2f} %\n"
                   "use: --config <base> --config <this file>")
-        result.overlay_path = write_overlay(ic["output"], data, header=header)
+        result.overlay_path = write_overlay(ic["output"], result.overlay, header=header)
     return result

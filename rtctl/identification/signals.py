@@ -144,7 +144,10 @@ def samples_from_record(rec, model, fs: FilterSettings, eta=1.0, amp_bw=np.inf,
     if v_eps is not None:
         # the Coulomb term switches faster than the filter passes: its regressor signal goes
         # through the same filter as the forces (at the loop rate), so both sides match
-        from rtctl.kinematics import jacobian_checked
-        v = np.array([jacobian_checked(model, qf[k]) @ qd[k] for k in range(qf.shape[0])])
+        from rtctl.kinematics import jacobian
+        m, J, v = np.array(model, dtype=np.float64), np.empty((4, 3)), np.empty((qf.shape[0], 4))
+        for k in range(qf.shape[0]):
+            jacobian(m, qf[k], J)
+            v[k] = J @ qd[k]
         out.coulomb = _lowpass(np.tanh(v / v_eps), rate, fs.cutoff_hz, fs.order)[sl]
     return out
