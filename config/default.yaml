@@ -120,8 +120,8 @@ allocation:
 
 # --- The reference trajectory.
 trajectory:
-  # circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the start pose); one
-  # of: circle, points, hold
+  # circle (paper Sec. 5), points (12 test points, paper Sec. 6), hold (hold the start pose),
+  # sines (sums of sines about centre and beta: excitation); one of: circle, points, hold, sines
   kind: circle
   center: [0.0, 0.0]   # [m] circle centre (y, z) (paper Sec. 5)
   radius: 0.05   # [m] circle radius (paper Sec. 5); >= 0
@@ -140,6 +140,17 @@ trajectory:
     # [m/s^2] slider acceleration limit during the lead-in (paper Sec. 6); > 0
     max_slider_accel: 100.0
     min_duration: 0.2   # [s] shortest lead-in (assumption); >= 0
+  # Sums of 3 sines per axis about (center, beta) in a window that starts and ends at rest
+  # (trajectory.kind sines; the identification's excitation).
+  sines:
+    duration: 6.0   # [s] length of the window; the reference holds the centre after it; > 0
+    ramp: 1.0   # [s] quintic ramp of the window at each end, <= duration / 2; > 0
+    # [m, m, rad] amplitudes, one row per axis (y, z, beta), 3 sines each
+    amplitude: [[0.01, 0.005, 0.0025], [0.01, 0.005, 0.0025], [0.1, 0.05, 0.025]]
+    # [Hz] frequencies, rows as amplitude; each >= 0
+    frequency: [[0.5, 1.1, 1.7], [0.7, 1.3, 2.3], [0.4, 0.9, 1.9]]
+    # [rad] phases at the start of the window, rows as amplitude
+    phase: [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
 
 # --- The fixed-rate control loop.
 loop:
@@ -351,3 +362,59 @@ tune:
     # the check also runs with up to this many more cycles of delay (a UMAC reply deadline of 2
     # periods accepts one more); in [0, 5]
     extra_delay_cycles: 1
+# --- Identification of the machine's parameters (rtctl identify, docs/identification.md).
+identify:
+  # overlay with the identified machine.* keys, written only when every check passes; null = none
+  output: runs/identified.yaml
+  # folder of the excitation and validation runs' records; null = in memory only
+  record_dir: runs/identify
+  # parameter groups fitted: rigid (masses, I_p), viscous and coulomb (slider friction), offset
+  # (slider force offsets), reflected (rotor inertia reflected to each slider); each one of:
+  # rigid, viscous, coulomb, offset, reflected
+  parameters: [rigid, viscous, coulomb, offset]
+  # [m/s] v_eps of the Coulomb term Fc tanh(v / v_eps) in the fit (assumption); > 0
+  coulomb_smoothing_speed: 0.001
+  # a parameter whose column of the measured regressor (unit-norm columns, QR in order) keeps
+  # less than this share off the earlier ones is grouped with them (not told apart by the
+  # excitation); in (0, 1)
+  rank_tolerance: 0.03
+  # Excitation runs: sums of sines per axis (trajectory.kind sines) about the start pose,
+  # within the limits; frequencies and phases from a random search for the best-conditioned
+  # regressor.
+  excitation:
+    segments: 4   # runs of the excitation; in [1, 100]
+    # [s] window of the sines in each run (trajectory.sines.duration); in [0.5, 600]
+    segment_s: 6.0
+    # [s] ramp of the window at each end (trajectory.sines.ramp), <= segment_s / 2; > 0
+    ramp_s: 0.8
+    candidates: 12   # random segment sets compared; in [1, 10000]
+    seed: 0   # seed of the random search; >= 0
+    # [m, m, rad] largest peak of each axis' sum of sines about the start pose (shrunk per run
+    # until the limits hold); each >= 0
+    amplitude: [0.03, 0.03, 0.3]
+    # [Hz] range [min, max] the sines' frequencies are drawn from; each > 0
+    frequency: [0.2, 2.0]
+    # share of the force bounds / trips the nominal forces may use; in (0, 1]
+    force_fraction: 0.8
+    position_margin: 0.005   # [m, rad] distance kept from the supervisor's position limits; >= 0
+    # [Hz] sampling of the reference for the limit checks and the design; in [1, 10000]
+    sample_hz: 50.0
+  # The second, different trajectory the fit is checked on.
+  validation:
+    segments: 2   # runs of the validation; in [1, 100]
+    seed: 1   # seed of its random design (differs from the excitation's); >= 0
+  # Signal processing of the recorded runs.
+  filter:
+    # [Hz] cutoff of the zero-phase Butterworth low pass on pose and forces; > 0
+    cutoff_hz: 25.0
+    order: 4   # order of the low pass (run forwards and backwards); in [1, 10]
+    trim_s: 0.15   # [s] dropped at both ends of each run (filter transients); >= 0
+    sample_hz: 200.0   # [Hz] rate the samples are decimated to; >= 1
+  # The overlay is written only when the fit passes all of these.
+  checks:
+    # condition number of the measured base regressor (columns scaled to unit norm); >= 1
+    max_condition: 200.0
+    # fit residual, rms over rms of the task forces' variation; > 0
+    max_residual: 0.05
+    # validation force prediction error, rms over rms of the task forces' variation; > 0
+    max_validation_error: 0.1
