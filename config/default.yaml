@@ -295,7 +295,7 @@ probe:
 
 # --- rtctl commission: guided checks before the first powered run.
 commission:
-  force_share: 0.005   # push per motor, share of allocation.force_max (on the hold); in (0, 0.1]
+  force_share: 0.01   # push per motor, share of allocation.force_max (on the hold); in (0, 0.1]
   push_s: 0.04   # [s] length of each push (one each way per motor); in (0, 2]
   travel_m: 0.004   # [m] stop at once when a slider moves farther than this; in (0, 0.05]
   speed_max_m_s: 0.2   # [m/s] stop at once when a slider moves faster than this; in (0, 2]
@@ -304,5 +304,12 @@ commission:
   rest_pose: null
   rest_tolerance_m: 0.0002   # [m] largest slider error at rest against rest_pose; > 0
   scale_tolerance: 0.005   # largest relative encoder scale error; in (0, 0.5]
-  # smallest cosine between the measured and predicted slider motion of a push; in [0, 1]
-  match_min: 0.9
+  # relative error of the model in each entry of the predicted push response, after each
+  # push's gain is fitted (mapping and sign); in (0, 1]
+  model_tolerance: 0.25
+  # chi2 by which a wiring must explain the pushes better than another to be told from it; a
+  # fit explains them at chi2 <= 12 + this (mapping and sign); in [1, 1000]
+  match_margin: 25.0
+  # largest relative difference between a push's measured and predicted size (drive train,
+  # masses, drive scaling); in (0, 1]
+  gain_tolerance: 0.3

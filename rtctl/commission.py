@@ -9,18 +9,21 @@ this check and must be verified by hand.
 
 The sliders are coupled through the platform, so a push on one motor moves all four: with the
 platform held at rest (the hold forces), an extra force ``d`` on slider ``c`` accelerates the
-sliders along ``P[:, c] d``, ``P = J M^-1 J^T`` (:mod:`rtctl.dynamics`). Half the difference
-of a push each way cancels the drift of an imperfect hold. Under a wiring in which host channel
-``c`` is the slider ``perm[c]`` with sign ``s[c]``, the host sees ``s[c] s[d] P[perm[d],
-perm[c]]`` on channel ``d``; the checks compare the measured responses with each single change
-of wiring (a sign, a swap of two motors) and name the one that explains them.
+sliders along ``P[:, c] d``, ``P = J M^-1 J^T`` (:mod:`rtctl.dynamics`, the reflected rotor
+inertias in M). Half the difference of a push each way cancels the drift of an imperfect hold.
+Under a wiring in which host channel ``c`` is the slider ``perm[c]`` with sign ``s[c]``, the
+host sees ``s[c] s[d] P[perm[d], perm[c]]`` on channel ``d``; the checks fit the measured
+responses with each single change of wiring (a sign, a swap of two motors) and name the one
+that explains them clearly better (:mod:`rtctl.commission_match`: the drive train in the
+prediction, the fit, the margin).
 
 Checks, in order (the first mismatch stops, with the key to change and its value):
 
 1. rest: the residual of the readings; above ``supervisor.encoder_residual_max``, a sign or a
    swap that makes the readings consistent is named at once (no motion);
-2. mapping and sign: the pushes' responses against the predicted ones (cosine
-   ``commission.match_min``);
+2. mapping and sign: the pushes' responses fitted by the predicted ones of each wiring (chi2
+   against the measured noise and ``commission.model_tolerance``, margin
+   ``commission.match_margin``, gains within ``commission.gain_tolerance``);
 3. encoder scale: the change of ``rho`` along the pushes, explained by one slider's (1, 2 or
    4) relative scale error against the others (``commission.scale_tolerance``; a common
    error of all four is invisible: verify one slider's travel by hand);
@@ -41,7 +44,7 @@ from rtctl.kinematics import (forward_kinematics_checked, inverse_kinematics_che
                               jacobian_checked)
 
 __all__ = ["Finding", "Wiring", "WIRINGS", "response_matrix", "null_vector", "consistency",
-           "rest_wiring", "match_wirings", "fit_scale", "check_offsets"]
+           "rest_wiring", "predicted", "fix_of", "fit_scale", "check_offsets"]
 
 
 @dataclass
@@ -156,19 +159,6 @@ def predicted(p: np.ndarray, w: Wiring) -> np.ndarray:
         for d in range(4):
             q[d, c] = w.sign[c] * w.sign[d] * p[w.perm[d], w.perm[c]]
     return q
-
-
-def _cos(a, b) -> float:
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    return float(a @ b / (na * nb)) if na > 0 and nb > 0 else 0.0
-
-
-def match_wirings(p: np.ndarray, observed: np.ndarray) -> list[tuple[Wiring, list[float]]]:
-    """Every wiring with the cosine per pushed channel between the observed (4, 4) and the
-    predicted responses, best (highest smallest cosine) first."""
-    rows = [(w, [_cos(observed[:, c], predicted(p, w)[:, c]) for c in range(4)])
-            for w in WIRINGS]
-    return sorted(rows, key=lambda row: -min(row[1]))
 
 
 def fit_scale(rho: np.ndarray, n_dz: np.ndarray) -> tuple[int, float, np.ndarray]:

@@ -5,6 +5,10 @@ configuration expects (I10, I5, each motor's Ixx00 / Ixx11 / Ixx13 / Ixx14 / Ixx
 Ixx69, the heartbeat PLC's timeout and scan counter, the M-variable definitions of the servo
 counter and the outputs).
 
+At rest, :data:`REST_LINES` read-only cycle lines give the rest readings and each slider's
+reading noise (:func:`read_rest`); the mapping check weighs the pushes against that noise
+(:mod:`rtctl.commission_match`).
+
 A push (channel ``c``, direction ``+-1``): the readings give the pose (FK) and the forces that
 hold it (:func:`rtctl.hold.hold_forces`); the enable is the backend's enable line (``#nO`` with
 the hold outputs, the PLC's kill latch re-armed, the heartbeat); then, for
@@ -29,9 +33,15 @@ from hal.umac import protocol as proto
 from hal.umac.backend import STATUS_AMP_ENABLED, STATUS_FAULT_BITS
 from hal.umac.scaling import metres_from_counts_checked, percent_from_force_checked
 from rtctl import commission as C
+from rtctl import commission_match as CM
 from rtctl.bringup_link import amplifiers_on, cycle_line, exchange, query, query_numbers
 
-__all__ = ["Aborted", "read_settings", "read_positions", "push", "commission"]
+__all__ = ["Aborted", "read_settings", "read_positions", "read_rest", "push", "push_lines",
+           "push_duration", "commission"]
+
+
+#: read-only cycle lines at rest before the pushes (their mean and the readings' noise)
+REST_LINES = 16
 
 
 class Aborted(Exception):
@@ -105,6 +115,25 @@ def _kill(hw) -> None:
         raise HalError(f"the kill was not confirmed (amplifiers on: {on})")
 
 
+def push_lines(cfg) -> int:
+    """Cycle lines of one push: ``commission.push_s`` in loop periods (at least 2)."""
+    return max(2, int(round(cfg["commission"]["push_s"] * cfg["loop"]["rate_hz"])))
+
+
+def push_duration(cfg) -> float:
+    """How long the push force acts before the last reading [s]: line 1 reads the hold's
+    start and writes the push, line ``n`` reads after ``n - 1`` periods of it."""
+    return (push_lines(cfg) - 1) / cfg["loop"]["rate_hz"]
+
+
+def read_rest(hw, cfg, n: int = REST_LINES) -> tuple[np.ndarray, np.ndarray]:
+    """The mean (4,) [m] of ``n`` read-only cycle lines at rest and each slider's reading noise
+    (4,) [m]: their standard deviation, at least one count's quantisation (1 / sqrt(12))."""
+    zs = np.array([read_positions(hw) for _ in range(n)])
+    cpm = np.abs(np.asarray(cfg["hal"]["umac"]["motors"]["counts_per_metre"], dtype=float))
+    return zs.mean(axis=0), np.maximum(zs.std(axis=0, ddof=1), 1.0 / (cpm * math.sqrt(12.0)))
+
+
 def push(hw, cfg, arrays, channel: int, direction: int, *, clock: Callable[[], int],
          sleep: Callable[[float], None]) -> np.ndarray:
     """One push; the readings (N + 1, 4) [m] from its start. Raises :class:`Aborted` on a
@@ -120,7 +149,7 @@ def push(hw, cfg, arrays, channel: int, direction: int, *, clock: Callable[[], i
     hold_pct, _ = percent_from_force_checked(hw.scale, hold)
     pct, _ = percent_from_force_checked(hw.scale, forces)
     dac = pct * np.asarray(hw.card["ixx69"], dtype=float) / 100.0
-    n = max(1, int(round(cm["push_s"] / period)))
+    n = push_lines(cfg)
     out = np.empty((n + 1, 4))
     out[0] = z0
     query(hw, hw._fmt_enable % ((hw._next_heartbeat(),) + tuple(hold_pct)), 1, "enable")
@@ -168,7 +197,7 @@ def commission(hw, cfg, arrays, *, clock, sleep, progress=lambda text: None):
     offset = np.asarray(motors["offset_m"], dtype=float)
     rmax = cfg["supervisor"]["encoder_residual_max"]
     findings: list[C.Finding] = []
-    z_rest = read_positions(hw)
+    z_rest, sigma = read_rest(hw, cfg)
     residual, wiring = C.rest_wiring(model, z_rest, offset, rmax)
     if wiring is not None:
         key, value = C.fix_of(wiring, motors)
@@ -184,7 +213,10 @@ def commission(hw, cfg, arrays, *, clock, sleep, progress=lambda text: None):
     findings.append(C.Finding("rest", True, f"FK residual {residual * 1e6:.1f} um at rest" + (
         "" if residual <= rmax else " (above the limit, no sign or swap explains it: judged "
         "after the pushes)")))
-    p = C.response_matrix(model, C.consistency(model, z_rest)[2])
+    cm = cfg["commission"]
+    pred = CM.push_response(arrays.params, C.consistency(model, z_rest)[2],
+                            cm["force_share"] * np.asarray(cfg["allocation"]["force_max"],
+                                                           dtype=float), push_duration(cfg))
     observed = np.zeros((4, 4))
     rho_d, ndz = [], []
     for c in range(4):
@@ -199,20 +231,11 @@ def commission(hw, cfg, arrays, *, clock, sleep, progress=lambda text: None):
                 rho_d.append(C.consistency(model, z, guess=pose)[1] - rho0)
                 ndz.append(nvec * (z - zs[0]))
         observed[:, c] = 0.5 * (ends[0] - ends[1])
-    ranked = C.match_wirings(p, observed)
-    best, cosines = ranked[0]
-    as_is = next(cos for w, cos in ranked if w.kind == "as configured")
-    if best.kind != "as configured" and min(cosines) >= cfg["commission"]["match_min"]:
-        key, value = C.fix_of(best, motors)
-        return findings + [C.Finding("mapping/sign", False, f"the pushes move the sliders as "
-                                     f"with {best.name} (cosines {_fmt(cosines)}; as configured "
-                                     f"{_fmt(as_is)})", key, value)], None
-    if min(as_is) < cfg["commission"]["match_min"]:
-        return findings + [C.Finding("mapping/sign", False, "the pushes match no single sign or "
-                                     f"swap (as configured: cosines {_fmt(as_is)}, best "
-                                     f"{best.name}: {_fmt(cosines)}): check the wiring of every "
-                                     "motor and encoder by hand")], None
-    findings.append(C.Finding("mapping/sign", True, f"cosines {_fmt(as_is)}"))
+    verdict = CM.judge_mapping(CM.fit_wirings(pred, observed, sigma, cm["model_tolerance"]),
+                               motors, cm["match_margin"], cm["gain_tolerance"])
+    findings.append(verdict)
+    if not verdict.ok:
+        return findings, None
     k, err_k, errs = C.fit_scale(np.asarray(rho_d), np.asarray(ndz))
     cpm = np.asarray(motors["counts_per_metre"], dtype=float)
     tol = cfg["commission"]["scale_tolerance"]
@@ -237,6 +260,3 @@ def commission(hw, cfg, arrays, *, clock, sleep, progress=lambda text: None):
         "offset_m": [round(float(x), 7) for x in measured]}}}}
     return findings, overlay
 
-
-def _fmt(values) -> str:
-    return "[" + ", ".join(f"{v:.3f}" for v in values) + "]"

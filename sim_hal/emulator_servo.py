@@ -8,7 +8,8 @@ Per servo cycle, for each of the four slider motors::
     closed loop (J/, A): DAC = clip(PD hold towards the target, +-Ixx69)
     force  = sign * clip(DAC/32767*10 V / V_amp, -1, 1) * T_amp * 2 pi eta / lead   (0 if killed)
     plant  : sim_hal.plant.plant_step over one servo period, forces held (only while all four
-             amplifiers are on and the plant has not faulted; otherwise the brakes hold: qd = 0)
+             amplifiers are on and the plant has not faulted; otherwise the brakes hold: qd = 0,
+             and each amplifier's output follows its command, 0 when killed, with its lag)
     counts = sign * (z_encoder - offset) * counts_per_metre + jump,  vel = counts - previous
     protect: soft limits Ixx13/Ixx14, fatal following error Ixx11 (closed loop, 1/16 count),
              I2T: acc += (DAC/32767)^2 - (Ixx57/32767)^2, fault when acc > Ixx58 -> kill
@@ -29,7 +30,8 @@ import math
 import numpy as np
 
 from rtctl._jit import kernel
-from rtctl.layout import PS_QD, PS_T, ST_BAD_INPUT, ST_OK
+from rtctl.drive_train import lag_factor
+from rtctl.layout import PL_AMP_BW, PL_FSAT, PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
 from sim_hal.plant import PLANT_WS_MIN, plant_measure, plant_step
 
 __all__ = ["servo_cycles", "servo_measure", "servo_params", "SERVO_WS_MIN", "N_MOTORS", "KILLED",
@@ -191,7 +193,9 @@ def servo_cycles(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle
     period = sp[SP_PERIOD]
     k = 0
     while k < n:
+        steps = 1
         if k < n - 1 and _all_killed(mst, sliders):
+            steps = n - k
             k = n - 1            # nothing but the encoder noise evolves: run the last cycle
         on = True
         for i in range(4):
@@ -213,6 +217,12 @@ def servo_cycles(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle
         if not on:
             for j in range(3):
                 pstate[PS_QD + j] = 0.0          # the brakes hold the machine
+            for i in range(4):
+                # the amplifiers still follow their commands (a killed one's is 0): an enable
+                # after a kill starts from no torque, as on the machine
+                fc = min(max(out_forces[i], -plant[PL_FSAT + i]), plant[PL_FSAT + i])
+                pstate[PS_FAMP + i] = fc + (pstate[PS_FAMP + i] - fc) * lag_factor(
+                    plant[PL_AMP_BW + i], steps * period)
         for i in range(4):
             ws[PLANT_WS_MIN + i] = mst[MS_COUNTS, sliders[i]]
         servo_measure(sp, model, plant, sliders, pstate, rng, mst, ws, out_zs)

@@ -176,6 +176,12 @@ def _twin_cycle(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle0
     pstate[L.PS_T] = (cycle0 + 1) * period
     if not on:
         pstate[L.PS_QD:L.PS_QD + 3] = 0.0
+        # the amplifiers follow their commands (0 when killed) with the lag, brakes or not
+        fsat = plant[L.PL_FSAT:L.PL_FSAT + 4]
+        fc = np.clip(f, -fsat, fsat)
+        bw = plant[L.PL_AMP_BW:L.PL_AMP_BW + 4]
+        famp = pstate[L.PS_FAMP:L.PS_FAMP + 4]
+        pstate[L.PS_FAMP:L.PS_FAMP + 4] = fc + (famp - fc) * np.exp(-2 * np.pi * bw * period)
     prev = mst[SV.MS_COUNTS, sliders].copy()
     plant_measure(model, plant, pstate, rng, ws, zs)
     for i, m in enumerate(sliders):
@@ -259,6 +265,24 @@ def test_a_killed_card_skips_to_the_last_cycle(cfg, clock):
     card.advance()
     assert card.servo_cycle == int((clock.t - card.t0) * 1e-9 / card.servo_period_s)
     assert card.pstate[L.PS_T] == pytest.approx(card.servo_cycle * card.servo_period_s)
+
+
+def test_an_enable_after_a_kill_starts_from_no_torque(cfg, clock):
+    """The amplifier's lag state follows the zero command of a killed motor while the brakes
+    hold (also over the killed card's skip to the last cycle), so the next enable starts from
+    no torque, as a real amplifier does, not from the force it had at the kill."""
+    card = Card(cfg, clock)
+    run(card, "#1O20 #2O20 #3O20 #4O20")
+    tick(card, clock, 20)
+    famp = card.pstate[L.PS_FAMP:L.PS_FAMP + 4].copy()
+    assert np.all(np.abs(famp) > 1.0)                  # the amplifiers deliver the command
+    run(card, "#1K #2K #3K #4K")
+    tick(card, clock, 1)                               # one servo cycle of the kill
+    bw = card.plant[L.PL_AMP_BW:L.PL_AMP_BW + 4]
+    np.testing.assert_allclose(card.pstate[L.PS_FAMP:L.PS_FAMP + 4],
+                               famp * np.exp(-2 * np.pi * bw * card.servo_period_s), rtol=1e-9)
+    tick(card, clock, 1000)                            # skipped to the last cycle
+    assert np.all(np.abs(card.pstate[L.PS_FAMP:L.PS_FAMP + 4]) < 1e-9 * np.abs(famp))
 
 
 # ----------------------------------------------------------------------------- program cache

@@ -359,7 +359,7 @@ PROBE = Section("rtctl probe: the card's reply time to the cycle line (amplifier
 })
 
 COMMISSION = Section("rtctl commission: guided checks before the first powered run.", {
-    "force_share": Key(float, 0.005, lo=0, lo_open=True, hi=0.1,
+    "force_share": Key(float, 0.01, lo=0, lo_open=True, hi=0.1,
                        doc="push per motor as a share of allocation.force_max, on top of the "
                            "hold forces"),
     "push_s": Key(float, 0.04, unit="s", lo=0, lo_open=True, hi=2,
@@ -375,9 +375,17 @@ COMMISSION = Section("rtctl commission: guided checks before the first powered r
                             doc="largest slider error at rest against rest_pose"),
     "scale_tolerance": Key(float, 0.005, lo=0, lo_open=True, hi=0.5,
                            doc="largest relative encoder scale error (counts_per_metre)"),
-    "match_min": Key(float, 0.9, lo=0, hi=1,
-                     doc="smallest cosine between the measured and the predicted slider "
-                         "motion of a push (mapping and sign)"),
+    "model_tolerance": Key(float, 0.25, lo=0, lo_open=True, hi=1,
+                           doc="relative error of the model in each entry of the predicted "
+                               "push response, after each push's gain is fitted (mapping and "
+                               "sign)"),
+    "match_margin": Key(float, 25.0, lo=1, hi=1000,
+                        doc="chi2 by which a wiring must explain the pushes better than "
+                            "another to be told from it; a fit explains them at chi2 <= 12 + "
+                            "this (mapping and sign)"),
+    "gain_tolerance": Key(float, 0.3, lo=0, lo_open=True, hi=1,
+                          doc="largest relative difference between a push's measured and "
+                              "predicted size (drive train, masses, drive scaling)"),
 })
 
 SCHEMA = Section("rtctl configuration.", {
