@@ -30,7 +30,7 @@ from rtctl._jit import kernel
 from rtctl.layout import DRV_COUL, DRV_ETA, DRV_FOFF, DRV_VEPS, DRV_VISC
 
 __all__ = ["friction_force", "drive_command_t", "slider_bounds_t", "lag_factor", "reflected_inertia",
-           "drive_command_checked"]
+           "drive_command_checked", "slider_bounds_checked"]
 
 
 @kernel(inline="always")
@@ -152,3 +152,34 @@ def drive_command_checked(params, jac, qd_dot, forces, off: int | None = None) -
              np.ascontiguousarray(qd_dot, dtype=np.float64),
              np.ascontiguousarray(forces, dtype=np.float64), out)
     return out
+
+
+@kernel
+def _bounds(params, off, j, qd_dot, lo, hi, out_lo, out_hi):
+    jt = (j[0, 0], j[0, 1], j[0, 2], j[1, 0], j[1, 1], j[1, 2],
+          j[2, 0], j[2, 1], j[2, 2], j[3, 0], j[3, 1], j[3, 2])
+    slo, shi = slider_bounds_t(params, off, jt, (qd_dot[0], qd_dot[1], qd_dot[2]),
+                               (lo[0], lo[1], lo[2], lo[3]), (hi[0], hi[1], hi[2], hi[3]))
+    for i in range(4):
+        out_lo[i] = slo[i]
+        out_hi[i] = shi[i]
+    return 0
+
+
+def slider_bounds_checked(params, jac, qd_dot, lo, hi,
+                          off: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`slider_bounds_t` on arrays: params (PARAM_SIZE,), jac (4, 3), qd_dot (3,), command
+    bounds lo, hi (4,) [N]; returns the slider-force bounds ``(lo_s, hi_s)`` (4,) [N]."""
+    from rtctl import layout as L
+    p = np.ascontiguousarray(params, dtype=np.float64)
+    if p.shape != (L.PARAM_SIZE,):
+        raise ValueError(f"params: shape {p.shape}, expected ({L.PARAM_SIZE},)")
+    jj = np.ascontiguousarray(jac, dtype=np.float64)
+    if jj.shape != (4, 3):
+        raise ValueError(f"jac: shape {jj.shape}, expected (4, 3)")
+    out_lo, out_hi = np.zeros(4), np.zeros(4)
+    _bounds(p, L.OFF_DRIVE if off is None else int(off), jj,
+            np.ascontiguousarray(qd_dot, dtype=np.float64),
+            np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64),
+            out_lo, out_hi)
+    return out_lo, out_hi

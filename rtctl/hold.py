@@ -4,7 +4,9 @@ At rest (``qd = qdd = 0``) the dynamics ``M qdd + C qd + G = J^T F`` reduce to `
 :func:`hold_forces` evaluates the controller model's gravity vector ``G`` at the pose
 (:func:`rtctl.dynamics.gravity_vector`) and maps it to four slider forces with the allocation
 the core uses (``allocation.kind``: minimum-norm, or bounded with the configured limits and
-preload; :func:`rtctl.control.allocation.allocate_forces`). The runner passes them to the
+preload; :func:`rtctl.control.allocation.allocate_forces`). The command is the drive train's
+inverse of those slider forces (:func:`rtctl.drive_train.drive_command_checked`: efficiency and
+force offset; no friction at rest), and the bounds hold the command as in the core. The runner passes them to the
 backend's ``activate(hold_forces)``, so the enable already holds the measured start pose, and
 starts the loop's held output (the force a ramp stop starts from before the first computed
 force) from them. Not for the cycle: it allocates.
@@ -44,7 +46,7 @@ def hold_forces(params: np.ndarray, opts: np.ndarray, pose) -> tuple[np.ndarray,
         If the pose is outside the workspace, not finite, or J is singular there.
     """
     from rtctl.control.allocation import allocate_forces
-    from rtctl.drive_train import drive_command_checked
+    from rtctl.drive_train import drive_command_checked, slider_bounds_checked
     from rtctl.dynamics import gravity_vector_checked
     from rtctl.kinematics import jacobian_checked
 
@@ -52,15 +54,19 @@ def hold_forces(params: np.ndarray, opts: np.ndarray, pose) -> tuple[np.ndarray,
     q = np.asarray(pose, dtype=np.float64)
     g = gravity_vector_checked(model, q)
     j = jacobian_checked(model, q)
+    rest = np.zeros(3)
     if int(opts[L.OPT_ALLOC]) == L.ALLOC_BOUNDED:
+        # as the core: the bounds hold the command, so the allocation gets them at the
+        # sliders (eta b + F_off at rest), and the command is clipped to them (rounding only)
         lim = np.asarray(params)[L.OFF_LIMITS:L.OFF_LIMITS + L.LIM_SIZE]
-        f, _ = allocate_forces(j, g, lim[L.LIM_FMIN:L.LIM_FMIN + 4],
-                               lim[L.LIM_FMAX:L.LIM_FMAX + 4],
-                               lim[L.LIM_PRELOAD:L.LIM_PRELOAD + 4])
+        lo, hi = lim[L.LIM_FMIN:L.LIM_FMIN + 4], lim[L.LIM_FMAX:L.LIM_FMAX + 4]
+        slo, shi = slider_bounds_checked(params, j, rest, lo, hi)
+        f, _ = allocate_forces(j, g, slo, shi, lim[L.LIM_PRELOAD:L.LIM_PRELOAD + 4])
     else:
+        lo, hi = np.full(4, -np.inf), np.full(4, np.inf)
         f, _ = allocate_forces(j, g)
     if not np.all(np.isfinite(f)):
         raise ValueError(f"hold forces at pose {q.tolist()}: not finite ({f.tolist()})")
     res = float(np.linalg.norm(j.T @ f - g))
     # the command the modelled drive train turns into f at rest (efficiency, force offset)
-    return drive_command_checked(params, j, np.zeros(3), f), res
+    return np.clip(drive_command_checked(params, j, rest, f), lo, hi), res

@@ -503,7 +503,14 @@ def _distinct_config():
     data = {
         "machine": {"masses": {"platform": 8 + next(u), "sliders": v(4), "legs": v(3)},
                     "platform_inertia": next(u), "leg_lengths": [0.27 + x for x in v(3)],
-                    "platform_radii": v(3), "base_radii": v(3), "gravity": 9 + next(u)},
+                    "platform_radii": v(3), "base_radii": v(3), "gravity": 9 + next(u),
+                    "drive_train": {"rotor_inertia": [x * 1e-3 for x in v(4)],
+                                    "screw_lead": [0.005 + x / 100 for x in v(4)],
+                                    "screw_efficiency": [0.6 + x for x in v(4)],
+                                    "amplifier_bandwidth_hz": [500 + x for x in v(4)],
+                                    "friction": {"viscous": v(4), "coulomb": v(4),
+                                                 "smoothing_speed": next(u)},
+                                    "force_offset": [-x for x in v(4)]}},
         "controller": {
             "type": "computed_torque", "law": "reaching", "sigma": "projector",
             "switching": "sat", "rho_norm": "per_axis", "adaptation": "full",
@@ -530,8 +537,13 @@ def _distinct_config():
                        "ignore": ["near_singular", "force_saturated"]},
         "plant": {"mass_scale": 1.3, "payload_kg": 2.5, "inertia_scale": 1.1,
                   "leg_rotation": True, "gravity": 9.7,
-                  "drive_train": {"friction": {"viscous": v(4), "coulomb": v(4),
-                                               "smoothing_speed": next(u)}},
+                  "drive_train": {"rotor_inertia": [x * 1e-3 for x in v(4)],
+                                  "screw_lead": [0.005 + x / 100 for x in v(4)],
+                                  "screw_efficiency": [0.6 + x for x in v(4)],
+                                  "amplifier_bandwidth_hz": [500 + x for x in v(4)],
+                                  "friction": {"viscous": v(4), "coulomb": v(4),
+                                               "smoothing_speed": next(u)},
+                                  "force_offset": v(4)},
                   "disturbance": {"amplitude": v(3), "frequency": v(3), "phase": v(3),
                                   "bias": v(3)},
                   "encoders": {"counts_per_metre": [1e6 + x for x in v(4)],
@@ -587,7 +599,18 @@ CORE_SLOTS = [
     (L.OFF_TRAJ + L.TRAJ_MOVE_T, 1, "trajectory.points.move_time"),
     (L.OFF_TRAJ + L.TRAJ_DWELL_T, 1, "trajectory.points.dwell_time"),
     (L.OFF_TRAJ + L.TRAJ_LEAD_T, 1, "trajectory.lead_in.min_duration"),
+    (L.OFF_DRIVE + L.DRV_VISC, 4, "machine.drive_train.friction.viscous"),
+    (L.OFF_DRIVE + L.DRV_COUL, 4, "machine.drive_train.friction.coulomb"),
+    (L.OFF_DRIVE + L.DRV_VEPS, 1, "machine.drive_train.friction.smoothing_speed"),
+    (L.OFF_DRIVE + L.DRV_ETA, 4, "machine.drive_train.screw_efficiency"),
+    (L.OFF_DRIVE + L.DRV_FOFF, 4, "machine.drive_train.force_offset"),
+    (L.OFF_DRIVE + L.DRV_AMP_BW, 4, "machine.drive_train.amplifier_bandwidth_hz"),
 ]
+
+
+def _reflected(dt: dict) -> np.ndarray:
+    """m_r = J (2 pi / lead)^2 [kg] of a raw drive_train section (docs/model.md section 8)."""
+    return np.array(dt["rotor_inertia"]) * (2 * np.pi / np.array(dt["screw_lead"])) ** 2
 
 
 def _get(data: dict, dotted: str):
@@ -610,6 +633,11 @@ def test_core_params_every_slot(distinct):
         expected = np.atleast_1d(np.asarray(_get(data, dotted), dtype=float))
         np.testing.assert_array_equal(core.params[slot:slot + n], expected, err_msg=dotted)
         covered.update(range(slot, slot + n))
+    # the model's rotors are derived, not copied: J (2 pi / lead)^2 of machine.drive_train
+    mr = slice(L.OFF_MODEL + L.MODEL_MR1, L.OFF_MODEL + L.MODEL_MR4 + 1)
+    np.testing.assert_allclose(core.params[mr], _reflected(data["machine"]["drive_train"]),
+                               rtol=1e-15)
+    covered.update(range(mr.start, mr.stop))
     rest = sorted(set(range(L.PARAM_SIZE)) - covered)
     expected_rest = ([L.OFF_MODEL + L.MODEL_LEG_ROT]
                      + list(range(L.OFF_TRAJ + L.TRAJ_P0, L.OFF_TRAJ + L.TRAJ_P0 + 3))
@@ -617,7 +645,7 @@ def test_core_params_every_slot(distinct):
     assert rest == sorted(expected_rest)
     assert np.all(core.params[rest] == 0.0)
     np.testing.assert_array_equal(core.model, core.params[:L.MODEL_SIZE])
-    np.testing.assert_array_equal(core.traj, core.params[L.OFF_TRAJ:])
+    np.testing.assert_array_equal(core.traj, core.params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE])
 
 
 def test_core_opts_trip_mask_and_rate(distinct):
@@ -672,8 +700,14 @@ def test_plant_arrays(distinct):
     np.testing.assert_array_equal(pa.model[L.MODEL_L1:L.MODEL_L3 + 1], m["leg_lengths"])
     np.testing.assert_array_equal(pa.model[L.MODEL_RB1:L.MODEL_RB3 + 1], m["base_radii"])
     assert pa.model[L.MODEL_G] == 9.7 and pa.model[L.MODEL_LEG_ROT] == 1.0
-    fr = p["drive_train"]["friction"]
+    dt = p["drive_train"]
+    # the plant's rotors are its own drive train's, not mass_scale'd
+    np.testing.assert_allclose(pa.model[L.MODEL_MR1:L.MODEL_MR4 + 1], _reflected(dt), rtol=1e-15)
+    fr = dt["friction"]
     for slot, n, value in [(L.PL_VISC, 4, fr["viscous"]), (L.PL_COUL, 4, fr["coulomb"]),
+                           (L.PL_ETA, 4, dt["screw_efficiency"]),
+                           (L.PL_FOFF, 4, dt["force_offset"]),
+                           (L.PL_AMP_BW, 4, dt["amplifier_bandwidth_hz"]),
                            (L.PL_VEPS, 1, [fr["smoothing_speed"]]),
                            (L.PL_FSAT, 4, p["force_saturation"]),
                            (L.PL_CPM, 4, p["encoders"]["counts_per_metre"]),
@@ -684,7 +718,9 @@ def test_plant_arrays(distinct):
                            (L.PL_DIST_BIAS, 3, p["disturbance"]["bias"]),
                            (L.PL_DT_SUB, 1, [1 / 8000.0]), (L.PL_ENC_OFFSET, 4, [0.0] * 4)]:
         np.testing.assert_array_equal(pa.plant[slot:slot + n], value)
-    np.testing.assert_array_equal(pa.pstate0, [0.01, -0.01, 0.02, 0, 0, 0, 0])
+    # [q, qd, t, F_amp]: the amplifiers' lag state starts at 0 N (motors not yet enabled)
+    assert pa.pstate0.shape == (L.PS_SIZE,)
+    np.testing.assert_array_equal(pa.pstate0, [0.01, -0.01, 0.02, 0, 0, 0, 0, 0, 0, 0, 0])
     assert pa.seed == 42 and pa.pstate0.flags.writeable
 
 

@@ -24,7 +24,15 @@ def _same_bits(a, b) -> bool:
 
 @pytest.fixture(scope="module")
 def cycles(default_arrays):
-    """(params, opts, cstate, inp) of 200 cycles of a held pose with a drifting reading."""
+    """(params, opts, cstate, inp) of 120 cycles of a held pose with a drifting reading.
+
+    The reading stays while the lead-in's reference moves off, so the allocated forces grow
+    as M(q) (qdd_ref + Lambda e_dot) + k s. The rotors (m_r = 64.3 kg per slider,
+    docs/model.md section 8) take M11 from 98.99 to 192.6 kg and M22 from 78.41 to 271.5 kg:
+    the largest force of cycle 100 goes from 766 N to 1436 N (x 1.9) and 3000 N
+    (allocation.force_max) is reached at cycle 155 (without rotors: 2035 N at cycle 199).
+    120 cycles (the last sampled is cycle 113) keep "nominal" unsaturated.
+    """
     core = Core(default_arrays)
     core.opts[L.OPT_TRAJ] = L.TRAJ_KIND_CIRCLE
     core.activate(np.array([0.02, -0.01, 0.0]), 0.0)
@@ -32,7 +40,7 @@ def cycles(default_arrays):
     zs0 = np.zeros(4)
     inverse_kinematics(core.model, np.array([0.02, -0.01, 0.0]), zs0)
     rows = []
-    for k in range(200):
+    for k in range(120):
         zs = zs0 + rng.normal(0.0, 1e-7, 4)
         rows.append((core.cstate.copy(), np.r_[zs, k * core.dt, core.dt]))
         core.step(zs, k * core.dt, core.dt)
@@ -112,10 +120,11 @@ def test_sim_write_is_saturation_step_and_measurement(plant_arrays, mode, case):
         assert r & L.ST_NONFINITE and not applied_a.any()
 
 
-def _net_force_formula(fs, visc, coul, veps, force, zsdot):
-    """The slider force of sim_hal.plant with its tanh, in plain Python floats (libm tanh)."""
+def _net_force_formula(fs, visc, coul, veps, eta, foff, force, zsdot):
+    """The slider force of sim_hal.plant with its tanh, in plain Python floats (libm tanh):
+    ``eta clip(F) + F_off - (F_v v + F_c tanh(v / v_eps))`` (docs/model.md section 8)."""
     f = min(max(force, -fs), fs)
-    return f - visc * zsdot - coul * math.tanh(zsdot / veps)
+    return eta * f + foff - (visc * zsdot + coul * math.tanh(zsdot / veps))
 
 
 def _disturbance_formula(amp, freq, phase, bias, t):
@@ -133,10 +142,13 @@ def test_zero_coulomb_and_zero_amplitude_shortcuts_are_exact():
         zsdot = float(rng.choice([0.0, -0.0, rng.normal(0, 0.3), rng.normal(0, 1e-4)]))
         force = float(rng.choice([0.0, -0.0, rng.normal(0, 100)]))
         pl = P.plant_params(viscous=abs(visc), smoothing_speed=veps, force_saturation=1e4)
+        eta = float(rng.choice([1.0, 0.9]))
+        foff = float(rng.choice([0.0, -0.0, 3.5]))
         pl[L.PL_VISC] = visc
         pl[L.PL_COUL] = coul
+        pl[L.PL_ETA], pl[L.PL_FOFF] = eta, foff
         got = P._net_slider_force(P.plant_tuple(pl), 0, force, zsdot)
-        assert _same_bits(got, _net_force_formula(1e4, visc, coul, veps, force, zsdot))
+        assert _same_bits(got, _net_force_formula(1e4, visc, coul, veps, eta, foff, force, zsdot))
         amp = float(rng.choice([0.0, -0.0]))
         bias = float(rng.choice([0.0, -0.0, 2.5, -1.0]))
         freq, phase, t = float(rng.uniform(0, 5)), float(rng.uniform(-3, 3)), float(rng.uniform(0, 9))

@@ -349,8 +349,17 @@ def _sag(tmp_path, monkeypatch, name, with_hold: bool, latency: int):
 
 def test_the_enable_holds_the_start_pose(tmp_path, monkeypatch):
     """16 ms between enable and the first computed force (4 periods at 250 Hz): without hold
-    forces the platform falls ~ 1/2 M^-1 G t^2; with them it stays within the encoder
-    resolution (the hold's residual is zero: the allocation is feasible)."""
+    forces the platform falls ~ 1/2 M^-1 G t^2; with them it sags only by the amplifiers'
+    rise (the hold's residual is zero: the allocation is feasible).
+
+    The hold forces are commands: the drive train turns them into ``eta F + F_off`` at the
+    sliders (docs/model.md section 8), and that holds gravity, ``J^T (eta F + F_off) = G``.
+    The amplifiers start at 0 N and follow the held command with their lag (time constant
+    ``tau_a = 1 / (2 pi f_a)``, 0.18 ms at 900 Hz): the sliders miss ``G e^(-t/tau_a)``, so
+    at rest ``M qdd = -G e^(-t/tau_a)`` and the platform sags by
+    ``M^-1 G tau_a (t - tau_a (1 - e^(-t/tau_a)))``, 2 tau_a / t = 2.2 % of the free fall
+    (the lag's share of the impulse G t)."""
+    from rtctl import layout as L
     from rtctl.core import Core
     from rtctl.dynamics import gravity_vector_checked, mass_matrix_checked
     from rtctl.hold import hold_forces
@@ -364,14 +373,24 @@ def test_the_enable_holds_the_start_pose(tmp_path, monkeypatch):
     f, resid = hold_forces(core.params, core.opts, p0)
     np.testing.assert_allclose(hold, f, rtol=0, atol=1e-9)
     j, g = jacobian_checked(core.model, p0), gravity_vector_checked(core.model, p0)
-    np.testing.assert_allclose(j.T @ f, g, atol=1e-9)                  # J^T F = G
+    drv = core.params[L.OFF_DRIVE:L.OFF_DRIVE + L.DRV_SIZE]
+    eta, foff = drv[L.DRV_ETA:L.DRV_ETA + 4], drv[L.DRV_FOFF:L.DRV_FOFF + 4]
+    assert np.all(eta < 1.0)                               # the inversion is seen: F != F_s
+    np.testing.assert_allclose(j.T @ (eta * f + foff), g, atol=1e-9)   # J^T F_s = G
     assert resid < 1e-9
     acc = np.linalg.solve(mass_matrix_checked(core.model, p0), g)     # fall without hold
     fall = 0.5 * acc * t * t
-    assert abs(fall[1]) > 1e-3                                        # > 1 mm: a real sag
+    # a real sag: 0.37 mm (4800 counts); the rotors' m_r (3 x 64.3 kg on z, docs/model.md
+    # section 8) take M_zz from 78.4 to 271.5 kg, so it is ~3.5 x less than the ~1.3 mm without
+    assert abs(fall[1]) > 2e-4
     np.testing.assert_allclose(-d_zero[1], fall[1], rtol=0.1)
     count = 1.0 / 13107200.0                                          # encoder resolution [m]
+    tau_a = 1.0 / (2 * np.pi * np.array(cfg_with().plant.drive_train.amplifier_bandwidth_hz))
+    assert np.ptp(tau_a) == 0.0
+    tau_a = float(tau_a[0])
+    lag = acc * tau_a * (t - tau_a * (1.0 - np.exp(-t / tau_a)))      # the amplifiers' rise
     bound = 0.5 * resid * t * t / min(np.linalg.eigvalsh(mass_matrix_checked(core.model, p0))) \
         + 2 * count
-    assert np.all(np.abs(d_hold[:2]) <= bound), (d_hold, bound)
-    assert abs(d_zero[1]) > 1000 * max(abs(d_hold[1]), count)
+    assert np.all(np.abs(d_hold[:2] + lag[:2]) <= 0.1 * np.abs(lag[:2]) + bound), (d_hold, lag)
+    assert abs(lag[1]) > 50 * count                    # the rise is resolved: 8 um, 107 counts
+    assert abs(d_zero[1]) > 0.5 * t / tau_a * abs(d_hold[1])          # ~ t / (2 tau_a) = 45
