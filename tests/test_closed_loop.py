@@ -112,11 +112,17 @@ def test_forces_stay_within_limits_with_the_lead_in(disturbed):
     F = res.forces
     assert np.all(F <= np.array(cfg.allocation.force_max)) and np.all(F >= cfg.allocation.force_min)
     assert not np.any(res.status & L.ST_FORCE_LIMIT)
-    # tight bounds: the allocation holds them (saturated / least-error), nothing trips
-    tight = load_config(disturbed.source, ["allocation.force_max=[450, 450, 450, 450]",
-                                           "allocation.force_min=[-450, -450, -450, -450]"])
+    # tight bounds: the allocation holds them (saturated / least-error), nothing trips. On z
+    # sliders 1-3 give at most 3 eta b; the +20 % plant's weight takes 1.2 x 769 = 923 N and
+    # its M_zz is 1.2 x 271.5 = 326 kg with the rotors (docs/model.md section 8). b = 450 N
+    # (enough before the rotors and eta) leaves 292 N: 0.9 m/s^2, below the target's ~2.6
+    # m/s^2, and the following error trips during the lead-in. b = 650 N leaves 832 N:
+    # 2.55 m/s^2, the target's peak, so the bounds are met (saturated) yet followed.
+    b = 650.0
+    tight = load_config(disturbed.source, [f"allocation.force_max=[{b}, {b}, {b}, {b}]",
+                                           f"allocation.force_min=[-{b}, -{b}, -{b}, -{b}]"])
     res = simulate_config(tight, DURATION)
-    assert np.abs(res.forces).max() <= 450.0 + 1e-9
+    assert np.abs(res.forces).max() <= b + 1e-9
     assert np.any(res.status & (L.ST_FORCE_SATURATED | L.ST_ALLOC_INFEASIBLE))
     assert res.metrics.first_fault is None
     # without the lead-in (the paper's raw start) the same limits are broken at once
