@@ -137,9 +137,9 @@ def _command(params, off, j, qd_dot, f, out):
     return 0
 
 
-def drive_command_checked(params, jac, qd_dot, forces, off: int | None = None) -> np.ndarray:
-    """:func:`drive_command_t` on arrays: params (PARAM_SIZE,), jac (4, 3), qd_dot (3,),
-    forces (4,); returns the (4,) command [N]."""
+def _checked_params_jac(params, jac, off):
+    """Contiguous float64 ``params`` (PARAM_SIZE,) and ``jac`` (4, 3), and the drive block's
+    offset (default ``OFF_DRIVE``); a wrong shape raises ValueError naming the argument."""
     from rtctl import layout as L
     p = np.ascontiguousarray(params, dtype=np.float64)
     if p.shape != (L.PARAM_SIZE,):
@@ -147,8 +147,15 @@ def drive_command_checked(params, jac, qd_dot, forces, off: int | None = None) -
     jj = np.ascontiguousarray(jac, dtype=np.float64)
     if jj.shape != (4, 3):
         raise ValueError(f"jac: shape {jj.shape}, expected (4, 3)")
+    return p, jj, L.OFF_DRIVE if off is None else int(off)
+
+
+def drive_command_checked(params, jac, qd_dot, forces, off: int | None = None) -> np.ndarray:
+    """:func:`drive_command_t` on arrays: params (PARAM_SIZE,), jac (4, 3), qd_dot (3,),
+    forces (4,); returns the (4,) command [N]."""
+    p, jj, off = _checked_params_jac(params, jac, off)
     out = np.zeros(4)
-    _command(p, L.OFF_DRIVE if off is None else int(off), jj,
+    _command(p, off, jj,
              np.ascontiguousarray(qd_dot, dtype=np.float64),
              np.ascontiguousarray(forces, dtype=np.float64), out)
     return out
@@ -170,15 +177,9 @@ def slider_bounds_checked(params, jac, qd_dot, lo, hi,
                           off: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`slider_bounds_t` on arrays: params (PARAM_SIZE,), jac (4, 3), qd_dot (3,), command
     bounds lo, hi (4,) [N]; returns the slider-force bounds ``(lo_s, hi_s)`` (4,) [N]."""
-    from rtctl import layout as L
-    p = np.ascontiguousarray(params, dtype=np.float64)
-    if p.shape != (L.PARAM_SIZE,):
-        raise ValueError(f"params: shape {p.shape}, expected ({L.PARAM_SIZE},)")
-    jj = np.ascontiguousarray(jac, dtype=np.float64)
-    if jj.shape != (4, 3):
-        raise ValueError(f"jac: shape {jj.shape}, expected (4, 3)")
+    p, jj, off = _checked_params_jac(params, jac, off)
     out_lo, out_hi = np.zeros(4), np.zeros(4)
-    _bounds(p, L.OFF_DRIVE if off is None else int(off), jj,
+    _bounds(p, off, jj,
             np.ascontiguousarray(qd_dot, dtype=np.float64),
             np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64),
             out_lo, out_hi)
