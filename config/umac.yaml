@@ -77,7 +77,9 @@ hal:
 
     drive:
       screw_lead_m: [0.01, 0.01, 0.01, 0.01]    # [m] VERIFY: slider travel per motor revolution
-      screw_efficiency: [0.9, 0.9, 0.9, 0.9]    # VERIFY: eta in T = F lead / (2 pi eta)
+      # eta in T = F lead / (2 pi eta): 1, because machine.drive_train.screw_efficiency already
+      # turns the slider force into the motor-side command F (a second eta would add 11 %)
+      screw_efficiency: [1.0, 1.0, 1.0, 1.0]    # VERIFY: with the model's eta, see docs/umac.md
       motor_max_torque_nm: [7.2, 7.2, 7.2, 7.2] # [N m] VERIFY: HF-KP73 maximum torque
       amplifier_max_torque_at_volts: 8.0        # [V] VERIFY: MR-J3-A gives its maximum torque at +-8 V
       amplifier_torque_percent_at_max_volts: 100.0   # [%] VERIFY: amplifier parameter PC13

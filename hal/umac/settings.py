@@ -33,8 +33,11 @@ _MOTORS = Section("The four motors: slider i is driven by motor numbers[i].", {
 _DRIVE = Section("Ball screw, motor and amplifier: force -> torque -> percent of Ixx69.", {
     "screw_lead_m": _v4(float, 0.01, unit="m", lo=0, lo_open=True, assumption=True,
                         doc="screw lead: slider travel per motor revolution"),
-    "screw_efficiency": _v4(float, 0.9, lo=0, lo_open=True, hi=1, assumption=True,
-                            doc="screw efficiency eta in T = F lead / (2 pi eta)"),
+    "screw_efficiency": _v4(float, 1.0, lo=0, lo_open=True, hi=1, assumption=True,
+                            doc="eta in T = F lead / (2 pi eta); 1 when the controller's model "
+                                "carries the screw's efficiency (machine.drive_train."
+                                "screw_efficiency: the command F is then the motor-side force), "
+                                "else the screw's efficiency"),
     "motor_max_torque_nm": _v4(float, 7.2, unit="N m", lo=0, lo_open=True, assumption=True,
                                doc="maximum motor torque (HF-KP73 catalogue value, UNCONFIRMED)"),
     "amplifier_max_torque_at_volts": Key(float, 8.0, unit="V", lo=0, lo_open=True, hi=10,
