@@ -18,7 +18,6 @@ import time
 from collections.abc import Iterator
 
 from hal.interface import HalError
-from hal.umac import protocol as proto
 from hal.umac.backend import STATUS_AMP_ENABLED, UmacHardware
 from rtctl.loop import STOP_SIGNALS
 
@@ -71,38 +70,29 @@ def exchange(hw: UmacHardware, request: bytes, timeout_s: float):
                                  hw.clock() + int(timeout_s * 1e9))
 
 
-def query(hw: UmacHardware, line: str, n_lines: int | None, what: str) -> list[str]:
-    """One start-up query; HalError unless the card answers OK with ``n_lines`` lines."""
+def _resync(hw: UmacHardware, what: str) -> None:
+    """Resynchronise a latched link before a start-up query (HalError if it fails)."""
     if hw.transport.latched and hw.transport.reset(hw.parser, timeout_s=hw._setup_s):
         raise HalError(f"{what}: no sync with the card ({hw.transport.latch_reason})")
-    replies = exchange(hw, proto.getresponse_request(line, byteorder=hw.byteorder), hw._setup_s)
-    if isinstance(replies, int):
-        raise HalError(f"{what}: no valid reply to {line!r} ({hw.transport.latch_reason})")
-    reply = replies[-1]
-    if reply.kind == proto.ReplyKind.ERROR:
-        raise HalError(f"{what}: the card answered ERR{reply.error_code:03d} to {line!r}")
-    if reply.kind != proto.ReplyKind.OK or (n_lines is not None and len(reply.lines) != n_lines):
-        raise HalError(f"{what}: expected {n_lines} line(s) and ACK for {line!r}, got "
-                       f"{reply.kind.name} {list(reply.lines)!r}")
-    return list(reply.lines)
+
+
+def query(hw: UmacHardware, line: str, n_lines: int | None, what: str) -> list[str]:
+    """One start-up query through the backend's checked exchange; HalError unless the card
+    answers OK with ``n_lines`` lines."""
+    _resync(hw, what)
+    return hw._query(line, n_lines, what)
 
 
 def query_numbers(hw: UmacHardware, names: list[str], what: str) -> list[float]:
     """The values of card variables ``names`` (one query)."""
-    lines = query(hw, " ".join(names), len(names), what)
-    try:
-        return [float(x) for x in lines]
-    except ValueError:
-        raise HalError(f"{what}: unreadable values {lines!r} for {names}") from None
+    _resync(hw, what)
+    return hw._query_numbers(names, what)
 
 
 def amplifiers_on(hw: UmacHardware) -> list[int]:
     """Motor numbers whose amplifier reads back enabled (``#n?``)."""
-    lines = query(hw, "".join(f"#{n}?" for n in hw.numbers), 4, "amplifier status")
-    try:
-        words = [int(x, 16) for x in lines]
-    except ValueError:
-        raise HalError(f"amplifier status: unreadable words {lines!r}") from None
+    _resync(hw, "amplifier status")
+    words = hw._read_statuses("amplifier status")
     return [n for n, w in zip(hw.numbers, words) if w & STATUS_AMP_ENABLED]
 
 
