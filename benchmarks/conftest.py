@@ -38,6 +38,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 # ----------------------------------------------------------------------------- session hooks
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config):
+    """Benchmarks run in one process: the project's ``addopts`` start two pytest-xdist workers
+    for the tests, but timings taken beside another worker measure the other worker, and
+    pytest-benchmark switches itself off under xdist. This runs before xdist's own hook."""
+    if getattr(config.option, "numprocesses", None):
+        config.option.numprocesses = 0
+        config.option.dist = "no"
+
+
 def _pin_cpu() -> dict:
     global _ORIGINAL_AFFINITY
     want = os.environ.get("RTCTL_BENCH_CPU", "").strip().lower()

@@ -677,9 +677,13 @@ def test_timed_faults_land_at_their_time(cfg, monkeypatch):
     orig = Emulator.apply_fault
 
     def apply(self, fault, keep=None):
+        t = time.monotonic()
+        orig(self, fault, keep)
         if fault.at_s is None:
-            landed[fault.args[0]] = time.monotonic()
-        return orig(self, fault, keep)
+            # Recorded after the fault is applied (the timer thread calls this): the wait below
+            # ends on this record, so recording it first let the state be read before the
+            # second fault was set.
+            landed[fault.args[0]] = t
     monkeypatch.setattr(Emulator, "apply_fault", apply)
     with Emulator(cfg, port=0, inject=["amp_fault:2@0.3"]) as emu:
         t_apply = time.monotonic()

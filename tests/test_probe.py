@@ -92,25 +92,30 @@ def test_the_probe_sends_the_backends_cycle_line(card):
     assert "M1101=0 M1201=0 M1301=0 M1401=0 M0 #1P#2P#3P#4P P101 #1?" in cycle_line(hw, [0] * 4)
 
 
-@pytest.mark.parametrize("latency_ms, rate_hz", [(30.0, 25.0), (100.0, 10.0)])
+@pytest.mark.parametrize("latency_ms, rate_hz", [(60.0, 10.0), (600.0, 2.5)])
 def test_the_recommended_rate_follows_the_injected_latency(card, latency_ms, rate_hz):
-    """Deadlines 2 / rate: 200, 80, 20 ms at 10, 25, 100 Hz. 30 ms passes 25 Hz with 50 ms
-    to spare and is past every 20 ms deadline; 100 ms passes 10 Hz with 100 ms to spare and
-    is past every 80 ms one: scheduling noise cannot flip either."""
+    """Fraction 4: deadlines 4 / rate = 1.6 s, 400 ms, 40 ms at 2.5, 10, 100 Hz. Every reply
+    takes at least the injected latency, so the rates whose deadline is below it fail whatever
+    the machine does (60 ms > 40 ms; 600 ms > 400 ms). The rate recommended passes with 340 ms
+    (60 ms at 10 Hz) or 1 s (600 ms at 2.5 Hz) to spare: only a stall of the test process that
+    long could fail it. A warm-up exchange first, so no first call's cost is measured."""
     card.reset()
-    cfg = _cfg(card.port)
+    cfg = _cfg(card.port, "hal.umac.exchange_timeout_fraction=4.0",
+               "hal.umac.heartbeat.timeout_servo_cycles=5000")
     hw = connect(cfg, build_core_arrays(cfg).model, 0.1)
     try:
+        measure_rate(hw, 100.0, 0.05)
         card.latency_s = latency_ms * 1e-3
-        samples = {r: measure_rate(hw, r, 0.25) for r in (10.0, 25.0, 100.0)}
+        samples = {r: measure_rate(hw, r, 0.25) for r in (2.5, 10.0, 100.0)}
     finally:
         card.latency_s = 0.0
         hw.close()
     assert hw.stop_confirmed
-    res = summarize(samples, 2.0)
+    res = summarize(samples, 4.0)
     assert res.rate_hz == rate_hz, res
     for r in res.rates:
         assert r.samples >= 1 and r.p50_us >= latency_ms * 1e3
+        assert r.passed == (r.deadline_us > latency_ms * 1e3), r
     assert not any(card.state()["amp_enabled"])
 
 

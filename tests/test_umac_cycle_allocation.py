@@ -3,8 +3,7 @@
 :func:`rtctl.runner.run` drives the real loop (core, supervisor, telemetry row) with
 :class:`hal.umac.backend.UmacHardware` against the card emulator in its own process, its servo
 clock in lockstep (one host period of card time per cycle line), the loop in fast mode. The
-probe of ``tests/test_cycle_allocation.py`` (the loop's injected clock: reading ``1 + 4 k`` is
-the start of cycle ``k``) counts the interpreter's allocated blocks at cycle ``START`` and at
+probe of :mod:`tests.alloc_probe`, in a child interpreter of its own, counts the interpreter's allocated blocks at cycle ``START`` and at
 cycle ``START + N_CYCLES``. Each cycle: the line packed into its preallocated request, one
 ``send``, one receive into the preallocated buffer, the reply parsed in place by the kernel,
 the checks, the control step, the supervisor, the telemetry row.
@@ -27,14 +26,11 @@ Counts, not times: part of the default run (about 10 s: 12,500 loopback exchange
 
 from __future__ import annotations
 
-import sys
-
-import numpy as np
 import pytest
 
 from rtctl.config.loader import load_default
 from sim_hal.emulator import start_emulator_process
-from tests.test_cycle_allocation import CLOCK_CALLS_PER_CYCLE, N_CYCLES, _Probe
+from tests.alloc_probe import N_CYCLES, measure
 
 START = 500                # the first sample (past the start-up exchanges and the first cycles)
 
@@ -58,42 +54,14 @@ def emu():
     handle.stop()
 
 
-class _UmacProbe(_Probe):
-    def __init__(self, sample):
-        super().__init__(sample)
-        self.first = 1 + CLOCK_CALLS_PER_CYCLE * START
-        self.last = 1 + CLOCK_CALLS_PER_CYCLE * (START + N_CYCLES)
-
-
-def _run(emu, probe, tmp_path):
-    from rtctl.runner import run
-    emu.reset(lockstep_s=1.0 / RATE_HZ)
-    cfg = load_default([*BASE, f"hal.umac.port={emu.port}"])
-    res = run(cfg, hal="umac", duration=(START + N_CYCLES + 500) / RATE_HZ,
-              record_path=tmp_path / "alloc.npz", clock=probe, signals=False, status=False)
-    assert res.exit_code == 0 and res.fault is None, res.fault
-    n = len(res.record)
-    assert probe.calls == 2 + CLOCK_CALLS_PER_CYCLE * n, (probe.calls, n)
-    assert all(t is not None for t in probe.taken)
-    link = res.record.meta["hal_info"]["link"]
-    return res, link
-
-
 def test_umac_cycle_keeps_no_blocks_over_10k_cycles(emu, tmp_path):
-    blocks = np.zeros(2, dtype=np.int64)
-    at = np.zeros(1, dtype=np.int64)
-
-    def sample() -> bool:
-        blocks[at[0]] = sys.getallocatedblocks()
-        at[0] = 1
-        return True
-    res, link = _run(emu, _UmacProbe(sample), tmp_path)
-    grown = int(blocks[1] - blocks[0])
+    emu.reset(lockstep_s=1.0 / RATE_HZ)
+    out = measure("umac", START, SLACK_BLOCKS, tmp_path, [*BASE, f"hal.umac.port={emu.port}"])
     # the cycles measured ran the compiled path (a run that fell back to the general parser
     # every cycle would measure something else)
-    hal_info = res.record.meta["hal_info"]
+    hal_info = out["hal_info"]
     assert hal_info["cycles"] >= START + N_CYCLES, hal_info
     assert hal_info["general_replies"] <= 0.01 * hal_info["cycles"], hal_info
-    if grown > SLACK_BLOCKS:
-        raise AssertionError(f"{grown} blocks kept over {N_CYCLES} cycles of the UMAC loop "
-                             f"(allowed: {SLACK_BLOCKS}); link {link}")
+    assert out["grown"] <= SLACK_BLOCKS, (
+        f"{out['grown']} blocks kept over {N_CYCLES} cycles of the UMAC loop "
+        f"(allowed: {SLACK_BLOCKS}); link {hal_info.get('link')}\n{out.get('where')}")
