@@ -1,0 +1,148 @@
+"""Replay of the golden cases (``tests/golden/golden.npz``, recorded by
+``python3 -m tests.golden.record``): the fused control step, the sim plant and the UMAC cycle
+codec must give bit for bit the recorded outputs (raw bytes compared, so NaN payloads and
+signed zeros count)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hal.umac import protocol as P
+from hal.umac.cycle_codec import CycleLine, CycleReply
+from rtctl import layout as L
+from rtctl.core import control_step
+from sim_hal.plant import plant_measure, plant_step
+
+DATA = Path(__file__).resolve().parent / "golden" / "golden.npz"
+
+
+@pytest.fixture(scope="module")
+def golden():
+    with np.load(DATA) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _same(a, b) -> bool:
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_enough_cases(golden):
+    n = (golden["cs_out"].shape[0] * golden["cs_out"].shape[1]
+         + golden["pl_pstate"].shape[0] * golden["pl_pstate"].shape[1]
+         + golden["enc_n"].shape[0] + golden["dec_n"].shape[0])
+    assert n >= 10_000
+    # every option value of every slot occurs
+    from golden.record import OPTION_VALUES
+    for slot, values in OPTION_VALUES.items():
+        assert set(np.unique(golden["cs_opts"][:, slot]).tolist()) == set(values), slot
+
+
+def test_control_step_is_bit_identical(golden):
+    g = golden
+    n_seq, n_step = g["cs_out"].shape[:2]
+    ws = np.zeros(L.WS_SIZE)
+    out = np.zeros(L.OUT_SIZE)
+    bad = []
+    for k in range(n_seq):
+        params = np.array(g["cs_params"][k], dtype=np.float64, order="C")
+        opts = np.array(g["cs_opts"][k], dtype=np.int64, order="C")
+        cstate = np.array(g["cs_cstate0"][k], dtype=np.float64, order="C")
+        ws[:] = 0.0
+        for j in range(n_step):
+            inp = np.array(g["cs_inp"][k, j], dtype=np.float64, order="C")
+            st = control_step(params, opts, cstate, inp, ws, out)
+            if st != g["cs_status"][k, j] or not _same(out, g["cs_out"][k, j]):
+                bad.append((k, j, opts.tolist(), st, int(g["cs_status"][k, j]),
+                            np.flatnonzero(out.view(np.uint64)
+                                           != g["cs_out"][k, j].view(np.uint64)).tolist()))
+                break
+        else:
+            if not _same(cstate, g["cs_cstate1"][k]):
+                bad.append((k, "final state", opts.tolist()))
+        if not _same(params, g["cs_params"][k]):
+            bad.append((k, "params written"))
+    assert not bad, f"{len(bad)} of {n_seq} sequences differ, first: {bad[:3]}"
+
+
+def test_plant_is_bit_identical(golden):
+    g = golden
+    n_seq, n_step = g["pl_pstate"].shape[:2]
+    ws = np.zeros(64)          # one scratch for all, as recorded
+    zs = np.zeros(4)
+    bad = []
+    for k in range(n_seq):
+        model = np.array(g["pl_model"][k], dtype=np.float64, order="C")
+        plant = np.array(g["pl_plant"][k], dtype=np.float64, order="C")
+        ps = np.array(g["pl_pstate0"][k], dtype=np.float64, order="C")
+        rs = np.array(g["pl_rng0"][k], dtype=np.uint64, order="C")
+        for j in range(n_step):
+            f = np.array(g["pl_forces"][k, j], dtype=np.float64, order="C")
+            st = plant_step(model, plant, ps, f, float(g["pl_t_end"][k, j]), ws)
+            mst = plant_measure(model, plant, ps, rs, ws, zs)
+            if (st != g["pl_status"][k, j] or mst != g["pl_mstatus"][k, j]
+                    or not _same(ps, g["pl_pstate"][k, j]) or not _same(zs, g["pl_zs"][k, j])):
+                bad.append((k, j, st, int(g["pl_status"][k, j])))
+                break
+    assert not bad, f"{len(bad)} of {n_seq} plant sequences differ, first: {bad[:3]}"
+
+
+def test_cycle_line_encoding_is_bit_identical(golden):
+    from golden.record import LINE_SCALES, LINE_TEMPLATES
+    g = golden
+    lines = [CycleLine(f, s) for f, s in zip(LINE_TEMPLATES, LINE_SCALES)]
+    bad = []
+    for k in range(g["enc_n"].shape[0]):
+        line = lines[int(g["enc_template"][k])]
+        nf = line.inputs.shape[0]
+        line.inputs[:] = g["enc_inputs"][k, :nf]
+        before = line.n_general
+        got = bytes(line.encode())
+        n = int(g["enc_n"][k])
+        want = g["enc_bytes"][k, :n].tobytes()
+        if got != want or int(line.n_general == before) != g["enc_fast"][k]:
+            bad.append((k, g["enc_inputs"][k, :nf].tolist(), got, want))
+    assert not bad, f"{len(bad)} encodings differ, first: {bad[:3]}"
+
+
+def test_cycle_reply_decoding_is_bit_identical(golden):
+    from golden.record import FAULT_MASK, M_PER_COUNT, NEED, OFFSET, REPLY_KINDS
+    g = golden
+    reply = CycleReply(REPLY_KINDS)
+    for i in range(4):
+        reply.set_affine(1 + i, M_PER_COUNT[i], OFFSET[i])
+        reply.set_masks(6 + i, FAULT_MASK, NEED)
+    bad = []
+    for k in range(g["dec_n"].shape[0]):
+        n = int(g["dec_n"][k])
+        data = g["dec_bytes"][k, :n].tobytes()
+        buf = np.frombuffer(bytearray(data), dtype=np.uint8)
+        reply.values[:] = 0.0
+        reply.words[:] = 0
+        r = reply.decode(buf, n)
+        ok = (r == g["dec_r"][k] and _same(reply.values, g["dec_values"][k])
+              and _same(reply.words, g["dec_words"][k]))
+        parser = P.ReplyParser()
+        parser.expect(P.VR_PMAC_GETRESPONSE)
+        got = parser.feed(data)
+        kind, err, lines = (-1, 0, ()) if not got else (int(got[0].kind), got[0].error_code,
+                                                        got[0].lines)
+        text = np.zeros(g["dec_lines"].shape[1], dtype=np.uint8)
+        enc = "\n".join(lines).encode("latin-1")[:text.shape[0]]
+        text[:len(enc)] = np.frombuffer(enc, dtype=np.uint8)
+        ok &= (kind == g["dec_kind"][k] and err == g["dec_error"][k]
+               and len(lines) == g["dec_nlines"][k] and _same(text, g["dec_lines"][k]))
+        reply.values[:] = 0.0
+        reply.words[:] = 0
+        try:
+            gen = reply.from_lines(lines)
+        except ValueError:
+            gen = -2
+        ok &= (gen == g["dec_general"][k] and _same(reply.values, g["dec_gvalues"][k])
+               and _same(reply.words, g["dec_gwords"][k]))
+        if not ok:
+            bad.append((k, data))
+    assert not bad, f"{len(bad)} replies differ, first: {bad[:3]}"
