@@ -131,9 +131,9 @@ class ClosedLoopRecord:
 
 def run_closed_loop(cfg, n_cycles: int) -> ClosedLoopRecord:
     """Core + SimHardware (lockstep) from ``cfg``, started as the runner starts it."""
-    from rtctl import layout as L
-    from rtctl.core import Core, control_step
-    from rtctl.runner import start_pose
+    from rtctl.model import layout as L
+    from rtctl.control.core import Core, control_step
+    from rtctl.runtime.runner import start_pose
     from sim_hal.backend import SimHardware
 
     core = Core.from_config(cfg)

@@ -1,7 +1,7 @@
 """A plain-NumPy implementation of the per-cycle step, the in-run reference of the benchmarks.
 
-:func:`numpy_control_step` computes what :func:`rtctl.core.control_step` computes, from the same
-arrays (``params``, ``opts``, ``cstate``, ``inp``; layouts of :mod:`rtctl.layout`), written the
+:func:`numpy_control_step` computes what :func:`rtctl.control.core.control_step` computes, from the same
+arrays (``params``, ``opts``, ``cstate``, ``inp``; layouts of :mod:`rtctl.model.layout`), written the
 way one would write it without numba: small NumPy arrays, ``np.linalg`` for the solves, the
 condition number and the null space, Python control flow. It allocates freely. The benchmarks
 time both on the same recorded inputs in the same run and assert the speed-up of the compiled
@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 
 __all__ = ["numpy_control_step", "forward_kinematics", "dynamics", "control_law", "allocate",
            "reference", "leg_terms", "jacobian"]
@@ -485,7 +485,7 @@ def _finish(st, out):
 
 
 def numpy_control_step(params, opts, cstate, inp, out) -> int:
-    """One control cycle in plain NumPy; same arrays and meaning as ``rtctl.core.control_step``.
+    """One control cycle in plain NumPy; same arrays and meaning as ``rtctl.control.core.control_step``.
 
     Parameters
     ----------

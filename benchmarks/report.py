@@ -35,7 +35,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rtctl.telemetry import jsonable
+from rtctl.runtime.telemetry import jsonable
 
 __all__ = ["BUDGETS", "FUSED_SPEEDUP_MIN", "KERNEL_SPEEDUP_MIN", "FAST_RUN_MEAN_FRAC",
            "WARM_START_MAX_S", "Bench", "assert_budget", "Figures", "Results", "RESULTS",

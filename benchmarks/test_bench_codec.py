@@ -53,7 +53,7 @@ class CycleCodec:
     """One cycle's exchange without a socket, with the pieces ``write``/``read`` use."""
 
     def __init__(self, hw, closed_loop) -> None:
-        from rtctl import layout as L
+        from rtctl.model import layout as L
         self.hw = hw
         self.parser = hw.parser
         n = closed_loop.inp.shape[0]

@@ -5,7 +5,7 @@
   (median <= 10 us at 2 kHz). The same loop then runs with a clock read between the stages
   for the breakdown, and the plant's own integration (``plant_step``) is timed alone: the
   simulated machine's cost is part of a sim cycle, not of the controller.
-* ``test_fast_mode_run``: ``rtctl.runner.run`` for 10 s of simulated control in fast mode
+* ``test_fast_mode_run``: ``rtctl.runtime.runner.run`` for 10 s of simulated control in fast mode
   (the loop, supervisor and telemetry of the product), judged by its mean wall time per cycle.
 """
 
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from report import FAST_RUN_MEAN_FRAC, RESULTS, assert_budget, figures_from, sample_calls
-from rtctl import layout as L
-from rtctl import telemetry as T
+from rtctl.model import layout as L
+from rtctl.runtime import telemetry as T
 
 SIM_ROUNDS = 6000        # 3 s of simulated control (lead-in, then the circle)
 STAGE_CYCLES = 3000
@@ -28,8 +28,8 @@ class SimCycle:
     """The default configuration's core on the simulated plant, started as the runner does."""
 
     def __init__(self, cfg, capacity: int) -> None:
-        from rtctl.core import Core
-        from rtctl.runner import start_pose
+        from rtctl.control.core import Core
+        from rtctl.runtime.runner import start_pose
         from sim_hal.backend import SimHardware
 
         self.core = Core.from_config(cfg)
@@ -86,7 +86,7 @@ class SimCycle:
 def test_sim_cycle(bench, cfg):
     """A whole sim cycle: median/p99 budget; the loop it measures tracks the circle."""
     from rtctl.config import load_default
-    from rtctl.core import control_step
+    from rtctl.control.core import control_step
     from sim_hal.plant import plant_step
 
     sim = SimCycle(cfg, SIM_ROUNDS + STAGE_CYCLES + 200)
@@ -134,8 +134,8 @@ def test_sim_cycle(bench, cfg):
 
 
 def test_fast_mode_run(cfg, period_s, tmp_path):
-    """``rtctl.runner.run``: 10 s of simulated control in fast mode, the product's loop."""
-    from rtctl.runner import run
+    """``rtctl.runtime.runner.run``: 10 s of simulated control in fast mode, the product's loop."""
+    from rtctl.runtime.runner import run
 
     duration = 10.0
     t0 = time.perf_counter()

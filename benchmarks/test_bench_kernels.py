@@ -24,13 +24,13 @@ import pytest
 import numpy_step as nps
 from report import (FUSED_SPEEDUP_MIN, KERNEL_SPEEDUP_MIN, RESULTS, assert_budget, figures_from,
                     sample_calls)
-from rtctl import layout as L
-from rtctl._jit import kernel
+from rtctl.model import layout as L
+from rtctl.model._jit import kernel
 from rtctl.control.allocation import ALLOC_WS_SIZE, allocate_bounded
 from rtctl.control.laws import LAW_WS_MIN, control_law
-from rtctl.core import control_step
-from rtctl.dynamics import dynamics_terms
-from rtctl.kinematics import forward_kinematics, jacobian
+from rtctl.control.core import control_step
+from rtctl.model.dynamics import dynamics_terms
+from rtctl.model.kinematics import forward_kinematics, jacobian
 
 KERNEL_ROUNDS = 9000     # three passes over the 3000 recorded cycles
 NUMPY_ROUNDS = 1500

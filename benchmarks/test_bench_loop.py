@@ -1,6 +1,6 @@
 """The real-time loop's lateness against a bare loop (the same wait, no work) in the same run.
 
-Both runs use :class:`rtctl.loop.Loop` in ``realtime`` mode at the default rate with the
+Both runs use :class:`rtctl.runtime.loop.Loop` in ``realtime`` mode at the default rate with the
 configured spin window and the configured best-effort real-time settings
 (``loop.realtime.*``, applied and restored around each run as the runner does):
 
@@ -23,8 +23,8 @@ from __future__ import annotations
 import numpy as np
 
 from report import RESULTS, figures_from
-from rtctl import layout as L
-from rtctl import telemetry as T
+from rtctl.model import layout as L
+from rtctl.runtime import telemetry as T
 
 CYCLES_PER_RUN = 2500
 RUNS = 3                       # of each loop, alternating
@@ -58,8 +58,8 @@ class _IdleHal:
 
 
 def _loop(cfg, core, hal, trip_mask: int):
-    from rtctl.loop import Loop
-    from rtctl.supervisor import Supervisor
+    from rtctl.runtime.loop import Loop
+    from rtctl.runtime.supervisor import Supervisor
 
     lc = cfg["loop"]
     rate = float(lc["rate_hz"])
@@ -73,7 +73,7 @@ def _loop(cfg, core, hal, trip_mask: int):
 
 
 def _run(cfg, loop, tel):
-    from rtctl.realtime import RtSettings, apply_realtime
+    from rtctl.runtime.realtime import RtSettings, apply_realtime
 
     rt = apply_realtime(RtSettings.from_config(cfg["loop"]["realtime"], os_level=True))
     try:
@@ -91,7 +91,7 @@ def _bare(cfg):
 
 
 def _real(cfg):
-    from rtctl.runner import activated_sim
+    from rtctl.runtime.runner import activated_sim
 
     core, hw, _ = activated_sim(cfg, "realtime")
     try:

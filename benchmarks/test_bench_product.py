@@ -1,6 +1,6 @@
 """The product's own cycle, as ``rtctl run`` runs it, over the sim backend and the emulator link.
 
-* ``test_product_cycle_sim``: :func:`rtctl.runner.run` (the real :class:`rtctl.loop.Loop`,
+* ``test_product_cycle_sim``: :func:`rtctl.runtime.runner.run` (the real :class:`rtctl.runtime.loop.Loop`,
   core, supervisor, telemetry and :class:`sim_hal.SimHardware`, built by the runner) in fast
   mode, two runs of ``PRODUCT_CYCLES / 2`` cycles. One cycle = the difference of two
   consecutive cycle starts (``start_ns`` of the record): HAL read, control step, supervisor,
@@ -32,7 +32,7 @@ PRODUCT_MAX_RATIO = 2.0
 
 
 def _product_run(cfg, hal: str, cycles: int, rate: float, record_path):
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     result = run(cfg, hal=hal, duration=cycles / rate, mode="fast", record_path=record_path,
                  signals=False, status=False)
     rec = result.record

@@ -3,7 +3,7 @@
 A subprocess (the probe below) imports rtctl, builds the core, the simulated backend and the
 telemetry from ``config/default.yaml``, configures the backend, warms up (compiles or loads
 every kernel the loop calls), reads the start pose, activates (plans the lead-in), and runs
-one cycle (read, step, write, telemetry row), in the order of ``rtctl.runner.run``.
+one cycle (read, step, write, telemetry row), in the order of ``rtctl.runtime.runner.run``.
 
 * cold: ``NUMBA_CACHE_DIR`` points at a fresh, empty directory: every kernel compiles;
 * warm: the same directory, now populated by the cold run: every kernel loads from the cache
@@ -32,11 +32,11 @@ import time
 t_start = time.monotonic_ns()
 import json, os
 import numpy as np
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config import load_default
-from rtctl.core import Core
-from rtctl.runner import start_pose
-from rtctl.telemetry import CYC_SIZE, Telemetry
+from rtctl.control.core import Core
+from rtctl.runtime.runner import start_pose
+from rtctl.runtime.telemetry import CYC_SIZE, Telemetry
 from sim_hal.backend import SimHardware
 import structlog
 structlog.configure(logger_factory=structlog.PrintLoggerFactory(open(os.devnull, "w")))

@@ -1,8 +1,8 @@
 """The product loop's timing with the live stream on against off, in the same run.
 
-The loop is :class:`rtctl.loop.Loop` with the real core, the sim backend, the supervisor and an
+The loop is :class:`rtctl.runtime.loop.Loop` with the real core, the sim backend, the supervisor and an
 in-memory telemetry record, built as the runner builds it; "on" adds a
-:class:`rtctl.stream.TelemetryStream` at 50 Hz to a UDP socket on 127.0.0.1, started before
+:class:`rtctl.runtime.stream.TelemetryStream` at 50 Hz to a UDP socket on 127.0.0.1, started before
 the real-time set-up as the runner starts it. The runs alternate (off, on, off, on, ...) so
 both see the same machine load.
 
@@ -25,7 +25,7 @@ import socket
 import numpy as np
 
 from report import BUDGETS, RESULTS, figures_from
-from rtctl import telemetry as T
+from rtctl.runtime import telemetry as T
 
 CYCLES_RT = 2000               # 1 s at 2 kHz, per run
 CYCLES_FAST = 5000
@@ -53,11 +53,11 @@ def _drain(sock) -> int:
 
 
 def _product_run(cfg, mode: str, cycles: int, stream_url: str | None):
-    from rtctl.loop import Loop
-    from rtctl.realtime import RtSettings, apply_realtime
-    from rtctl.runner import activated_sim
-    from rtctl.stream import TelemetryStream
-    from rtctl.supervisor import Supervisor
+    from rtctl.runtime.loop import Loop
+    from rtctl.runtime.realtime import RtSettings, apply_realtime
+    from rtctl.runtime.runner import activated_sim
+    from rtctl.runtime.stream import TelemetryStream
+    from rtctl.runtime.supervisor import Supervisor
 
     lc = cfg["loop"]
     rate = float(lc["rate_hz"])

@@ -198,7 +198,7 @@ supervisor:
   stop:
     mode: zero   # zero at once, or ramp to zero; one of: zero, ramp
     ramp_time_s: 0.02   # [s] ramp length for mode ramp (assumption); >= 0
-  # status names that do not trip (rtctl.layout.STATUS_NAMES); the trips that guard against
+  # status names that do not trip (rtctl.model.layout.STATUS_NAMES); the trips that guard against
   # corrupt state (nonfinite, encoder_fault, not_converged, singular, bad_input) only with
   # unsafe_ignore
   ignore: []

@@ -40,8 +40,8 @@ from hal.interface import (HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR, HAL_FAU
                            HAL_IO_ERROR,
                            HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, Hardware, HalError, HalState,
                            hal_status_names)
-from rtctl import layout as L
-from rtctl._jit import kernel
+from rtctl.model import layout as L
+from rtctl.model._jit import kernel
 from sim_hal.plant import plant_measure, plant_step, rng_seed
 
 __all__ = ["SimHardware", "SimFaults", "saturate_forces", "sim_write"]

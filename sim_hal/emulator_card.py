@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from sim_hal import emulator_servo as S
 from sim_hal.emulator_commands import ERR_SYNTAX, MAX_RANGE, Commands
 from sim_hal.emulator_plc import PlcError, PlcProgram

@@ -2,7 +2,7 @@
 
 The card emulator (:mod:`sim_hal.emulator_card`) catches its motors and the plant up to the
 wall clock lazily, on every command line and on a low-rate background tick. One call of
-:func:`servo_cycles` runs ``n`` servo cycles without the GIL (``rtctl._jit.kernel``: nogil).
+:func:`servo_cycles` runs ``n`` servo cycles without the GIL (``rtctl.model._jit.kernel``: nogil).
 Per servo cycle, for each of the four slider motors::
 
     closed loop (J/, A): DAC = clip(PD hold towards the target, +-Ixx69)
@@ -29,9 +29,9 @@ import math
 
 import numpy as np
 
-from rtctl._jit import kernel
-from rtctl.drive_train import lag_factor
-from rtctl.layout import PL_AMP_BW, PL_FSAT, PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
+from rtctl.model._jit import kernel
+from rtctl.model.drive_train import lag_factor
+from rtctl.model.layout import PL_AMP_BW, PL_FSAT, PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
 from sim_hal.plant import PLANT_WS_MIN, plant_measure, plant_step
 
 __all__ = ["servo_cycles", "servo_measure", "servo_params", "SERVO_WS_MIN", "N_MOTORS", "KILLED",

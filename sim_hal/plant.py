@@ -1,10 +1,10 @@
 """The simulated manipulator: rigid-body dynamics, actuators, friction, disturbance, encoders.
 
 State ``pstate`` (PS_SIZE,) = ``[y, z, beta, ydot, zdot, betadot, t, F_amp1..F_amp4]``
-(rtctl.layout PS_*); extras ``plant`` (PL_SIZE,) (PL_*): friction, saturation, disturbance,
+(rtctl.model.layout PS_*); extras ``plant`` (PL_SIZE,) (PL_*): friction, saturation, disturbance,
 encoders, substep, screw efficiency, force offset, amplifier bandwidth. The equations of
-motion, with the model kernels of :mod:`rtctl.dynamics` (M and C include the reflected rotor
-inertias MODEL_MRi) and the drive train of :mod:`rtctl.drive_train`::
+motion, with the model kernels of :mod:`rtctl.model.dynamics` (M and C include the reflected rotor
+inertias MODEL_MRi) and the drive train of :mod:`rtctl.model.drive_train`::
 
     M(q) qdd + C(q, qd) qd + G(q) = J^T (eta F_amp + F_off - F_fric) - tau_d(t)
     dF_amp/dt = 2 pi f_a (F_sat - F_amp),  F_sat = clip(F, -PL_FSAT, +PL_FSAT)  (f_a = inf: F_sat)
@@ -27,13 +27,13 @@ import math
 
 import numpy as np
 
-from rtctl._jit import kernel
-from rtctl.drive_train import friction_force, lag_factor
-from rtctl.dynamics import (
+from rtctl.model._jit import kernel
+from rtctl.model.drive_train import friction_force, lag_factor
+from rtctl.model.dynamics import (
     gravity_of_legs, inertia_of_legs, kinetic_energy, mass_params, potential_energy,
 )
-from rtctl.kinematics import check_model, leg_geometry, legs, solve_spd3
-from rtctl.layout import (
+from rtctl.model.kinematics import check_model, leg_geometry, legs, solve_spd3
+from rtctl.model.layout import (
     MODEL_RP3, PL_AMP_BW, PL_COUL, PL_CPM, PL_DIST_AMP, PL_DIST_BIAS, PL_DIST_FREQ,
     PL_DIST_PHASE, PL_DT_SUB, PL_ENC_OFFSET, PL_ETA, PL_FOFF, PL_FSAT, PL_NOISE, PL_SIZE, PL_VEPS,
     PL_VISC, PS_FAMP, PS_Q, PS_QD, PS_SIZE, PS_T,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtctl.layout import status_names
+from rtctl.model.layout import status_names
 
 
 def assert_status(status: int, expected: int = 0, *, required: int = 0, forbidden: int = 0,

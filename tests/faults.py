@@ -27,7 +27,7 @@ from typing import Callable
 import numpy as np
 
 from hal.interface import HAL_FAULT_MASK
-from rtctl.supervisor import STOPPED
+from rtctl.runtime.supervisor import STOPPED
 
 #: Repetitions of the tests that signal or kill a real ``rtctl run`` process at a seeded random
 #: point (each repetition is one more process, a few seconds). The default run does one per
@@ -116,11 +116,11 @@ class _FaultView:
 
 
 def run_captured(cfg, record_path: Path, *, hal: str = "sim", **kwargs) -> Outcome:
-    """``rtctl.runner.run`` with logs captured; exceptions are returned, not raised."""
+    """``rtctl.runtime.runner.run`` with logs captured; exceptions are returned, not raised."""
     from structlog.testing import capture_logs
 
-    from rtctl.runner import run
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.runner import run
+    from rtctl.runtime.telemetry import load_record
     kwargs.setdefault("signals", False)
     result = error = None
     with capture_logs() as logs:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rtctl.control import allocation as A
-from rtctl.layout import (
+from rtctl.model.layout import (
     ST_ALLOC_INFEASIBLE, ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK, ST_SINGULAR,
 )
 
@@ -223,7 +223,7 @@ def test_wrapper_paths_and_errors(jacobians):
 
 
 def test_kernels_use_project_flags():
-    from rtctl._jit import JIT_FLAGS
+    from rtctl.model._jit import JIT_FLAGS
     if not hasattr(A.null_vector, "targetoptions"):
         pytest.skip("NUMBA_DISABLE_JIT=1: plain Python functions")
     for fn in (A.null_vector, A.allocate_min_norm, A.allocate_bounded):

@@ -38,8 +38,8 @@ from hal.interface import HAL_AMP_FAULT, HAL_FAULT_MASK, HAL_TIMEOUT, HalState
 from hal.umac.backend import UmacHardware
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
-from rtctl.hold import hold_forces
-from rtctl.kinematics import forward_kinematics_checked
+from rtctl.control.hold import hold_forces
+from rtctl.model.kinematics import forward_kinematics_checked
 from sim_hal.emulator import start_emulator_process
 from sim_hal.emulator_card import KILLED, OPEN, Card
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, events, run_captured,
@@ -90,7 +90,7 @@ def _cfg(port: int, *extra):
 
 
 def run_with_hook(cfg, path, action, duration=DURATION_S):
-    """``rtctl.runner.run`` with ``action(n)`` before write ``AT``; the run must get there."""
+    """``rtctl.runtime.runner.run`` with ``action(n)`` before write ``AT``; the run must get there."""
     with WriteHook(UmacHardware, AT, action) as hook:
         out = run_captured(cfg, path, hal="umac", duration=duration)
     assert hook.fired_n == AT, (out.error, out.fault)
@@ -309,7 +309,7 @@ def test_sigstop_of_a_cli_run_past_the_heartbeat_timeout_is_final(tmp_path, card
     (its PLC kills the motors), then SIGCONT: the host's clock saw a short stop, so it sends,
     and the first reply the card made after the stall trips naming the kill; exit 1, the
     record complete and the amplifiers off to the end."""
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     stall = CLI_HEARTBEAT_CYCLES + int(TICK_CYCLES) + 2
     rec_path = tmp_path / "stop.npz"
     run = SubprocessRun(_cli_args(card.port, rec_path), tmp_path)

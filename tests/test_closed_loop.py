@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.cli.main import main
-from rtctl.compare import CONTROLLERS, compare, comparison_table
+from rtctl.analysis.compare import CONTROLLERS, compare, comparison_table
 from rtctl.config.build import build_core_arrays, build_plant_arrays
 from rtctl.config.loader import load_config, load_default
-from rtctl.simulate import closed_loop, simulate, simulate_config
+from rtctl.analysis.simulate import closed_loop, simulate, simulate_config
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 2.5
@@ -98,7 +98,7 @@ def _reaching_adaptation(cfg, weight, t):
     The switching term, neglected, lowers s a little: the simulation gives 0.95 of this.
     Dropping A_zz from the adaptation (0.83) or doubling its rate (1.9) leaves the 15 % band.
     """
-    from rtctl.dynamics import mass_matrix_checked
+    from rtctl.model.dynamics import mass_matrix_checked
     g = cfg.controller.gains
     m_zz = mass_matrix_checked(build_core_arrays(cfg).model, np.zeros(3))[1, 1]
     gam = float(g.Gamma[1])
@@ -184,7 +184,7 @@ def test_no_allocation_per_cycle(default_config):
     nrt = pytest.importorskip("numba.core.runtime._nrt_python")
     if not hasattr(nrt, "memsys_enable_stats"):
         pytest.skip("this numba cannot switch allocation statistics on at run time")
-    from rtctl.core import Core
+    from rtctl.control.core import Core
     from sim_hal.plant import rng_seed
     arrays, plant = build_core_arrays(default_config), build_plant_arrays(default_config)
 

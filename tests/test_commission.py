@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from rtctl.cli.main import build_parser, main
-from rtctl.commission import WIRINGS, fit_scale, predicted, response_matrix, rest_wiring
-from rtctl.commission_match import fit_wirings, judge_mapping, push_response, step_travel
+from rtctl.bringup.commission import WIRINGS, fit_scale, predicted, response_matrix, rest_wiring
+from rtctl.bringup.commission_match import fit_wirings, judge_mapping, push_response, step_travel
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_config, load_default
-from rtctl.kinematics import inverse_kinematics_checked
+from rtctl.model.kinematics import inverse_kinematics_checked
 from sim_hal.emulator import Emulator
 from sim_hal.emulator_wiring import parse_wiring
 
@@ -167,7 +167,7 @@ def test_step_travel_is_the_double_integral_of_the_lagged_step():
 def test_the_prediction_carries_the_drive_train(params):
     """Column c is P[:, c] eta_c d_c s_c(T): the efficiency and the lag scale each push, the
     rotors are in P (without them the sliders would move 1.9 to 3.4 times farther)."""
-    from rtctl import layout as L
+    from rtctl.model import layout as L
     pose, d, t = [0.0, 0.0, 0.0], np.array([30.0, 30.0, 30.0, 30.0]), 0.036
     pred = push_response(params, pose, d, t)
     p = response_matrix(params[L.OFF_MODEL:L.OFF_MODEL + L.MODEL_SIZE], pose)

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 import rtctl
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.cli.main import main
 from rtctl.config.build import (
     build_core_arrays, build_plant_arrays, model_from_config, params_with_start,

@@ -15,8 +15,8 @@ from reference.model_twin import (
     drive_slider_force_twin,
     coriolis_twin, gravity_twin, ik_twin, jacobian_twin, mass_matrix_twin,
 )
-from rtctl import layout as L
-from rtctl.core import (
+from rtctl.model import layout as L
+from rtctl.control.core import (
     Core, LeadIn, control_step, track_checked, tracker_gains, tracker_gains_checked,
 )
 
@@ -377,7 +377,7 @@ def test_gain_check_linearises_the_tracker_state():
     with the tracker (and differs from the dirty derivative's)."""
     from reference.model_twin import mass_matrix_twin
     from rtctl.config.loader import load_default
-    from rtctl.control import gaincheck as gc
+    from rtctl.analysis import gaincheck as gc
     pose = "gain_check.poses=[[0.0, 0.0, 0.0]]"
     ideal = "machine.drive_train.amplifier_bandwidth_hz=[.inf, .inf, .inf, .inf]"  # twin: no lag
     cfg = load_default(["controller.velocity_estimator.kind=tracker", pose, ideal])

@@ -1,6 +1,6 @@
 """The per-cycle path of the sim keeps no memory in steady state, within one real run.
 
-:func:`rtctl.runner.run` builds and runs the real :class:`rtctl.loop.Loop` (core, supervisor,
+:func:`rtctl.runtime.runner.run` builds and runs the real :class:`rtctl.runtime.loop.Loop` (core, supervisor,
 telemetry on a memory-mapped record, :class:`sim_hal.backend.SimHardware`) in fast mode. Its
 injected clock is the probe: in fast mode the loop reads the clock once before the first cycle
 and four times per cycle (the cycle's start, after the read, after the step, after the write),
@@ -58,7 +58,7 @@ class _Probe:
 
 def _run(probe, tmp_path):
     """One fast run of the default configuration, long enough for both samples."""
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     cfg = load_default()
     rate = float(cfg["loop"]["rate_hz"])
     res = run(cfg, hal="sim", mode="fast", duration=(START + N_CYCLES + 500) / rate,

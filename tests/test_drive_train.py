@@ -1,4 +1,4 @@
-"""The drive train (rtctl/drive_train.py, docs/model.md section 8): reflected rotor inertia in
+"""The drive train (rtctl/model/drive_train.py, docs/model.md section 8): reflected rotor inertia in
 M and C, amplifier lag, screw efficiency, force offset and friction in the plant, and their
 inverse in the controller's feedforward."""
 
@@ -13,11 +13,11 @@ from asserts import assert_close
 from reference.model_twin import (
     drive_slider_force_twin, jacobian_dot_twin, jacobian_twin, mass_matrix_twin, paper_model,
 )
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config.build import build_core_arrays, build_plant_arrays
 from rtctl.config.loader import load_default
-from rtctl.drive_train import drive_command_checked, reflected_inertia
-from rtctl.dynamics import (
+from rtctl.model.drive_train import drive_command_checked, reflected_inertia
+from rtctl.model.dynamics import (
     coriolis_matrix_checked, dynamics_terms_checked, energies_checked, gravity_vector_checked,
     mass_matrix_checked,
 )
@@ -172,7 +172,7 @@ def test_feedforward_inverts_the_modelled_drive_train(drive_cfg):
 
 
 def test_gain_check_carries_the_amplifier_lag():
-    from rtctl.control import gaincheck as gc
+    from rtctl.analysis import gaincheck as gc
     one = "gain_check.poses=[[0.0, 0.0, 0.0]]"
     lm = gc.LoopModel(load_default([one]))
     assert lm.lag and lm.size(0) == 12 + 3 + 4

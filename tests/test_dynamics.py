@@ -7,9 +7,9 @@ import pytest
 
 from asserts import assert_close, assert_skew, assert_spd, assert_status
 from reference import model_twin as tw
-from rtctl import dynamics as D
-from rtctl import kinematics as K
-from rtctl import layout as L
+from rtctl.model import dynamics as D
+from rtctl.model import kinematics as K
+from rtctl.model import layout as L
 
 
 def _model(kind):

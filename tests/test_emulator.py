@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hal.umac import protocol as P
-from rtctl import layout as L
+from rtctl.model import layout as L
 from hal.umac.scaling import build_scale, force_from_percent
 from hal.umac.transport import Transport
 from rtctl.config.loader import config_from_dict

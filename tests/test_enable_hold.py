@@ -18,8 +18,8 @@ from hal.interface import HAL_FAULT_MASK
 from hal.umac.backend import UmacHardware
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
-from rtctl.hold import hold_forces
-from rtctl.kinematics import forward_kinematics_checked
+from rtctl.control.hold import hold_forces
+from rtctl.model.kinematics import forward_kinematics_checked
 from sim_hal.emulator import Emulator
 from tests.faults import wait_until
 

@@ -29,7 +29,7 @@ import pytest
 from hal.interface import (HAL_AMP_FAULT, HAL_BAD_VALUE, HAL_DEVICE_ERROR, HAL_IO_ERROR,
                            HAL_PROTOCOL, HAL_TIMEOUT, HalState, hal_status_names)
 from rtctl.config.loader import load_default
-from rtctl.supervisor import RAMPING, RUNNING, STOPPED
+from rtctl.runtime.supervisor import RAMPING, RUNNING, STOPPED
 from sim_hal.backend import SimFaults, SimHardware
 from tests.faults import (REPEATS, SubprocessRun, WriteHook, assert_record_intact, assert_safe_stop,
                           assert_signal_stop, events, run_captured, wait_until)
@@ -119,7 +119,7 @@ def test_slider3_encoder_fault_is_invisible_to_the_residual_but_a_step_trips_vel
     therefore invisible to the consistency residual; a step is caught by the velocity limit,
     a slow drift would not be (docs/safety.md)."""
     from rtctl.config.build import build_core_arrays
-    from rtctl.kinematics import jacobian_checked
+    from rtctl.model.kinematics import jacobian_checked
     model = build_core_arrays(load_default()).model
     for pose in ([0.0, 0.0, 0.0], [0.05, 0.03, 0.2], [-0.08, -0.05, -0.3]):
         u = np.linalg.svd(jacobian_checked(model, np.array(pose)))[0]
@@ -428,7 +428,7 @@ SUB_SIM = ["run", "--hal", "sim", "--realtime", "--duration", "60", "--trajector
 
 def _rows(path) -> int:
     """Rows of a (possibly running) record, 0 while it cannot be read yet."""
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     try:
         return len(load_record(path))
     except (FileNotFoundError, ValueError, OSError):
@@ -439,8 +439,8 @@ def _rows(path) -> int:
                                  signal.SIGTSTP])
 def test_signal_to_a_cli_run_at_random_points_stops_safely(tmp_path, sig):
     """``rtctl run --realtime``, signalled at seeded random delays after the loop started."""
-    from rtctl.telemetry import load_record
-    from rtctl.telemetry import partial_dir_for
+    from rtctl.runtime.telemetry import load_record
+    from rtctl.runtime.telemetry import partial_dir_for
     rng = np.random.default_rng(100 + int(sig))
     name = signal.Signals(sig).name
     for rep in range(REPEATS):

@@ -1,4 +1,4 @@
-"""The fault matrix on the UMAC backend, end to end: ``rtctl.runner.run(hal="umac")`` (or the
+"""The fault matrix on the UMAC backend, end to end: ``rtctl.runtime.runner.run(hal="umac")`` (or the
 ``rtctl run`` command) against the card emulator in its own process.
 
 Each fault is injected at the n-th in-loop write (row n of the record), through the
@@ -267,8 +267,8 @@ def test_force_limit_trip_zeroes_and_kills_on_the_card(tmp_path, card):
     # put below the largest force that holds the start pose, so the first computed force,
     # which carries gravity, crosses it
     from rtctl.config.build import build_core_arrays
-    from rtctl.core import Core, LeadIn
-    from rtctl.hold import hold_forces
+    from rtctl.control.core import Core, LeadIn
+    from rtctl.control.hold import hold_forces
     cfg0 = cfg_for(card.port, "allocation.kind=min_norm")
     core = Core(build_core_arrays(cfg0), LeadIn.from_config(cfg0))
     hold, _ = hold_forces(core.params, core.opts, cfg0["plant"]["initial_pose"])
@@ -366,7 +366,7 @@ def _cli_args(port: int, rec, *extra):
 @pytest.mark.parametrize("sig", [signal.SIGTERM,
                                  pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, sig):
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     rng = np.random.default_rng(200 + int(sig))
     rec_path = tmp_path / "sig.npz"
     run = SubprocessRun(_cli_args(card.port, rec_path), tmp_path)
@@ -388,7 +388,7 @@ def test_signal_to_a_umac_cli_run_zeroes_and_kills_on_the_card(tmp_path, card, s
 
 
 def test_controller_killed_the_heartbeat_plc_kills_and_the_record_survives(tmp_path, card):
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     rec_path = tmp_path / "kill.npz"
     run = SubprocessRun(_cli_args(card.port, rec_path, "--set", "telemetry.block_cycles=16"),
                         tmp_path)
@@ -456,7 +456,7 @@ def test_soak_cli_rejects_bad_arguments_naming_them(args, message, capsys):
 def test_soak_smoke_reports_timing_and_passes(tmp_path):
     import json
 
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     run = _soak_cli(tmp_path, "--minutes", "0.05", "--jitter-us", "300", *SOAK_50HZ)
     assert run.wait(180.0) == 0, run.stderr()[-3000:]
     report = json.loads((tmp_path / "soak.json").read_text())
@@ -483,7 +483,7 @@ def test_soak_twenty_seconds_with_jitter(tmp_path, request):
     import json
     skip_unless_selected_slow(request)
 
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     run = _soak_cli(tmp_path, "--minutes", str(20 / 60), "--jitter-us", "1000")
     code = run.wait(300.0)
     report = json.loads((tmp_path / "soak.json").read_text())

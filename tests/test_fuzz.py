@@ -600,7 +600,7 @@ def test_every_overrun_budget_the_schema_accepts_is_accepted_by_the_loop():
     the schema refuses 0, naming the key."""
     from rtctl.config.loader import load_default
     from rtctl.config.spec import ConfigErrors
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     with pytest.raises(ConfigErrors, match="loop.overrun.max_in_window"):
         load_default(["loop.overrun.max_in_window=0"])
     for budget in (1, 2, 50):

@@ -13,11 +13,11 @@ from reference.law_twin import (
     sampled_loop_twin,
 )
 from reference.model_twin import mass_matrix_twin, paper_model
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.cli.main import main
 from rtctl.config.loader import load_default
-from rtctl.control import gaincheck as gc
-from rtctl.simulate import simulate_config
+from rtctl.analysis import gaincheck as gc
+from rtctl.analysis.simulate import simulate_config
 
 ONE_POSE = "gain_check.poses=[[0.0, 0.0, 0.0]]"
 NO_FRICTION = ["plant.drive_train.friction.viscous=[0, 0, 0, 0]", "plant.drive_train.friction.coulomb=[0, 0, 0, 0]"]

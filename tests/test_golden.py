@@ -12,8 +12,8 @@ import pytest
 
 from hal.umac import protocol as P
 from hal.umac.cycle_codec import CycleLine, CycleReply
-from rtctl import layout as L
-from rtctl.core import control_step
+from rtctl.model import layout as L
+from rtctl.control.core import control_step
 from sim_hal.plant import plant_measure, plant_step
 
 DATA = Path(__file__).resolve().parent / "golden" / "golden.npz"

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from rtctl import layout as L
-from rtctl.core import Core, control_step
-from rtctl.kinematics import inverse_kinematics
+from rtctl.model import layout as L
+from rtctl.control.core import Core, control_step
+from rtctl.model.kinematics import inverse_kinematics
 from sim_hal import plant as P
 from sim_hal.backend import saturate_forces, sim_write
 

@@ -13,12 +13,12 @@ import pytest
 
 from rtctl.config.build import build_core_arrays, build_plant_arrays
 from rtctl.config.loader import load_config, load_default
-from rtctl.dynamics import dynamics_terms_checked
-from rtctl.identification import regressor as R
-from rtctl.identification.fit import fit, full_parameters
-from rtctl.identification.procedure import nominal_from_config
-from rtctl.identification.signals import Samples
-from rtctl.kinematics import jacobian_checked
+from rtctl.model.dynamics import dynamics_terms_checked
+from rtctl.analysis.identification import regressor as R
+from rtctl.analysis.identification.fit import fit, full_parameters
+from rtctl.analysis.identification.procedure import nominal_from_config
+from rtctl.analysis.identification.signals import Samples
+from rtctl.model.kinematics import jacobian_checked
 
 ROOT = Path(__file__).resolve().parents[1]
 ALL = {"rigid", "viscous", "coulomb", "offset", "reflected"}
@@ -58,7 +58,7 @@ def test_regressor_times_the_parameters_is_the_inverse_dynamics_plus_the_drive_t
         v = J @ qd[k]
         Mr = sum(refl[i] * np.outer(J[i], J[i]) for i in range(4))   # 1/2 sum m_ri v_i^2
         # d/dt (Mr qd) - dT/dq: the reflected inertia's force, from J and Jdot
-        from rtctl.kinematics import jacobian_dot_checked
+        from rtctl.model.kinematics import jacobian_dot_checked
         Jd = jacobian_dot_checked(model, q[k], qd[k])
         f_refl = sum(refl[i] * J[i] * (J[i] @ qdd[k] + Jd[i] @ qd[k]) for i in range(4))
         drive = J.T @ (visc * v + coul * np.tanh(v / v_eps) - off)
@@ -97,7 +97,7 @@ def test_least_squares_recovers_the_base_parameters_of_synthetic_data(model):
 @pytest.fixture(scope="module")
 def tiny_sim(tmp_path_factory):
     """One tiny identification on the sim backend (+20 % masses), shared by the tests below."""
-    from rtctl.identification.procedure import identify
+    from rtctl.analysis.identification.procedure import identify
     out = tmp_path_factory.mktemp("identify") / "identified.yaml"
     over = [*TINY, f"identify.output={out}", "plant.mass_scale=1.2",
             "identify.parameters=[rigid, offset]", "identify.checks.max_condition=1e6",
@@ -119,7 +119,7 @@ def test_tiny_sim_identification_writes_a_valid_overlay(tiny_sim):
 def test_a_failed_check_writes_no_overlay(tiny_sim, tmp_path):
     """The same samples concluded with a condition limit they cannot meet."""
     import copy
-    from rtctl.identification.procedure import conclude
+    from rtctl.analysis.identification.procedure import conclude
     result, _, over = tiny_sim
     fail = tmp_path / "never.yaml"
     cfg = load_default([*over, f"identify.output={fail}", "identify.checks.max_condition=1.0"])
@@ -144,9 +144,9 @@ def test_umac_segment_through_the_lockstep_emulator():
     """One short excitation run through the card (in-process emulator, lockstep): its samples
     are the nominal model's forces (the emulator's plant is the model), the amplifiers end
     killed by the host's stop."""
-    from rtctl.identification import excitation as X
-    from rtctl.identification.fit import measured_regressor
-    from rtctl.identification.procedure import run_segments
+    from rtctl.analysis.identification import excitation as X
+    from rtctl.analysis.identification.fit import measured_regressor
+    from rtctl.analysis.identification.procedure import run_segments
     from sim_hal.emulator import Emulator
     umac = ROOT / "config" / "umac.yaml"
     cfg = load_config(umac, TINY)
@@ -173,7 +173,7 @@ def test_umac_segment_through_the_lockstep_emulator():
 
 @pytest.mark.slow
 def test_umac_identification_through_the_lockstep_emulator(tmp_path):
-    from rtctl.identification.procedure import identify
+    from rtctl.analysis.identification.procedure import identify
     from sim_hal.emulator import start_emulator_process
     umac = ROOT / "config" / "umac.yaml"
     cfg = load_config(umac)
@@ -205,7 +205,7 @@ PLANT = ["plant.mass_scale=1.3", "plant.inertia_scale=0.8",
 @pytest.mark.slow
 def test_recovers_a_plant_with_heavier_masses_friction_rotors_and_lag(tmp_path):
     """The base parameters within 3 %, the friction within 15 %, the offsets within 1.5 N."""
-    from rtctl.identification.procedure import identify
+    from rtctl.analysis.identification.procedure import identify
     cfg = load_default([*PLANT, "identify.record_dir=null",
                         f"identify.output={tmp_path / 'id.yaml'}"])
     pdt = cfg.plant.drive_train

@@ -17,7 +17,7 @@ from numba.core.registry import CPUDispatcher
 import hal
 import rtctl
 import sim_hal
-from rtctl import _jit
+from rtctl.model import _jit
 
 ROOT = Path(rtctl.__file__).resolve().parents[1]
 
@@ -65,13 +65,13 @@ import json, sys
 import numpy as np
 from numba.core.registry import CPUDispatcher
 from rtctl.config import load_default
-from rtctl.core import Core
-import rtctl.core, rtctl.kinematics, rtctl.dynamics, rtctl.control.laws, rtctl.control.allocation
+from rtctl.control.core import Core
+import rtctl.control.core, rtctl.model.kinematics, rtctl.model.dynamics, rtctl.control.laws, rtctl.control.allocation
 import rtctl.control.trajectory
 core = Core.from_config(load_default())
 core.warm_up()
 misses = 0
-for mod in (rtctl.core, rtctl.kinematics, rtctl.dynamics, rtctl.control.laws,
+for mod in (rtctl.control.core, rtctl.model.kinematics, rtctl.model.dynamics, rtctl.control.laws,
             rtctl.control.allocation, rtctl.control.trajectory):
     for obj in vars(mod).values():
         if isinstance(obj, CPUDispatcher):

@@ -7,8 +7,8 @@ import pytest
 
 from asserts import assert_close, assert_status
 from reference import model_twin as tw
-from rtctl import kinematics as K
-from rtctl import layout as L
+from rtctl.model import kinematics as K
+from rtctl.model import layout as L
 
 N_POSES = 200
 

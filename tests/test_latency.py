@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rtctl.cli.main import main
-from rtctl.latency import (MARGIN, STANDARD_RATES_HZ, Percentiles, format_table, holdable_rate,
+from rtctl.runtime.latency import (MARGIN, STANDARD_RATES_HZ, Percentiles, format_table, holdable_rate,
                            required_period_ns, run_latency)
 
 US = 1_000
@@ -116,7 +116,7 @@ def test_live_histogram_line_matches_the_counts():
 
 
 def test_rt_settings_are_applied_and_restored():
-    from rtctl.realtime import RtSettings
+    from rtctl.runtime.realtime import RtSettings
     before = sys.getswitchinterval()
     r, _ = _run(seconds=0.05, rt_settings=RtSettings(fifo_priority=0, cpu=-1, mlockall=False,
                                                      timer_slack_ns=0, gc="none"))
@@ -167,9 +167,9 @@ def test_cli_short_run_writes_table_and_json(tmp_path, capsys):
 
 def test_work_is_measured_on_the_product_cycle_and_read_from_a_record(tmp_path):
     from rtctl.config import load_default
-    from rtctl.latency import measure_work, work_from_record
-    from rtctl.runner import run
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.latency import measure_work, work_from_record
+    from rtctl.runtime.runner import run
+    from rtctl.runtime.telemetry import load_record
 
     cfg = load_default()
     w, what = measure_work(cfg, seconds=0.06, skip=20)

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.control import laws
-from rtctl.dynamics import dynamics_terms_checked
+from rtctl.model.dynamics import dynamics_terms_checked
 from reference.law_twin import (
     advance_twin, coupling_twin, gains_vector, law_twin, sigma_twin,
 )

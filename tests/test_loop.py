@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from hal.interface import HAL_IO_ERROR, HAL_OK, HalState
-from rtctl import layout as L
-from rtctl.loop import Loop
-from rtctl.supervisor import STOPPED, Supervisor
-from rtctl.telemetry import Telemetry
+from rtctl.model import layout as L
+from rtctl.runtime.loop import Loop
+from rtctl.runtime.supervisor import STOPPED, Supervisor
+from rtctl.runtime.telemetry import Telemetry
 
 RATE = 1000.0
 P = 1_000_000          # period [ns] at RATE
@@ -213,7 +213,7 @@ def test_ramp_mode_ramps_the_last_forces_to_zero():
 def _assert_ramp_from_held(hal, tel, held, ramp_cycles):
     """The writes from the first RAMPING row on: the first equals the held force, |F| falls
     monotonically and is zero after ``ramp_cycles`` periods, then the loop stops."""
-    from rtctl.supervisor import RAMPING
+    from rtctl.runtime.supervisor import RAMPING
     state = tel.rows()[:, tel_col("stop_state")]
     ramp = np.nonzero(state == RAMPING)[0]
     assert ramp.size == ramp_cycles, state
@@ -228,7 +228,7 @@ def _assert_ramp_from_held(hal, tel, held, ramp_cycles):
 
 
 def tel_col(name):
-    from rtctl.telemetry import COL
+    from rtctl.runtime.telemetry import COL
     return COL[name]
 
 
@@ -336,7 +336,7 @@ def test_realtime_steps_report_failures_instead_of_raising_and_restore():
     import sys
     from pathlib import Path
 
-    from rtctl.realtime import RtSettings, apply_realtime
+    from rtctl.runtime.realtime import RtSettings, apply_realtime
     slack_file = Path("/proc/self/timerslack_ns")
     slack0 = slack_file.read_text() if slack_file.exists() else None
     switch0 = sys.getswitchinterval()
@@ -367,7 +367,7 @@ def test_realtime_steps_report_failures_instead_of_raising_and_restore():
 
 
 def test_fast_mode_settings_skip_the_os_level_steps(default_config):
-    from rtctl.realtime import RtSettings, apply_realtime
+    from rtctl.runtime.realtime import RtSettings, apply_realtime
     st = RtSettings.from_config(default_config.loop.realtime, os_level=False)
     assert st.gc == default_config.loop.realtime.gc
     s = apply_realtime(st)

@@ -7,9 +7,9 @@ import pytest
 
 from asserts import assert_close, assert_counts_integer, assert_status
 from reference import model_twin as tw
-from rtctl import dynamics as D
-from rtctl import kinematics as K
-from rtctl import layout as L
+from rtctl.model import dynamics as D
+from rtctl.model import kinematics as K
+from rtctl.model import layout as L
 from sim_hal import plant as P
 
 CPM = 13107200.0                      # counts per metre of the default configuration

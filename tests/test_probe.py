@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from hal.umac.backend import UmacHardware
-from rtctl.bringup_link import connect, cycle_line
+from rtctl.bringup.bringup_link import connect, cycle_line
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_config, load_default
-from rtctl.probe import LOST, heartbeat_needed, measure_rate, summarize
+from rtctl.bringup.probe import LOST, heartbeat_needed, measure_rate, summarize
 from sim_hal.emulator import Emulator
 
 MS = 1_000_000

@@ -14,10 +14,10 @@ import threading
 import numpy as np
 import pytest
 
-from rtctl import layout as L
-from rtctl import telemetry as T
+from rtctl.model import layout as L
+from rtctl.runtime import telemetry as T
 from rtctl.config.loader import load_default
-from rtctl.runner import run
+from rtctl.runtime.runner import run
 from tests.faults import REPEATS, SubprocessRun, assert_record_intact, wait_until
 
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
@@ -113,7 +113,7 @@ def test_recover_verb_and_the_next_start_recover_crashed_runs(tmp_path, monkeypa
 
 def test_blocks_go_to_writeback_between_a_write_and_the_next_read(tmp_path):
     """The loop flushes a completed block only in the wait, never inside read -> write."""
-    from rtctl.supervisor import Supervisor
+    from rtctl.runtime.supervisor import Supervisor
     from tests.test_loop import FakeClock, FakeCore, FakeHal
     events: list[str] = []
 
@@ -135,7 +135,7 @@ def test_blocks_go_to_writeback_between_a_write_and_the_next_read(tmp_path):
         orig()
         flushed.append(tel._flushed_rows)
     tel.flush_blocks = flush
-    from rtctl.loop import Loop
+    from rtctl.runtime.loop import Loop
     clock = FakeClock()
     loop = Loop(FakeCore(), Hal(), Supervisor(L.ST_TRIP_DEFAULT, 1e-3), tel, rate_hz=1000.0,
                 mode="realtime", clock=clock.clock, sleeper=clock.sleep)

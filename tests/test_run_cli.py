@@ -14,7 +14,7 @@ import pytest
 
 from rtctl.cli.main import main
 from rtctl.config.loader import load_default
-from rtctl.telemetry import load_record, partial_dir_for
+from rtctl.runtime.telemetry import load_record, partial_dir_for
 
 RTCTL = [sys.executable, "-m", "rtctl.cli.main"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -97,9 +97,9 @@ def test_realtime_run_records_finite_lateness_statistics(tmp_path):
 
 def test_nothing_compiles_inside_the_loop(monkeypatch):
     """Every dispatcher used per cycle has the same signatures before and after the loop."""
-    import rtctl.runner as runner
-    from rtctl.core import control_step
-    from rtctl.telemetry import pack_row
+    import rtctl.runtime.runner as runner
+    from rtctl.control.core import control_step
+    from rtctl.runtime.telemetry import pack_row
     from sim_hal.backend import saturate_forces
     from sim_hal.plant import plant_measure, plant_step
     kernels = (control_step, pack_row, saturate_forces, plant_measure, plant_step)
@@ -118,7 +118,7 @@ def test_nothing_compiles_inside_the_loop(monkeypatch):
 
 
 def test_runner_overrides_are_validated_and_recorded():
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     res = run(load_default(NO_FILE), duration=0.05, controller="smc", trajectory="hold",
               signals=False)
     assert res.exit_code == 0
@@ -163,7 +163,7 @@ def test_status_line_is_printed_between_cycles_at_most_every_interval():
     """Real-time mode on an injected clock: one status line per status_interval_s of clock."""
     import io
 
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     state = {"now": 10**12}
 
     def clock():

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from rtctl.config.loader import load_default
-from rtctl.runner import EXIT_STOP_UNCONFIRMED, run
-from rtctl.telemetry import load_record
+from rtctl.runtime.runner import EXIT_STOP_UNCONFIRMED, run
+from rtctl.runtime.telemetry import load_record
 from sim_hal.backend import SimHardware
 
 BASE = ["loop.mode=fast", "loop.realtime.gc=none", "telemetry.csv=false"]
@@ -77,7 +77,7 @@ class _CycleGarbage:
     collector enabled they set off generation-0 collections inside the loop."""
 
     def __init__(self, monkeypatch):
-        from rtctl.loop import Loop
+        from rtctl.runtime.loop import Loop
         self.collections_in_loop = 0
         self.enabled_in_loop: list[bool] = []
         self.enabled_after: bool | None = None
@@ -121,7 +121,7 @@ def test_no_collection_runs_during_the_loop_and_the_gc_is_enabled_afterwards(tmp
 
 
 def test_the_gc_is_enabled_again_after_an_exception_in_the_loop(tmp_path, monkeypatch):
-    from rtctl.core import Core
+    from rtctl.control.core import Core
     original = Core.step
     calls = {"n": 0}
 
@@ -222,8 +222,8 @@ def test_the_gain_check_covers_every_delay_the_link_accepts(tmp_path, monkeypatc
     """The default gains pass at 2 kHz without delay and fail with one cycle (they need about
     4 kHz): a backend whose link accepts one cycle of lateness is refused, exit 2."""
     from rtctl.cli.main import main
-    from rtctl.control.gaincheck import GainCheckError
-    from rtctl.runner import gain_check_delays
+    from rtctl.analysis.gaincheck import GainCheckError
+    from rtctl.runtime.runner import gain_check_delays
     hw = SimHardware.from_config(cfg_with())
     assert hw.max_delay_cycles == hw.measurement_delay_cycles == 0
     assert gain_check_delays(hw) == [0]
@@ -243,7 +243,7 @@ def test_the_gain_check_covers_every_delay_the_link_accepts(tmp_path, monkeypatc
 
 
 def test_the_measurement_delay_itself_is_checked(tmp_path):
-    from rtctl.control.gaincheck import GainCheckError
+    from rtctl.analysis.gaincheck import GainCheckError
     with pytest.raises(GainCheckError, match=r"1 cycle\(s\) of measurement delay"):
         run(cfg_with("hal.sim.delay_cycles=1"), duration=0.05, record_path=tmp_path / "d.npz",
             signals=False)
@@ -333,7 +333,7 @@ def test_sighup_sigquit_sigtstp_in_the_loop_are_named_safe_stops(tmp_path, monke
 
 # ----------------------------------------------------------------------------- item 8
 def _sag(tmp_path, monkeypatch, name, with_hold: bool, latency: int):
-    import rtctl.runner as runner
+    import rtctl.runtime.runner as runner
     if not with_hold:
         monkeypatch.setattr(runner, "hold_forces", lambda p, o, q: (np.zeros(4), 0.0))
     cfg = cfg_with("trajectory.kind=hold", "plant.encoders.noise_counts=[0, 0, 0, 0]",
@@ -359,11 +359,11 @@ def test_the_enable_holds_the_start_pose(tmp_path, monkeypatch):
     at rest ``M qdd = -G e^(-t/tau_a)`` and the platform sags by
     ``M^-1 G tau_a (t - tau_a (1 - e^(-t/tau_a)))``, 2 tau_a / t = 2.2 % of the free fall
     (the lag's share of the impulse G t)."""
-    from rtctl import layout as L
-    from rtctl.core import Core
-    from rtctl.dynamics import gravity_vector_checked, mass_matrix_checked
-    from rtctl.hold import hold_forces
-    from rtctl.kinematics import jacobian_checked
+    from rtctl.model import layout as L
+    from rtctl.control.core import Core
+    from rtctl.model.dynamics import gravity_vector_checked, mass_matrix_checked
+    from rtctl.control.hold import hold_forces
+    from rtctl.model.kinematics import jacobian_checked
     latency = 32                                     # 16 ms at the default 2 kHz
     t = latency / 2000.0
     res_h, d_hold, hold, p0 = _sag(tmp_path, monkeypatch, "hold", True, latency)

@@ -7,10 +7,10 @@ import pytest
 
 from hal.interface import (HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR, HAL_IO_ERROR,
                            HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, HalError, HalState)
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config.build import build_plant_arrays
 from rtctl.config.loader import load_default
-from rtctl.kinematics import inverse_kinematics, inverse_kinematics_checked
+from rtctl.model.kinematics import inverse_kinematics, inverse_kinematics_checked
 from sim_hal.backend import SimFaults, SimHardware, saturate_forces
 from sim_hal.plant import plant_step
 

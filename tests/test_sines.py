@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
 from rtctl.config.spec import ConfigErrors

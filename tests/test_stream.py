@@ -15,9 +15,9 @@ import threading
 import numpy as np
 import pytest
 
-from rtctl import telemetry as T
+from rtctl.runtime import telemetry as T
 from rtctl.cli.main import main
-from rtctl.stream import TelemetryStream, check_stream_hz, message_fields, parse_stream_url
+from rtctl.runtime.stream import TelemetryStream, check_stream_hz, message_fields, parse_stream_url
 
 
 @pytest.fixture

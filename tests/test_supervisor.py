@@ -8,10 +8,10 @@ import pytest
 
 from hal.interface import (HAL_IO_ERROR, HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, HAL_TIMEOUT,
                            HalState)
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config.loader import load_default
-from rtctl.runner import run
-from rtctl.supervisor import RAMPING, RUNNING, STOPPED, Supervisor
+from rtctl.runtime.runner import run
+from rtctl.runtime.supervisor import RAMPING, RUNNING, STOPPED, Supervisor
 from sim_hal.backend import SimFaults
 
 DT = 5e-4
@@ -231,15 +231,15 @@ def test_ramp_mode_trip_ramps_and_records_the_fault(tmp_path):
     assert len(f1) == 1 + 10 + 1                    # 5 ms = 10 cycles of ramp, then zero
     assert np.all(np.abs(np.diff(np.abs(f1[1:]))) <= np.abs(f1[0]) / 10 + 1e-9)
     assert f1[-1] == 0.0
-    from rtctl.telemetry import load_record
+    from rtctl.runtime.telemetry import load_record
     saved = load_record(tmp_path / "ramp.npz")
     assert saved.fault["source"] == "core" and "velocity_limit" in saved.fault["names"]
     assert saved.meta["supervisor"]["stop_mode"] == "ramp"
 
 
 def test_an_exception_in_the_loop_still_safe_stops_and_finalises(tmp_path, monkeypatch):
-    from rtctl.core import Core
-    from rtctl.telemetry import load_record
+    from rtctl.control.core import Core
+    from rtctl.runtime.telemetry import load_record
     original = Core.step
     calls = {"n": 0}
 

@@ -10,8 +10,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from rtctl import layout as L
-from rtctl import telemetry as T
+from rtctl.model import layout as L
+from rtctl.runtime import telemetry as T
 
 
 def _cycle_inputs(rng, k):
@@ -131,7 +131,8 @@ def test_rows_survive_sigkill_of_the_writer(tmp_path):
     script = textwrap.dedent(f"""
         import os, signal
         import numpy as np
-        from rtctl import layout as L, telemetry as T
+        from rtctl.model import layout as L
+        from rtctl.runtime import telemetry as T
         rng = np.random.default_rng(5)
         tel = T.Telemetry({str(path)!r}, 1000, block_cycles=64, meta={{"who": "child"}})
         tel.warm_up()

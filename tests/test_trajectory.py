@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from structlog.testing import capture_logs
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.control import trajectory as T
 
 try:

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.cli.main import main
 from rtctl.config.loader import load_config
-from rtctl.control.gaincheck import check_gains
-from rtctl.simulate import simulate_config
-from rtctl.tuning import robust
-from rtctl.tuning.search import Evaluation, choose, evaluate, make_setup
-from rtctl.tuning.space import round_sig, search_space
+from rtctl.analysis.gaincheck import check_gains
+from rtctl.analysis.simulate import simulate_config
+from rtctl.analysis.tuning import robust
+from rtctl.analysis.tuning.search import Evaluation, choose, evaluate, make_setup
+from rtctl.analysis.tuning.space import round_sig, search_space
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = [str(REPO / "config" / "default.yaml"), str(REPO / "config" / "umac.yaml")]

@@ -35,8 +35,8 @@ from hal.umac.settings import UMAC_SECTION
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import config_from_dict, load_config
 from rtctl.config.spec import iter_keys
-from rtctl.kinematics import jacobian_checked
-from rtctl.layout import ST_FORCE_SATURATED, ST_NONFINITE
+from rtctl.model.kinematics import jacobian_checked
+from rtctl.model.layout import ST_FORCE_SATURATED, ST_NONFINITE
 from sim_hal.emulator import start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[1]

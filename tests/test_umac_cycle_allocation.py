@@ -1,6 +1,6 @@
 """The per-cycle path of the UMAC backend keeps no memory in steady state, within one real run.
 
-:func:`rtctl.runner.run` drives the real loop (core, supervisor, telemetry row) with
+:func:`rtctl.runtime.runner.run` drives the real loop (core, supervisor, telemetry row) with
 :class:`hal.umac.backend.UmacHardware` against the card emulator in its own process, its servo
 clock in lockstep (one host period of card time per cycle line), the loop in fast mode. The
 probe of ``tests/test_cycle_allocation.py`` (the loop's injected clock: reading ``1 + 4 k`` is
@@ -66,7 +66,7 @@ class _UmacProbe(_Probe):
 
 
 def _run(emu, probe, tmp_path):
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     emu.reset(lockstep_s=1.0 / RATE_HZ)
     cfg = load_default([*BASE, f"hal.umac.port={emu.port}"])
     res = run(cfg, hal="umac", duration=(START + N_CYCLES + 500) / RATE_HZ,

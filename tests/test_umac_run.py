@@ -13,10 +13,10 @@ checked:
 * both runs end normally (exit code 0, every cycle recorded, no fault);
 * the emulated card is left with zero outputs and every amplifier killed, by the host's stop
   (not by the heartbeat PLC), and its plant never left the workspace;
-* tracking after the transient (lead-in + ``rtctl.runner.TRANSIENT_S``) within |e_y| < 0.5 mm,
+* tracking after the transient (lead-in + ``rtctl.runtime.runner.TRANSIENT_S``) within |e_y| < 0.5 mm,
   |e_z| < 0.8 mm for both; the UMAC maxima within what the card's servo clock adds (below);
 * the card returns to its power-on state on ``EMU RESET``: a second run on the same emulator
-  (in this process, through ``rtctl.runner.run``) records the very same cycles as the first.
+  (in this process, through ``rtctl.runtime.runner.run``) records the very same cycles as the first.
 
 Why the UMAC maxima may exceed the sim's: the card runs the plant in servo cycles of
 ``I10 / 8388608`` ms (0.443 ms) and takes its reading at the first servo cycle boundary at or
@@ -38,8 +38,8 @@ import numpy as np
 import pytest
 
 from rtctl.config.loader import load_config
-from rtctl.runner import TRANSIENT_S
-from rtctl.telemetry import load_record
+from rtctl.runtime.runner import TRANSIENT_S
+from rtctl.runtime.telemetry import load_record
 from sim_hal.emulator import start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,7 +84,7 @@ def runs(tmp_path_factory):
     """The sim run (started first, it overlaps the emulator's start-up), the lockstep UMAC run
     on a card just reset, and the card's state after it, after ``EMU RESET`` and after an
     in-process repeat of the UMAC run."""
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     tmp = tmp_path_factory.mktemp("umac_run")
     cfg = load_config(UMAC_YAML)
     dt = 1.0 / float(cfg.loop.rate_hz)

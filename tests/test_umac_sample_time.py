@@ -25,8 +25,8 @@ from hal.interface import HAL_OK, HAL_STALE, HAL_TIMEOUT, HalState
 from hal.umac.backend import SERVO_COUNTER_WRAP, UmacHardware
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
-from rtctl.loop import Loop
-from rtctl.runner import TRANSIENT_S
+from rtctl.runtime.loop import Loop
+from rtctl.runtime.runner import TRANSIENT_S
 from sim_hal.emulator import start_emulator_process
 from tests.test_loop import FakeCore, FakeHal, make_loop
 
@@ -116,7 +116,7 @@ def emu():
 
 def _run(emu, tmp_path, jitter_s: float, card_clock: bool, monkeypatch):
     """One UMAC run against the emulator with the jitter; (record, lead-in [s])."""
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     emu.reset(lockstep_s=PERIOD_S, jitter_s=jitter_s, jitter_seed=SEED)
     with monkeypatch.context() as m:
         if not card_clock:                      # dated by the host's grid (as before)

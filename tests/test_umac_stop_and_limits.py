@@ -15,7 +15,7 @@ from hal.umac import protocol as proto
 from hal.umac.backend import UmacHardware, force_clip_newtons
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_config, load_default
-from rtctl.control.gaincheck import enforce_gain_check
+from rtctl.analysis.gaincheck import enforce_gain_check
 from sim_hal.emulator import Emulator, start_emulator_process
 
 UMAC_YAML = Path(__file__).resolve().parents[1] / "config" / "umac.yaml"

@@ -64,7 +64,7 @@ from hal.umac.cycle import (FAULT_MASK, HEARTBEAT_WRAP, SERVO_COUNTER_WRAP, STAT
 from hal.umac.scaling import (SC_PCT_LIMIT, SC_PCT_PER_N, build_scale, metres_from_counts,
                               percent_from_force)
 from hal.umac.transport import Transport
-from rtctl.layout import ST_FORCE_SATURATED
+from rtctl.model.layout import ST_FORCE_SATURATED
 
 __all__ = ["UmacHardware", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
            "HEARTBEAT_WRAP", "SERVO_COUNTER_WRAP", "check_force_range", "force_clip_newtons"]
@@ -112,7 +112,7 @@ class UmacHardware(CyclePath, Hardware):
     umac : Mapping
         The resolved ``hal.umac`` section.
     model : ndarray (MODEL_SIZE,)
-        The controller's model (``rtctl.layout`` MODEL_*), for the FK consistency check.
+        The controller's model (``rtctl.model.layout`` MODEL_*), for the FK consistency check.
     period_s : float
         Loop period [s]; the per-cycle deadline is ``exchange_timeout_fraction * period_s``.
     encoder_residual_max : float
@@ -391,7 +391,7 @@ class UmacHardware(CyclePath, Hardware):
         return []
 
     def _fk_residual(self) -> float:
-        from rtctl.kinematics import forward_kinematics_checked
+        from rtctl.model.kinematics import forward_kinematics_checked
         self._exchange_read()
         if self.state == HalState.ERROR:
             raise HalError(f"reading the encoders failed: {self.error}")

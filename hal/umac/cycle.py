@@ -33,7 +33,7 @@ from hal.umac import protocol as proto
 from hal.umac.cycle_codec import CycleLine, CycleReply
 from hal.umac.scaling import (SC_M_PER_COUNT, SC_OFFSET, metres_from_counts,
                               percent_from_force)
-from rtctl.layout import ST_NONFINITE
+from rtctl.model.layout import ST_NONFINITE
 
 __all__ = ["CyclePath", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
            "FAULT_MASK", "HEARTBEAT_WRAP", "SERVO_COUNTER_WRAP"]

@@ -36,7 +36,7 @@ import re
 import numpy as np
 
 from hal.umac import protocol as proto
-from rtctl._jit import kernel
+from rtctl.model._jit import kernel
 
 __all__ = ["CycleLine", "CycleReply", "encode_line", "decode_reply"]
 

@@ -26,8 +26,8 @@ from collections.abc import Mapping
 import numpy as np
 import numpy.typing as npt
 
-from rtctl._jit import kernel
-from rtctl.layout import ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK
+from rtctl.model._jit import kernel
+from rtctl.model.layout import ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK
 
 __all__ = [
     "SC_PCT_PER_N", "SC_PCT_LIMIT", "SC_M_PER_COUNT", "SC_OFFSET", "SCALE_SIZE",

@@ -1,7 +1,7 @@
 """``rtctl commission --hal umac [--config FILE ...] [--out PATH]``.
 
-A guided check before the first powered run (:mod:`rtctl.commission`,
-:mod:`rtctl.commission_run`): the card's settings next to the configuration, then small
+A guided check before the first powered run (:mod:`rtctl.bringup.commission`,
+:mod:`rtctl.bringup.commission_run`): the card's settings next to the configuration, then small
 bounded pushes on each motor (one each way, the platform held, guards armed) that check the
 motor-to-slider mapping, the signs, the encoder scales and the offsets. It stops at the first
 mismatch (the motors killed) with the key to change and its value; it writes an overlay of
@@ -46,8 +46,8 @@ def run(args: argparse.Namespace, *, clock=None, sleep=None) -> int:
 
     from hal.interface import HalError
     from hal.umac.backend import UmacHardware
-    from rtctl.bringup_link import Stopped, amplifiers_on, guarded, wall_sleep
-    from rtctl.commission_run import Aborted, commission, read_settings
+    from rtctl.bringup.bringup_link import Stopped, amplifiers_on, guarded, wall_sleep
+    from rtctl.bringup.commission_run import Aborted, commission, read_settings
     from rtctl.config.build import build_core_arrays
     from rtctl.config.loader import write_overlay
 

@@ -32,7 +32,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Print the comparison table (and save the figure); 0, or 2 for bad input."""
-    from rtctl.compare import compare, comparison_table, plot_comparison
+    from rtctl.analysis.compare import compare, comparison_table, plot_comparison
 
     cfg = config_from_args(args)
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]

@@ -1,7 +1,7 @@
 """``rtctl gain-check [--config FILE] [--delay N] [--rate HZ] [--set KEY=VALUE ...]``.
 
 Linearises the sampled control loop at every ``gain_check.poses`` entry (see
-:mod:`rtctl.control.gaincheck`) and prints the spectral radii and the verdict; on a failure
+:mod:`rtctl.analysis.gaincheck`) and prints the spectral radii and the verdict; on a failure
 also the minimum stable rate. Exit code 0 when the check passes, 1 when it fails, 2 for a
 usage or configuration error.
 """
@@ -31,7 +31,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Print the gain-check table; 0 passes, 1 fails, 2 bad input."""
-    from rtctl.control.gaincheck import check_gains, minimum_stable_rate
+    from rtctl.analysis.gaincheck import check_gains, minimum_stable_rate
 
     cfg = config_from_args(args)
     try:

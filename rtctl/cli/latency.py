@@ -5,14 +5,14 @@ Usage::
     rtctl latency [--rate HZ] [--seconds N] [--rt] [--config FILE] [--set KEY=VALUE ...]
                   [--work-us US | --work-from RECORD | --no-work] [--json FILE]
 
-Runs :class:`rtctl.loop.Loop`'s own wait (absolute deadlines, sleep, then spin for
+Runs :class:`rtctl.runtime.loop.Loop`'s own wait (absolute deadlines, sleep, then spin for
 ``loop.spin_window_us``) with a cycle that does nothing, at ``--rate`` (default
 ``loop.rate_hz``) for ``--seconds``; with ``--rt`` the real-time set-up ``loop.realtime.*``
 (SCHED_FIFO, CPU pinning, mlockall, timer slack, GC freeze) is applied as ``rtctl run
 --realtime`` applies it. A live histogram line goes to stderr four times a second; the table
 (p50 / p99 / p99.9 / max of the wake-up latency and the cycle-start lateness, missed
 deadlines, the cycle work and the rate that holds with margin) goes to stdout. The rule is in
-:mod:`rtctl.latency`. Ctrl-C ends the test early; the table then covers the cycles run.
+:mod:`rtctl.runtime.latency`. Ctrl-C ends the test early; the table then covers the cycles run.
 Exit code 0, or 2 on bad arguments or configuration.
 """
 
@@ -68,9 +68,9 @@ def _positive(name: str, value, unit: str) -> str | None:
 def run(args: argparse.Namespace) -> int:
     """Run the latency test; returns the exit code."""
     from rtctl.config.spec import ConfigErrors
-    from rtctl.latency import (MAX_CYCLES, Percentiles, format_table, measure_work,
+    from rtctl.runtime.latency import (MAX_CYCLES, Percentiles, format_table, measure_work,
                                run_latency, work_from_record)
-    from rtctl.realtime import RtSettings
+    from rtctl.runtime.realtime import RtSettings
 
     for name, value, unit in (("--rate", args.rate, "Hz"), ("--seconds", args.seconds, "s"),
                               ("--work-seconds", args.work_seconds, "s")):
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     write_out(format_table(result))
     if args.json:
-        from rtctl.telemetry import jsonable
+        from rtctl.runtime.telemetry import jsonable
         try:
             Path(args.json).write_text(json.dumps(jsonable(result.to_dict(), strict=True),
                                                   indent=1) + "\n")

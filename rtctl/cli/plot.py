@@ -1,4 +1,4 @@
-"""``rtctl plot RUN [--out DIR]``: PNG figures of a run record (see :mod:`rtctl.plotting`).
+"""``rtctl plot RUN [--out DIR]``: PNG figures of a run record (see :mod:`rtctl.cli.plotting`).
 
 RUN is a final record (``runs/latest.npz``), a partial one (``runs/latest.partial``), or the
 ``.npz`` path of a run that is still going or was killed (its partial directory is read).
@@ -30,8 +30,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Load the record, write the figures, list them on stdout; returns 0, or 2 on bad input."""
-    from rtctl.plotting import plot_record
-    from rtctl.telemetry import load_record
+    from rtctl.cli.plotting import plot_record
+    from rtctl.runtime.telemetry import load_record
 
     try:
         rec = load_record(args.record)

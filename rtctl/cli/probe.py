@@ -1,7 +1,7 @@
 """``rtctl probe --hal umac [--config FILE ...] [--rates LIST] [--seconds S] [--out PATH]``.
 
 Measures the card's reply time to the backend's own cycle line at several rates with the
-amplifiers off (:mod:`rtctl.probe`), prints p50 / p99 / max, the fraction past the deadline
+amplifiers off (:mod:`rtctl.bringup.probe`), prints p50 / p99 / max, the fraction past the deadline
 and the recommended rate, and writes an overlay with ``loop.rate_hz`` and the deadline keys
 (only when a rate passed): ``rtctl run --hal umac --config config/umac.yaml --config
 runs/probe.yaml``. Exit code 0 when a rate passed, 1 when none did or the card failed, 2 on
@@ -52,10 +52,10 @@ def _rates(text: str | None, default) -> list[float]:
 def run(args: argparse.Namespace, *, clock=None, sleep=None) -> int:
     """Probe the link; returns the exit code."""
     from hal.interface import HalError
-    from rtctl.bringup_link import Stopped, amplifiers_on, guarded
+    from rtctl.bringup.bringup_link import Stopped, amplifiers_on, guarded
     from rtctl.config.build import build_core_arrays
     from rtctl.config.loader import write_overlay
-    from rtctl.probe import (format_table, heartbeat_needed, measure_rate, overlay_data,
+    from rtctl.bringup.probe import (format_table, heartbeat_needed, measure_rate, overlay_data,
                              summarize)
     from hal.umac.backend import UmacHardware
 

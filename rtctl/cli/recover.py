@@ -8,7 +8,7 @@ Usage::
 
 A run killed before it could finalise (SIGKILL, power loss, a crash) leaves its rows in
 ``<record>.partial/``. This writes them, with the metadata known at the start, to a complete
-``.npz`` (``rtctl.telemetry.recover_partial``) and prints each file written. A run directory
+``.npz`` (``rtctl.runtime.telemetry.recover_partial``) and prints each file written. A run directory
 whose writer is still running is left alone. ``rtctl run`` does the same at start for the
 folder it records into. Exit code 0 (also when there was nothing to recover), 1 if a directory
 could not be read, 2 if PATH does not exist.
@@ -38,7 +38,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Recover; returns the exit code."""
-    from rtctl.telemetry import crashed_partials, partial_dir_for, recover_partial
+    from rtctl.runtime.telemetry import crashed_partials, partial_dir_for, recover_partial
 
     p = Path(args.path)
     if p.suffix == ".npz" and not p.name.endswith(".partial"):

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         write_err(str(exc))
         return EXIT_USAGE
     if args.stream is not None:
-        from rtctl.stream import check_stream_hz, parse_stream_url
+        from rtctl.runtime.stream import check_stream_hz, parse_stream_url
         try:
             parse_stream_url(args.stream, "--stream")
             check_stream_hz(args.stream_hz, float(cfg["loop"]["rate_hz"]), "--stream-hz")
@@ -97,12 +97,12 @@ def run(args: argparse.Namespace) -> int:
             write_err(f"rtctl run: {exc}")
             return EXIT_USAGE
     try:
-        from rtctl.control.gaincheck import GainCheckError
+        from rtctl.analysis.gaincheck import GainCheckError
     except ImportError:
         GainCheckError = ()            # noqa: N806 - no gain check installed: nothing to catch
     from hal.interface import HalError
-    from rtctl.runner import format_summary
-    from rtctl.runner import run as run_controller
+    from rtctl.runtime.runner import format_summary
+    from rtctl.runtime.runner import run as run_controller
 
     try:
         result = run_controller(cfg, hal=args.hal, duration=args.duration,

@@ -7,7 +7,7 @@ Usage::
     python -m rtctl.cli.soak --minutes 10 --jitter-us 500
 
 Starts the emulator on a free loopback port with the given reply delay, runs the controller
-against it (:mod:`rtctl.soak`: PD + gravity compensation holding a fixed pose at 100 Hz unless
+against it (:mod:`rtctl.runtime.soak`: PD + gravity compensation holding a fixed pose at 100 Hz unless
 ``--set`` says otherwise) and prints the deadline misses, the lateness p50 / p99 / p99.9 / max,
 the link's round trip and the fault, if any. Ctrl-C ends the run early with a safe stop and the
 report. Exit code 0: no fault (and at most ``--max-missed`` missed cycles); 1: a fault or too
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the soak and print its report; returns the exit code."""
     from hal.interface import HalError
     from rtctl.config.spec import ConfigErrors
-    from rtctl.soak import report_json, soak
+    from rtctl.runtime.soak import report_json, soak
 
     problem = _check(args)
     if problem:
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m rtctl.cli.soak``: the same command without the ``rtctl`` front end."""
-    from rtctl.logs import configure_logging
+    from rtctl.runtime.logs import configure_logging
     p = argparse.ArgumentParser(prog="rtctl soak", description=__doc__.split("\n\n")[0])
     _arguments(p)
     p.add_argument("--log-json", action="store_true", help="log one JSON object per line")

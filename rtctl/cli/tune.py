@@ -61,7 +61,7 @@ def _header(result, paths, argv_rates, overrides=()) -> str:
 def run(args: argparse.Namespace) -> int:
     """Tune, print the table, write the overlay; 0 chosen, 1 none passed, 2 bad input."""
     from rtctl.config.loader import write_overlay
-    from rtctl.tuning.search import candidate_table, overlay_data, tune
+    from rtctl.analysis.tuning.search import candidate_table, overlay_data, tune
 
     cfg = config_from_args(args)
     try:

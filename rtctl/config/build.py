@@ -1,4 +1,4 @@
-"""Configuration -> the flat parameter arrays the kernels take (slots from :mod:`rtctl.layout`).
+"""Configuration -> the flat parameter arrays the kernels take (slots from :mod:`rtctl.model.layout`).
 
 * :func:`build_core_arrays`: the controller's ``params`` = model | gains | limits | traj at
   ``OFF_MODEL``, ``OFF_GAINS``, ``OFF_LIMITS``, ``OFF_TRAJ``; ``opts`` (int64); the trip mask.
@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config.loader import Config, config_from_dict
 
 __all__ = [
@@ -60,7 +60,7 @@ class CoreArrays(NamedTuple):
     Attributes
     ----------
     params : ndarray, shape (PARAM_SIZE,), float64, read-only
-        model | gains | limits | traj at the ``OFF_*`` offsets of :mod:`rtctl.layout`.
+        model | gains | limits | traj at the ``OFF_*`` offsets of :mod:`rtctl.model.layout`.
     opts : ndarray, shape (OPT_SIZE,), int64, read-only
         Option codes (``CTRL_*``, ``LAW_*``, ...).
     trip_mask : int
@@ -172,7 +172,7 @@ def model_from_config(machine: Mapping) -> npt.NDArray[np.float64]:
 
 
 def _reflected(dt: Mapping) -> np.ndarray:
-    from rtctl.drive_train import reflected_inertia
+    from rtctl.model.drive_train import reflected_inertia
     return reflected_inertia(dt["rotor_inertia"], dt["screw_lead"])
 
 
@@ -194,7 +194,7 @@ def trip_mask_from_ignore(ignore) -> int:
     Raises
     ------
     ValueError
-        If a name is not in ``rtctl.layout.STATUS_NAMES``.
+        If a name is not in ``rtctl.model.layout.STATUS_NAMES``.
     """
     bits = {name: bit for bit, name in L.STATUS_NAMES.items()}
     mask = L.ST_TRIP_DEFAULT

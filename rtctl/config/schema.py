@@ -17,7 +17,7 @@ import importlib
 from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.schema_tools import COMMISSION, PROBE, TUNE
 from rtctl.config.spec import ConfigError, Key, Section
-from rtctl.layout import STATUS_NAMES
+from rtctl.model.layout import STATUS_NAMES
 
 #: trips that guard against corrupt state: ignoring one needs ``supervisor.unsafe_ignore``
 #: (``rtctl run --unsafe-ignore``), which the run logs and records
@@ -252,7 +252,7 @@ SUPERVISOR = Section("Limits and safe stop.", {
             doc=f"ramp length for mode ramp ({_ASSUME})"),
     }),
     "ignore": Key(str, [], shape=(None,), choices=tuple(STATUS_NAMES.values()),
-                  doc="status names that do not trip (rtctl.layout.STATUS_NAMES); the trips "
+                  doc="status names that do not trip (rtctl.model.layout.STATUS_NAMES); the trips "
                       "that guard against corrupt state (" + ", ".join(CORRUPT_STATE_NAMES)
                       + ") only with unsafe_ignore"),
     "unsafe_ignore": Key(bool, False,

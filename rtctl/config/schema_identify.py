@@ -4,7 +4,7 @@ excitation trajectory), with the consistency check of the latter (see :mod:`.sch
 from __future__ import annotations
 
 from rtctl.config.spec import ConfigError, Key, Section
-from rtctl.layout import TRAJ_SINES_N
+from rtctl.model.layout import TRAJ_SINES_N
 
 __all__ = ["IDENTIFY", "SINES", "check_sines"]
 

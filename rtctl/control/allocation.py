@@ -41,8 +41,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtctl._jit import kernel
-from rtctl.layout import (
+from rtctl.model._jit import kernel
+from rtctl.model.layout import (
     ST_ALLOC_INFEASIBLE, ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK, ST_SINGULAR,
 )
 
@@ -580,7 +580,7 @@ def allocate_forces(J, tau, fmin=None, fmax=None, preload=None):
     F : ndarray (4,)
         Slider forces [N].
     status : int
-        ``ST_OK``, ``ST_FORCE_SATURATED`` or ``ST_ALLOC_INFEASIBLE`` (rtctl.layout).
+        ``ST_OK``, ``ST_FORCE_SATURATED`` or ``ST_ALLOC_INFEASIBLE`` (rtctl.model.layout).
 
     Raises
     ------

@@ -2,7 +2,7 @@
 
 Notation: pose ``q = [y, z, beta]``, desired ``q_d``, ``e = q_d - q``, ``edot = qd_dot - qdot``;
 ``M, C, G`` are the controller's model (``C`` in Christoffel form); gains are per axis
-(``diag(...)``) and read from the ``GAIN_*`` slots of :mod:`rtctl.layout`. One cycle of the
+(``diag(...)``) and read from the ``GAIN_*`` slots of :mod:`rtctl.model.layout`. One cycle of the
 synchronized adaptive SMC (``CTRL_ASMC``) is, step by step:
 
 1. Tangent angle ``alpha`` of the desired path (``atan2(zd_dot, yd_dot)``, kept while at rest).
@@ -71,8 +71,8 @@ import math
 
 import numpy as np
 
-from rtctl._jit import kernel
-from rtctl.layout import (
+from rtctl.model._jit import kernel
+from rtctl.model.layout import (
     ADAPT_DIAG, ADAPT_FULL, CTRL_ASMC, CTRL_CTPD, CTRL_PDG, CTRL_SMC, GAIN_ADAPT, GAIN_GAMMA,
     GAIN_K, GAIN_KD, GAIN_KF, GAIN_KP, GAIN_KSW, GAIN_KW, GAIN_LAMBDA, GAIN_PHI, GAIN_SIZE,
     GAIN_TAUHAT_MAX, LAW_PRINTED, LAW_REACHING, OPT_ADAPT, OPT_CONTROLLER, OPT_LAW, OPT_RHO_NORM,

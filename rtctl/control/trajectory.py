@@ -1,7 +1,7 @@
 """Desired trajectories: circle, test points on the circle, hold; the lead-in that joins them.
 
 All quantities SI: pose ``[y, z, beta]`` [m, m, rad], time [s]. ``traj`` is the TRAJ_* vector
-of :mod:`rtctl.layout`, ``kind`` one of the TRAJ_KIND_* values; ``T0 = traj[TRAJ_T0]``,
+of :mod:`rtctl.model.layout`, ``kind`` one of the TRAJ_KIND_* values; ``T0 = traj[TRAJ_T0]``,
 ``P0 = traj[TRAJ_P0:TRAJ_P0 + 3]``, ``tt = t - T0``.
 
 Targets (``X(t)``, beta = TRAJ_BETA for circle and points)::
@@ -38,15 +38,15 @@ import dataclasses
 import numpy as np
 import structlog
 
-from rtctl import kinematics
-from rtctl._jit import kernel
+from rtctl.model import kinematics
+from rtctl.model._jit import kernel
 from rtctl.control.sines import sines_target
-from rtctl.layout import (
+from rtctl.model.layout import (
     MODEL_SIZE, ST_BAD_INPUT, ST_NONFINITE, ST_OK, TRAJ_BETA, TRAJ_CENTER, TRAJ_DWELL_T,
     TRAJ_FREQ, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_MOVE_T,
     TRAJ_NPOINTS, TRAJ_P0, TRAJ_PHASE, TRAJ_RADIUS, TRAJ_SIZE, TRAJ_T0, status_names,
 )
-from rtctl.layout import TRAJ_KIND_SINES, TRAJ_SINES_RAMP, TRAJ_SINES_T
+from rtctl.model.layout import TRAJ_KIND_SINES, TRAJ_SINES_RAMP, TRAJ_SINES_T
 
 log = structlog.get_logger(__name__)
 
@@ -179,7 +179,7 @@ def reference(traj, kind, t, out_qd, out_qd_dot, out_qd_ddot):
     Parameters
     ----------
     traj : (TRAJ_SIZE,) float64
-        Trajectory parameters (TRAJ_* of rtctl.layout).
+        Trajectory parameters (TRAJ_* of rtctl.model.layout).
     kind : int
         TRAJ_KIND_CIRCLE, TRAJ_KIND_POINTS or TRAJ_KIND_HOLD.
     t : float

@@ -9,7 +9,7 @@ outputs to be bit-identical; re-record only for a change that is meant to change
 
 Cases
 -----
-* ``cs_*``: :func:`rtctl.core.control_step`. ``N_SEQ`` sequences of ``N_STEP`` cycles; each
+* ``cs_*``: :func:`rtctl.control.core.control_step`. ``N_SEQ`` sequences of ``N_STEP`` cycles; each
   sequence has its configuration (one of ``CONFIGS``), option codes (the full product of
   controller x law x allocation x velocity estimator x trajectory kind, the other options
   drawn at random, then random combinations), a start pose in the workspace and start time
@@ -37,11 +37,11 @@ import numpy as np
 
 from hal.umac import protocol as P
 from hal.umac.cycle_codec import CycleLine, CycleReply
-from rtctl import layout as L
+from rtctl.model import layout as L
 from rtctl.config.build import build_core_arrays, build_plant_arrays
 from rtctl.config.loader import load_config
-from rtctl.core import Core, LeadIn
-from rtctl.kinematics import inverse_kinematics
+from rtctl.control.core import Core, LeadIn
+from rtctl.model.kinematics import inverse_kinematics
 from sim_hal.plant import plant_measure, plant_step, rng_seed
 
 ROOT = Path(__file__).resolve().parents[2]

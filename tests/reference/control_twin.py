@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import linalg, optimize
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 
 # ----------------------------------------------------------------------------- the machine
 PAPER_MACHINE = dict(

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 
 
 def gains_vector(Gamma=0.3, Lambda=600.0, k=400.0, k_w=10.0, k_f=-5.0, gamma=(2000.0, 2000.0, 20.0),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import optimize
 
-from rtctl import layout as L
+from rtctl.model import layout as L
 
 PAPER_MACHINE = dict(
     mp=8.103, mb=(11.815, 11.815, 16.401, 70.318), ml=(10.875, 10.875, 8.525),
