@@ -56,7 +56,7 @@ class Probe:
 def run_once(hal: str, start: int, settings: list[str], record: Path, sample):
     """One fast run, long enough for both samples; checks the probe's arithmetic."""
     from rtctl.config.loader import load_default
-    from rtctl.runner import run
+    from rtctl.runtime.runner import run
     cfg = load_default(settings)
     rate = float(cfg["loop"]["rate_hz"])
     probe = Probe(sample, start)

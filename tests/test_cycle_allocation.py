@@ -1,6 +1,6 @@
 """The per-cycle path of the sim keeps no memory in steady state, within one real run.
 
-:func:`rtctl.runner.run` builds and runs the real :class:`rtctl.loop.Loop` (core, supervisor,
+:func:`rtctl.runtime.runner.run` builds and runs the real :class:`rtctl.runtime.loop.Loop` (core, supervisor,
 telemetry on a memory-mapped record, :class:`sim_hal.backend.SimHardware`) in fast mode, in a
 child interpreter (:mod:`tests.alloc_probe`: the count covers every thread of a process, and the
 test process may run other threads). The probe counts the interpreter's allocated blocks at

@@ -1,6 +1,6 @@
 """The per-cycle path of the UMAC backend keeps no memory in steady state, within one real run.
 
-:func:`rtctl.runner.run` drives the real loop (core, supervisor, telemetry row) with
+:func:`rtctl.runtime.runner.run` drives the real loop (core, supervisor, telemetry row) with
 :class:`hal.umac.backend.UmacHardware` against the card emulator in its own process, its servo
 clock in lockstep (one host period of card time per cycle line), the loop in fast mode. The
 probe of :mod:`tests.alloc_probe`, in a child interpreter of its own, counts the interpreter's allocated blocks at cycle ``START`` and at
