@@ -98,7 +98,8 @@ def test_product_cycle_sim(cfg, period_s, tmp_path):
 def test_product_cycle_umac(cfg, period_s, tmp_path, unpinned):
     """The product's cycle over the emulator link (fast mode): recorded."""
     from rtctl.config.loader import load_config
-    emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
+    emulator = pytest.importorskip("sim_hal.emulator_process",
+                                   reason="sim_hal.emulator_process not available")
     from conftest import ROOT
     sets = ["trajectory.kind=hold", "hal.umac.heartbeat.timeout_servo_cycles=4000",
             "hal.umac.exchange_timeout_fraction=50"]

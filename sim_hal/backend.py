@@ -241,12 +241,15 @@ class SimHardware(Hardware):
         self._origin_ns = -1
 
     @classmethod
-    def from_config(cls, cfg, period_s: float | None = None, *, faults: SimFaults | None = None,
-                    pacing: str | None = None) -> "SimHardware":
-        """Build from a configuration (``plant.*`` and ``hal.sim.*``).
+    def from_config(cls, cfg, model=None, period_s: float | None = None, *,
+                    faults: SimFaults | None = None, pacing: str | None = None) -> "SimHardware":
+        """Build from a configuration (``plant.*`` and ``hal.sim.*``): the backends' common
+        ``from_config(cfg, model, period_s, **options)`` (:mod:`hal.registry`).
 
-        ``pacing`` defaults to ``hal.sim.pacing`` or, when that is null, follows ``loop.mode``
-        (fast -> lockstep, realtime -> realtime). ``period_s`` defaults to 1 / ``loop.rate_hz``.
+        ``model`` (the controller's MODEL vector) is not used: the plant is the machine of
+        ``plant.*``, which may differ from the controller's model. ``pacing`` defaults to
+        ``hal.sim.pacing`` or, when that is null, follows ``loop.mode`` (fast -> lockstep,
+        realtime -> realtime). ``period_s`` defaults to 1 / ``loop.rate_hz``.
         """
         from rtctl.config.build import build_plant_arrays
         pa = build_plant_arrays(cfg)

@@ -89,7 +89,7 @@ class EmulatorHandle:
 
     def inject(self, spec: str) -> None:
         """Apply a fault spec now (``kind[:args][@t_s]``, see :mod:`sim_hal.emulator`)."""
-        from sim_hal.emulator import parse_fault
+        from sim_hal.emulator_control import parse_fault
         parse_fault(spec)
         self.command(f"EMU INJECT {spec}")
 
@@ -167,7 +167,7 @@ def start_emulator_process(cfg, port: int = 0, *, host: str | None = None, injec
     -------
     EmulatorHandle
     """
-    from sim_hal.emulator import parse_fault
+    from sim_hal.emulator_control import parse_fault
     for spec in inject:
         parse_fault(spec)
     ctx = multiprocessing.get_context("spawn")

@@ -40,7 +40,7 @@ from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
 from rtctl.control.hold import hold_forces
 from rtctl.model.kinematics import forward_kinematics_checked
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from sim_hal.emulator_card import KILLED, OPEN, Card
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, events, run_captured,
                           wait_until)

@@ -37,7 +37,7 @@ import pytest
 
 from hal.umac.backend import UmacHardware
 from rtctl.config.loader import load_default
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from tests.faults import (FaultProxy, SubprocessRun, WriteHook, assert_record_intact,
                           assert_safe_stop, assert_signal_stop, events, free_port, run_captured,
                           skip_unless_selected_slow, wait_until)

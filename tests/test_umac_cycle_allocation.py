@@ -29,7 +29,7 @@ from __future__ import annotations
 import pytest
 
 from rtctl.config.loader import load_default
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from tests.alloc_probe import N_CYCLES, measure
 
 START = 500                # the first sample (past the start-up exchanges and the first cycles)

@@ -40,7 +40,7 @@ import pytest
 from rtctl.config.loader import load_config
 from rtctl.runtime.runner import TRANSIENT_S
 from rtctl.runtime.telemetry import load_record
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[1]
 UMAC_YAML = ROOT / "config" / "umac.yaml"

@@ -16,7 +16,8 @@ EXIT_USAGE = 2     # usage or configuration error
 EXIT_STOP_UNCONFIRMED = 3   # rtctl run: the safe stop's kill was not confirmed by the backend
 
 __all__ = ["EXIT_OK", "EXIT_FAULT", "EXIT_USAGE", "EXIT_STOP_UNCONFIRMED", "add_config_arguments",
-           "add_config_option", "config_from_args", "config_paths", "write_out", "write_err"]
+           "add_config_option", "add_hal_option", "config_from_args", "config_paths",
+           "config_error", "run_verb", "write_out", "write_err"]
 
 
 CONFIG_HELP = ("YAML configuration (default: config/default.yaml); repeat it to compose "
@@ -45,6 +46,24 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
                         default=[], help=SET_HELP)
 
 
+def add_hal_option(parser: argparse.ArgumentParser, *, only: tuple[str, ...] | None = None,
+                   help: str | None = None) -> None:
+    """Add ``--hal NAME``: the backends of :mod:`hal.registry` (``only``: the ones this verb
+    supports, then required; else optional, default the registry's first, the sim)."""
+    from hal import registry
+
+    choices = registry.names() if only is None else tuple(only)
+    for name in choices:
+        registry.get(name)             # a verb cannot name a backend the registry lacks
+    if help is None:
+        help = "backend: " + "; ".join(f"{n} ({registry.get(n).doc})" for n in choices)
+    if only is None:
+        parser.add_argument("--hal", choices=choices, default=choices[0],
+                            help=f"{help} (default: {choices[0]})")
+    else:
+        parser.add_argument("--hal", choices=choices, required=True, help=help)
+
+
 def config_paths(args: argparse.Namespace) -> list:
     """The configuration files named on the command line, base first (default.yaml if none)."""
     from rtctl.config.loader import default_config_path
@@ -70,6 +89,38 @@ def config_from_args(args: argparse.Namespace, overrides=None):
     if overrides is None:
         overrides = list(getattr(args, "overrides", None) or [])
     return load_config(config_paths(args), overrides)
+
+
+def config_error(exc) -> int:
+    """The one configuration-error path of every verb: the errors (each names the key, the
+    value and what is allowed) on stderr; returns :data:`EXIT_USAGE`. ``rtctl.cli.main`` calls
+    it for a ``ConfigErrors`` a verb lets through."""
+    write_err(str(exc))
+    return EXIT_USAGE
+
+
+def run_verb(fn, args: argparse.Namespace, verb: str, *, debug: bool = False) -> int:
+    """Run a verb's ``run(args)`` through the one error path of the command line.
+
+    ``ConfigErrors`` -> :func:`config_error` (exit 2); Ctrl-C -> exit 1; any other exception
+    is a runtime fault: ``rtctl VERB: Type: message`` on stderr (the traceback too when
+    ``debug``), exit 1.
+    """
+    from rtctl.config.spec import ConfigErrors
+
+    try:
+        return int(fn(args))
+    except ConfigErrors as exc:
+        return config_error(exc)
+    except KeyboardInterrupt:
+        write_err("rtctl: interrupted")
+        return EXIT_FAULT
+    except Exception as exc:  # a runtime fault: report it, do not dump a traceback on users
+        write_err(f"rtctl {verb}: {type(exc).__name__}: {exc}")
+        if debug:
+            import traceback
+            write_err(traceback.format_exc())
+        return EXIT_FAULT
 
 
 def write_out(text: str) -> None:

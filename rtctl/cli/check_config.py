@@ -11,7 +11,6 @@ import argparse
 
 from rtctl.cli import (EXIT_OK, EXIT_USAGE, add_config_arguments, config_from_args, config_paths,
                        write_err, write_out)
-from rtctl.config.spec import ConfigErrors
 
 __all__ = ["add_parser", "run"]
 
@@ -31,14 +30,14 @@ def run(args: argparse.Namespace) -> int:
     """Validate; print the resolved YAML (stdout) or the errors (stderr). Returns 0 or 2."""
     from rtctl.config.build import build_core_arrays, build_plant_arrays
     from rtctl.config.loader import dump_yaml
+    from rtctl.config.spec import ConfigErrors
 
+    cfg = config_from_args(args)       # ConfigErrors: rtctl.cli.config_error (exit 2)
     try:
-        cfg = config_from_args(args)
         build_core_arrays(cfg)
         build_plant_arrays(cfg)
-    except ConfigErrors as exc:
-        write_err(str(exc))
-        return EXIT_USAGE
+    except ConfigErrors:               # the one config-error path (rtctl.cli.run_verb)
+        raise
     except ValueError as exc:
         write_err(f"{'+'.join(str(p) for p in config_paths(args))}: {exc}")
         return EXIT_USAGE

@@ -16,7 +16,7 @@ import argparse
 import sys
 
 from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_STOP_UNCONFIRMED, add_config_option,
-                       config_from_args, write_err, write_out)
+                       add_hal_option, config_from_args, write_err, write_out)
 
 __all__ = ["add_parser", "run"]
 
@@ -26,7 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "commission", help="check settings, mapping, signs, encoder scales and offsets",
         description=__doc__.split("\n\n")[1])
-    p.add_argument("--hal", choices=("umac",), required=True, help="the backend")
+    add_hal_option(p, only=("umac",), help="the backend (the card is commissioned)")
     add_config_option(p)
     p.add_argument("--out", metavar="PATH", default="runs/commission.yaml",
                    help="overlay to write when every check passed (default: "

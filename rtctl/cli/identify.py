@@ -15,7 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, config_from_args,
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, add_hal_option,
+                       config_from_args,
                        write_err, write_out)
 
 __all__ = ["add_parser", "run"]
@@ -27,8 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "identify", help="fit the machine's dynamic parameters from excitation runs",
         description=__doc__.split("\n\n")[1] if __doc__ else None)
     add_config_option(parser)
-    parser.add_argument("--hal", choices=("sim", "umac"), default="sim",
-                        help="backend the runs go through (default: sim)")
+    add_hal_option(parser)
     parser.add_argument("--output", metavar="PATH", default=None,
                         help="overlay to write (default: identify.output)")
     parser.add_argument("--json", metavar="FILE", default=None,

@@ -67,7 +67,6 @@ def _positive(name: str, value, unit: str) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the latency test; returns the exit code."""
-    from rtctl.config.spec import ConfigErrors
     from rtctl.runtime.latency import (MAX_CYCLES, Percentiles, format_table, measure_work,
                                run_latency, work_from_record)
     from rtctl.runtime.realtime import RtSettings
@@ -81,11 +80,7 @@ def run(args: argparse.Namespace) -> int:
     if args.work_us is not None and not (math.isfinite(args.work_us) and args.work_us >= 0):
         write_err(f"rtctl latency: --work-us = {args.work_us!r}: must be >= 0 and finite (unit us)")
         return EXIT_USAGE
-    try:
-        cfg = config_from_args(args)
-    except ConfigErrors as exc:
-        write_err(str(exc))
-        return EXIT_USAGE
+    cfg = config_from_args(args)       # ConfigErrors: rtctl.cli.config_error (exit 2)
     lc = cfg["loop"]
     rate = float(lc["rate_hz"]) if args.rate is None else float(args.rate)
     if rate * args.seconds > MAX_CYCLES:

@@ -19,8 +19,7 @@ import importlib
 import sys
 from types import ModuleType
 
-from rtctl.cli import EXIT_FAULT, EXIT_OK, EXIT_USAGE, write_err
-from rtctl.config.spec import ConfigErrors
+from rtctl.cli import EXIT_OK, EXIT_USAGE, run_verb
 
 __all__ = ["main", "build_parser", "load_verbs", "VERBS"]
 
@@ -95,20 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         code = exc.code
         return code if isinstance(code, int) else (EXIT_OK if code is None else EXIT_USAGE)
     _configure_logging(args, cache)
-    try:
-        return int(args._verb_run(args))
-    except ConfigErrors as exc:
-        write_err(str(exc))
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        write_err("rtctl: interrupted")
-        return EXIT_FAULT
-    except Exception as exc:  # a runtime fault: report it, do not dump a traceback on users
-        write_err(f"rtctl {args.verb}: {type(exc).__name__}: {exc}")
-        if args.log_level == "debug":
-            import traceback
-            write_err(traceback.format_exc())
-        return EXIT_FAULT
+    return run_verb(args._verb_run, args, args.verb, debug=args.log_level == "debug")
 
 
 if __name__ == "__main__":

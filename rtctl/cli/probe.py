@@ -15,7 +15,8 @@ import argparse
 import math
 import sys
 
-from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, config_from_args,
+from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, add_hal_option,
+                       config_from_args,
                        write_err, write_out)
 
 __all__ = ["add_parser", "run"]
@@ -26,7 +27,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "probe", help="measure the card's reply time to the cycle line (amplifiers off)",
         description=__doc__.split("\n\n")[1])
-    p.add_argument("--hal", choices=("umac",), required=True, help="the backend to probe")
+    add_hal_option(p, only=("umac",), help="the backend to probe")
     add_config_option(p)
     p.add_argument("--rates", metavar="LIST", default=None,
                    help="comma-separated rates in Hz (default: probe.rates_hz)")

@@ -21,8 +21,7 @@ from __future__ import annotations
 import argparse
 
 from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_STOP_UNCONFIRMED, EXIT_USAGE, add_config_option,
-                       config_from_args, write_err,
-                       write_out)
+                       add_hal_option, config_error, config_from_args, write_err, write_out)
 
 __all__ = ["add_parser", "run"]
 
@@ -37,8 +36,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "129 SIGHUP, 131 SIGQUIT, 148 SIGTSTP) stopped by that signal, 1 a fault tripped the "
         "safe stop or the hardware failed, 2 bad arguments, configuration or gains, 3 the safe "
         "stop's kill was not confirmed")
-    p.add_argument("--hal", choices=("sim", "umac"), default="sim",
-                   help="backend: the simulated plant (default) or the UMAC card")
+    add_hal_option(p)
     add_config_option(p)
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="run length in seconds, lead-in included (default: loop.duration_s)")
@@ -83,11 +81,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if getattr(args, "unsafe_ignore", False):
         overrides.append("supervisor.unsafe_ignore=true")
-    try:
-        cfg = config_from_args(args, overrides)
-    except ConfigErrors as exc:
-        write_err(str(exc))
-        return EXIT_USAGE
+    cfg = config_from_args(args, overrides)   # ConfigErrors: rtctl.cli.config_error (exit 2)
     if args.stream is not None:
         from rtctl.runtime.stream import check_stream_hz, parse_stream_url
         try:
@@ -115,8 +109,7 @@ def run(args: argparse.Namespace) -> int:
                       "confirmed (the amplifiers may still be enabled)")
             return EXIT_STOP_UNCONFIRMED
         if isinstance(exc, ConfigErrors):
-            write_err(str(exc))
-            return EXIT_USAGE
+            return config_error(exc)
         if GainCheckError and isinstance(exc, GainCheckError):
             write_err(f"rtctl run: gain check failed: {exc}")
             return EXIT_USAGE

@@ -22,7 +22,7 @@ import math
 import sys
 
 from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, config_from_args,
-                       write_err, write_out)
+                       run_verb, write_err, write_out)
 
 __all__ = ["add_parser", "run", "main"]
 
@@ -77,14 +77,13 @@ def run(args: argparse.Namespace) -> int:
     if problem:
         write_err(f"rtctl soak: {problem}")
         return EXIT_USAGE
+    cfg = config_from_args(args, overrides=[])     # --set goes on after the preset
     try:
-        cfg = config_from_args(args, overrides=[])     # --set goes on after the preset
         report = soak(cfg, args.minutes, jitter_us=args.jitter_us, latency_us=args.latency_us,
                       record_path=args.record, overrides=args.overrides,
                       late_fraction=args.late_fraction, max_missed=args.max_missed)
-    except ConfigErrors as exc:
-        write_err(str(exc))
-        return EXIT_USAGE
+    except ConfigErrors:               # the --set overrides: rtctl.cli.config_error (exit 2)
+        raise
     except ValueError as exc:
         write_err(f"rtctl soak: {exc}")
         return EXIT_USAGE
@@ -106,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log-json", action="store_true", help="log one JSON object per line")
     args = p.parse_args(argv)
     configure_logging(json=args.log_json, level="info", cache=argv is None)
-    return run(args)
+    return run_verb(run, args, "soak")
 
 
 if __name__ == "__main__":

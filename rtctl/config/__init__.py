@@ -6,7 +6,8 @@
 * :mod:`rtctl.config.build`: ``build_core_arrays``, ``build_plant_arrays``, ``model_from_config``.
 
 The names below are imported lazily, so that ``rtctl.config.spec`` can be imported by modules
-that the schema itself imports (``hal.umac.settings``) without a circular import.
+that the schema itself imports (the backends' settings, through ``hal.registry``) without a
+circular import.
 """
 
 from __future__ import annotations

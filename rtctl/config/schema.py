@@ -1,7 +1,7 @@
 """The one configuration schema of rtctl.
 
-Every key the product reads is declared here (or, for ``hal.umac``, in
-``hal.umac.settings.UMAC_SECTION``) with its kind, default, unit, meaning and allowed values.
+Every key the product reads is declared here (or, for ``hal.<backend>``, in the backend's
+settings section, found through :mod:`hal.registry`) with its kind, default, unit, meaning and allowed values.
 Defaults are the paper's machine (Section 5 of the paper) in simulation; values the paper does
 not give are marked "assumption" in their description. Units are SI throughout.
 
@@ -12,8 +12,7 @@ bounds, start pose inside the position limits).
 
 from __future__ import annotations
 
-import importlib
-
+from hal import registry as backend_registry
 from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.schema_tools import COMMISSION, PROBE, TUNE
 from rtctl.config.spec import ConfigError, Key, Section
@@ -23,7 +22,7 @@ from rtctl.model.layout import STATUS_NAMES
 #: (``rtctl run --unsafe-ignore``), which the run logs and records
 CORRUPT_STATE_NAMES = ("nonfinite", "encoder_fault", "not_converged", "singular", "bad_input")
 
-__all__ = ["SCHEMA", "check_consistency", "UMAC_SECTION"]
+__all__ = ["SCHEMA", "check_consistency"]
 
 _P5 = "paper Sec. 5"
 _ASSUME = "assumption"
@@ -299,33 +298,8 @@ PLANT = Section("The simulated machine (its own model may differ from the contro
 
 
 # ----------------------------------------------------------------------------- hal
-def _umac_section() -> Section:
-    try:
-        module = importlib.import_module("hal.umac.settings")
-    except ModuleNotFoundError as exc:
-        if exc.name not in ("hal.umac.settings", "hal.umac", "hal"):
-            raise
-        return Section("UMAC backend settings (not available in this installation).", {})
-    section = getattr(module, "UMAC_SECTION", None)
-    if not isinstance(section, Section):
-        return Section("UMAC backend settings (not available in this installation).", {})
-    return section
-
-
-UMAC_SECTION = _umac_section()
-
-HAL = Section("Hardware backends.", {
-    "sim": Section("The simulated backend.", {
-        "delay_cycles": Key(int, 0, lo=0, hi=10, doc="measurement/command delay in cycles"),
-        "enable_latency_cycles": Key(int, 0, lo=0, hi=1000,
-                                     doc="periods the plant runs on the enable's forces (the hold "
-                                         "forces) before the first write, as a card does "
-                                         "between the enable and the first command landing"),
-        "pacing": Key(str, None, nullable=True, choices=("lockstep", "realtime"),
-                      doc="lockstep or realtime; null follows loop.mode"),
-    }),
-    "umac": UMAC_SECTION,
-})
+#: ``hal.<name>`` for every backend of the registry (:mod:`hal.registry`), from its settings
+HAL = Section("Hardware backends (hal.registry).", backend_registry.settings_sections())
 
 # ----------------------------------------------------------------------------- telemetry, gain check
 TELEMETRY = Section("Recording of the per-cycle signals.", {

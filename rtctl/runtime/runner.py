@@ -48,7 +48,8 @@ from typing import IO, Any, Callable
 
 import numpy as np
 
-from hal.interface import HAL_CLIPPED, HAL_FAULT_MASK, HalError, hal_status_names
+from hal import registry as backend_registry
+from hal.interface import HAL_FAULT_MASK, HalError, hal_status_names
 from rtctl.model import layout as L
 from rtctl.config.schema import CORRUPT_STATE_NAMES
 from rtctl.control.hold import hold_forces
@@ -56,14 +57,14 @@ from rtctl.runtime.logs import get_logger
 from rtctl.runtime.loop import Loop, LoopStats, SignalStop, StopRequested
 from rtctl.runtime.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.runtime.supervisor import Fault, Supervisor
+from rtctl.runtime.startup import activated_sim, gain_check_delays, run_gain_check, start_pose
+from rtctl.runtime.summary import TRANSIENT_S, format_summary, status_printer, summarize
 from rtctl.runtime.telemetry import (Record, Telemetry, new_run_path, point_latest, recover_crashed,
-                             versions)
+                                     versions)
 
 __all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S",
-           "EXIT_STOP_UNCONFIRMED", "gain_check_delays"]
+           "EXIT_STOP_UNCONFIRMED", "gain_check_delays", "activated_sim"]
 
-#: tracking statistics skip the lead-in and this much more [s]
-TRANSIENT_S = 0.5
 #: exit code of a run whose safe stop the backend did not confirm (rtctl.cli.EXIT_STOP_UNCONFIRMED)
 EXIT_STOP_UNCONFIRMED = 3
 
@@ -124,206 +125,6 @@ def _apply_overrides(cfg, overrides: list[str]):
     return config_from_dict(data, getattr(cfg, "source", "<dict>"), overrides)
 
 
-def start_pose(model: np.ndarray, zs: np.ndarray, exclude: int, tol: float,
-               max_iter: int = 100) -> tuple[np.ndarray, float]:
-    """Pose (3,) [m, m, rad] from slider readings (4,) [m] by FK from the home pose.
-
-    Returns the pose and the encoder-consistency residual [m].
-
-    Raises
-    ------
-    HalError
-        If the readings are not finite or FK fails (the machine cannot be located).
-    """
-    from rtctl.model.kinematics import fk_weights, forward_kinematics
-    if not np.all(np.isfinite(zs)):
-        raise HalError(f"start pose: slider readings {zs.tolist()} are not finite")
-    pose, info = np.zeros(3), np.zeros(2)
-    st = forward_kinematics(model, zs, fk_weights(exclude), np.zeros(3), float(max_iter),
-                            float(tol), np.zeros(L.WS_SIZE), pose, info)
-    if st & (L.ST_SINGULAR | L.ST_NONFINITE | L.ST_BAD_INPUT | L.ST_NOT_CONVERGED):
-        raise HalError(f"start pose: forward kinematics failed for sliders {zs.tolist()} m "
-                       f"({', '.join(L.status_names(st))})")
-    return pose, float(info[0])
-
-
-def activated_sim(cfg, pacing: str):
-    """A warmed core and an ACTIVE sim backend holding the measured start pose, for tools that
-    drive :class:`rtctl.runtime.loop.Loop` themselves (``rtctl latency``, the loop benchmarks).
-
-    Returns ``(core, hw, zs)``; the caller ends with ``hw.deactivate(); hw.close()`` (done
-    here if the set-up fails).
-    """
-    from rtctl.control.core import Core
-    from sim_hal.backend import SimHardware
-
-    core = Core.from_config(cfg)
-    hw = SimHardware.from_config(cfg, pacing=pacing)
-    hw.configure()
-    try:
-        core.warm_up()
-        zs = np.zeros(4)
-        hw.read(0, zs)
-        p0, _ = start_pose(core.model, zs, int(core.opts[L.OPT_FK_EXCLUDE]),
-                           float(core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
-        core.activate(p0, 0.0)
-        hw.activate()
-    except BaseException:
-        hw.deactivate()
-        hw.close()
-        raise
-    return core, hw, zs
-
-
-def _make_backend(hal: str, cfg, arrays, faults):
-    if hal == "sim":
-        from sim_hal.backend import SimHardware
-        return SimHardware.from_config(cfg, arrays.dt, faults=faults)
-    if faults is not None:
-        raise ValueError("faults: fault injection exists only for --hal sim")
-    from hal.umac.backend import UmacHardware   # lazily: the sim never needs the TCP stack
-    return UmacHardware.from_config(cfg, arrays.model, arrays.dt)
-
-
-def gain_check_delays(backend) -> list[int]:
-    """The delays [cycles] the gain check must cover for ``backend``: its measurement delay
-    and every delay 1..``max_delay_cycles`` its link accepts before reporting a timeout."""
-    delay = int(getattr(backend, "measurement_delay_cycles", 0))
-    top = int(getattr(backend, "max_delay_cycles", 0))
-    return sorted({delay, *range(1, top + 1)})
-
-
-def _run_gain_check(cfg, delays: list[int], log) -> str:
-    try:
-        from rtctl.analysis import gaincheck
-    except ImportError:
-        log.info("gain_check", result="skipped: rtctl.analysis.gaincheck not installed")
-        return "not available"
-    if not cfg["gain_check"]["enabled"]:
-        log.info("gain_check", result="disabled in the configuration")
-        return "disabled"
-    tables = []
-    for d in delays:
-        try:
-            report = gaincheck.enforce_gain_check(cfg, d)
-        except gaincheck.GainCheckError as exc:
-            raise gaincheck.GainCheckError(
-                f"{exc} (the link accepts delays up to {max(delays)} cycle(s): every delay in "
-                f"{delays} is checked)") from None
-        if report is None:
-            return "disabled"
-        radius = getattr(report, "radius", None)
-        log.info("gain_check", result="passed", delay_cycles=d,
-                 fast_mode_radius=None if radius is None else round(float(radius), 6))
-        tables.append(report.table() if hasattr(report, "table") else str(report))
-    return "\n".join(tables)
-
-
-def _status_printer(tel: Telemetry, stream: IO[str], period_s: float) -> Callable:
-    from rtctl.runtime.telemetry import COL
-    c_late, c_ey, c_ez = COL["lateness_ns"], COL["e_y_m"], COL["e_z_m"]
-    c_f = COL["F1_cmd_n"]
-
-    def show(n: int, grid: int, overruns: int, missed: int) -> None:
-        lo = max(0, n - 1000)
-        block = tel.data[lo:n]
-        late99 = float(np.percentile(block[:, c_late], 99)) * 1e-3
-        e = math.hypot(block[-1, c_ey], block[-1, c_ez]) * 1e3
-        f = ", ".join(f"{v:7.1f}" for v in block[-1, c_f:c_f + 4])
-        stream.write(f"\rcycle {n:8d}  t {grid * period_s:8.3f} s  late p99 {late99:7.1f} us  "
-                     f"|e| {e:7.3f} mm  F [{f}] N  overruns {overruns} missed {missed}  ")
-        stream.flush()
-    return show
-
-
-def _pct(x: np.ndarray, q: float) -> float:
-    return float(np.percentile(x, q)) if x.size else float("nan")
-
-
-def summarize(rec: Record, lead_time_s: float, period_s: float,
-              transient_s: float = TRANSIENT_S) -> dict:
-    """Tracking (after the lead-in + ``transient_s``), timing and status figures of a record."""
-    n = len(rec)
-    out: dict[str, Any] = {"cycles": n}
-    if n == 0:
-        return out
-    t = rec["t_s"]
-    after = t >= lead_time_s + transient_s
-    track: dict[str, Any] = {"from_s": lead_time_s + transient_s, "samples": int(after.sum())}
-    for col, unit, scale in (("e_y_m", "mm", 1e3), ("e_z_m", "mm", 1e3),
-                             ("e_b_rad", "mrad", 1e3), ("ec_m", "mm", 1e3)):
-        if after.any():
-            e = rec[col][after] * scale
-            track[col] = {"max_abs": float(np.max(np.abs(e))),
-                          "rms": float(np.sqrt(np.mean(e * e))), "unit": unit}
-    out["tracking"] = track
-    timing: dict[str, Any] = {}
-    for col in ("lateness_ns", "read_ns", "compute_ns", "write_ns"):
-        x = rec[col] * 1e-3
-        timing[col] = {"p50_us": _pct(x, 50), "p99_us": _pct(x, 99),
-                       "max_us": float(np.max(x)), "mean_us": float(np.mean(x))}
-    out["clipped_cycles"] = int(np.count_nonzero(rec["hal_write_status"].astype(np.int64)
-                                                 & HAL_CLIPPED))
-    timing["overruns"] = int(rec["overruns_total"][-1])
-    timing["missed"] = int(rec["missed_total"][-1])
-    timing["period_us"] = period_s * 1e6
-    out["timing"] = timing
-    f = rec.cols("F", "_cmd_n")
-    out["forces"] = {"max_abs_n": [float(v) for v in np.max(np.abs(f), axis=0)]}
-    st = rec["core_status"].astype(np.int64)
-    seen = 0
-    for v in np.unique(st):
-        seen |= int(v)
-    out["core_status_seen"] = L.status_names(seen)
-    return out
-
-
-def format_summary(s: dict) -> str:
-    """Render :func:`summarize`'s dict (plus ``fault`` / ``stop_reason`` keys) as a table."""
-    lines = [f"{'run summary':-^72}"]
-    lines.append(f"cycles {s.get('cycles', 0)}   stop: {s.get('stop_reason', '?')}   "
-                 f"record: {s.get('record_path') or '(memory only)'}")
-    tr = s.get("tracking")
-    if tr:
-        lines.append(f"tracking after t = {tr['from_s']:.3f} s ({tr['samples']} samples):")
-        for col in ("e_y_m", "e_z_m", "e_b_rad", "ec_m"):
-            if col in tr:
-                d = tr[col]
-                lines.append(f"  {col:<10} max |.| {d['max_abs']:10.4f} {d['unit']:<5}"
-                             f"rms {d['rms']:10.4f} {d['unit']}")
-    tm = s.get("timing")
-    if tm:
-        lines.append(f"timing (period {tm['period_us']:.1f} us): overruns {tm['overruns']}, "
-                     f"missed cycles {tm['missed']}")
-        lines.append(f"  {'stage':<12}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'mean us':>10}")
-        for col in ("lateness_ns", "read_ns", "compute_ns", "write_ns"):
-            d = tm[col]
-            lines.append(f"  {col[:-3]:<12}{d['p50_us']:10.1f}{d['p99_us']:10.1f}"
-                         f"{d['max_us']:10.1f}{d['mean_us']:10.1f}")
-    if "forces" in s:
-        lines.append("max |F_cmd| N: " + "  ".join(f"{v:.1f}" for v in s["forces"]["max_abs_n"])
-                     + f"   clipped by the backend in {s.get('clipped_cycles', 0)} cycles")
-    st = s.get("stream")
-    if st and "error" in st:
-        lines.append(f"stream: stopped with an error: {st['error']}")
-    elif st:
-        lines.append(f"stream {st['url']}: {st['sent']} sent, {st['dropped']} dropped "
-                     f"(every {st['decimation']} cycles, {st['effective_hz']:g} Hz)")
-    if s.get("unsafe_ignore"):
-        lines.append("UNSAFE: corrupt-state trips ignored: " + ", ".join(s["unsafe_ignore"]))
-    fault = s.get("fault")
-    lines.append(f"fault: {fault['message'] if fault else 'none'}")
-    stop = s.get("stop")
-    if stop:
-        lines.append("safe stop: confirmed (kill acknowledged, amplifiers off)"
-                     if stop.get("confirmed") else
-                     f"safe stop: UNCONFIRMED: {stop.get('unconfirmed_reason')}")
-    for p in s.get("stop_problems", []):
-        lines.append(f"safe-stop problem: {p}")
-    lines.append("-" * 72)
-    return "\n".join(lines)
-
-
 # ----------------------------------------------------------------------------- run
 def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | None = None,
         trajectory: str | None = None, record_path: str | Path | None = None,
@@ -377,8 +178,7 @@ def run(cfg, hal: str = "sim", duration: float | None = None, controller: str | 
     ValueError
         A bad argument.
     """
-    if hal not in ("sim", "umac"):
-        raise ValueError(f"hal = {hal!r}: must be one of sim, umac")
+    backend_registry.get(hal)         # ValueError naming the registered backends
     stop = SignalStop()
     restore_signals = stop.install() if signals else (lambda: None)
     try:
@@ -454,10 +254,10 @@ def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, 
         log.warning("unsafe_ignore", ignored=unsafe,
                     message="trips that guard against corrupt state are switched off "
                             "(--unsafe-ignore)")
-    backend = _make_backend(hal, cfg, arrays, faults)
+    backend = backend_registry.create(hal, cfg, arrays.model, arrays.dt, faults=faults)
     delay = int(getattr(backend, "measurement_delay_cycles", 0))
     delays = gain_check_delays(backend)
-    gain_check = _run_gain_check(cfg, delays, log)
+    gain_check = run_gain_check(cfg, delays, log)
     stage("gain_check")
 
     core = Core(arrays, LeadIn.from_config(cfg))
@@ -498,7 +298,7 @@ def _run(cfg, hal, duration, controller, trajectory, record_path, mode, faults, 
                 sleeper=sleeper, spin_window_ns=int(float(lc["spin_window_us"]) * 1000),
                 overrun_max=int(lc["overrun"]["max_in_window"]),
                 overrun_window=int(lc["overrun"]["window_cycles"]),
-                status_fn=_status_printer(tel, stream, period_s) if show_status else None,
+                status_fn=status_printer(tel, stream, period_s) if show_status else None,
                 status_interval_s=float(lc["status_interval_s"]))
     stop.bind(loop)
     rt = RtApplied()

@@ -211,7 +211,7 @@ def soak(cfg, minutes: float, *, jitter_us: float = 500.0, latency_us: float = 0
     if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes = {minutes!r}: must be > 0 and finite (unit min)")
     from rtctl.runtime.runner import run
-    from sim_hal.emulator import start_emulator_process
+    from sim_hal.emulator_process import start_emulator_process
 
     log = get_logger("rtctl.runtime.soak")
     base = soak_config(cfg, jitter_us=jitter_us, latency_us=latency_us, overrides=overrides)

@@ -21,188 +21,37 @@ At the end :meth:`Telemetry.finalize` writes ``<record>.npz`` (``data``, ``colum
 JSON string ``meta``: resolved config, versions, real-time settings applied, the fault record,
 loop statistics), optionally ``<record>.csv``, and removes the run directory.
 
-Records are never destroyed. A run directory left by a crashed run (its writer's pid, stored in
-``meta.json``, is gone) is **recovered**, not deleted: :func:`recover_partial` writes its rows
-and metadata to a complete ``.npz`` (``meta["recovered"]`` says when and from where) next to
-it, under the name the run would have finalised to (or ``<stem>.recovered-<UTC time>.npz`` if
-that exists), and only then removes the directory. :func:`recover_crashed` does this for every
-crashed run directory in a folder; the runner calls it at start, ``rtctl recover`` on demand.
-A new record on a path whose run directory still exists recovers that directory first.
-
-Columns (units in the names, as everywhere in the records)
------------------------------------------------------------
-``cycle`` grid index, ``t_s`` (the reading's sample time [s] on the HAL's clock, 0 at the
-activation's first reading: the card's servo counter on the UMAC, the plant's grid in the
-simulation; :mod:`rtctl.runtime.loop`), ``dt_s`` (the time since the previous reading [s], the core's
-``dt``), ``core_status`` (ST_* bits), ``hal_read_status`` and
-``hal_write_status`` (HAL_* bits), ``stop_state`` (0 running, 1 ramping down, 2 stopped),
-``missed_total`` and ``overruns_total`` (loop), ``z1_fb_m..z4_fb_m`` (slider positions read),
-``F1_cmd_n..F4_cmd_n`` (forces written to the HAL), the core's outputs with units
-(``F1_ctrl_n``, ``qd_y_m``, ``q_y_m``, ``e_y_m``, ``s_y_m_s``, ``tau_y_n``, ``tauhat_y_n``, ...;
-see :data:`OUT_COLUMNS`), the stage timings ``lateness_ns``, ``read_ns``, ``compute_ns``,
-``write_ns``, ``wake_late_ns`` (the wake-up's lateness, before the spin), ``start_ns`` (the
-cycle's start on the loop's clock, from the loop's start) and ``valid``.
+The format (columns, :func:`pack_row`, :class:`Record`) is :mod:`rtctl.runtime.record_format`;
+reading and recovery (:func:`load_record`, :func:`recover_crashed`) :mod:`rtctl.runtime.records`.
+This module re-exports both, so ``telemetry.COL``, ``telemetry.load_record`` keep working.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import datetime
 import json
-import math
 import os
-import platform
 import shutil
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
 
 import numpy as np
 
 from rtctl.model import layout as L
-from rtctl.model._jit import kernel
+from rtctl.runtime.record_format import (  # noqa: F401 - re-exported: the record's names
+    COL, COLUMNS, CYC_CORE_ST, CYC_CYCLE, CYC_COMPUTE, CYC_DT, CYC_HAL_RD, CYC_HAL_WR, CYC_LATE,
+    CYC_MISSED, CYC_NAMES, CYC_OVERRUNS, CYC_READ, CYC_SIZE, CYC_START, CYC_STOP, CYC_T,
+    CYC_WAKE, CYC_WRITE, FORMAT_VERSION, NCOL, OUT_COLUMNS, Record, jsonable, pack_row,
+    partial_dir_for, versions)
+from rtctl.runtime.records import (  # noqa: F401 - re-exported
+    crashed_partials, load_record, new_run_path, point_latest, recover_crashed,
+    recover_partial)
 
 __all__ = [
     "COLUMNS", "OUT_COLUMNS", "NCOL", "CYC_SIZE", "Telemetry", "Record", "load_record",
     "pack_row", "versions", "partial_dir_for", "FORMAT_VERSION", "recover_partial",
     "recover_crashed", "crashed_partials", "new_run_path", "point_latest",
 ]
-
-FORMAT_VERSION = 1
-
-# ----------------------------------------------------------------------------- columns
-_UNITS_LIN = {"y": "m", "z": "m", "b": "rad"}
-
-
-def _out_column(name: str) -> str:
-    """Record name (with unit) of a core output slot named in rtctl.model.layout.OUT_NAMES."""
-    if name[0] == "F" and name[1:].isdigit():
-        return f"{name}_ctrl_n"
-    base, _, axis = name.rpartition("_")
-    lin = _UNITS_LIN.get(axis, "")
-    if base in ("qd", "q", "e"):
-        return f"{name}_{lin}"
-    if base in ("qd_dot", "qdot", "s"):
-        return f"{name}_{lin}_s"
-    if base == "qd_ddot":
-        return f"{name}_{lin}_s2"
-    if base in ("tau", "tauhat"):
-        return f"{name}_{'nm' if axis == 'b' else 'n'}"
-    simple = {"ec": "ec_m", "fk_res": "fk_res_m", "alloc_err": "alloc_err_n", "alpha": "alpha_rad"}
-    return simple.get(name, name)
-
-
-OUT_COLUMNS = tuple(_out_column(n) for n in L.OUT_NAMES)
-
-# per-cycle scalars filled by the loop into a (CYC_SIZE,) float64 array, in this order
-CYC_NAMES = ("cycle", "t_s", "dt_s", "core_status", "hal_read_status", "hal_write_status",
-             "stop_state", "missed_total", "overruns_total",
-             "lateness_ns", "read_ns", "compute_ns", "write_ns", "wake_late_ns", "start_ns")
-CYC_SIZE = len(CYC_NAMES)
-(CYC_CYCLE, CYC_T, CYC_DT, CYC_CORE_ST, CYC_HAL_RD, CYC_HAL_WR, CYC_STOP, CYC_MISSED,
- CYC_OVERRUNS, CYC_LATE, CYC_READ, CYC_COMPUTE, CYC_WRITE, CYC_WAKE, CYC_START) = range(CYC_SIZE)
-_N_HEAD = 9   # CYC_NAMES[:9] come first in a row, the four timings after the core outputs
-
-COLUMNS = (
-    CYC_NAMES[:_N_HEAD]
-    + tuple(f"z{i}_fb_m" for i in range(1, 5))
-    + tuple(f"F{i}_cmd_n" for i in range(1, 5))
-    + OUT_COLUMNS
-    + CYC_NAMES[_N_HEAD:]
-    + ("valid",)
-)
-NCOL = len(COLUMNS)
-COL = {name: i for i, name in enumerate(COLUMNS)}
-_C_ZS = COL["z1_fb_m"]
-_C_FCMD = COL["F1_cmd_n"]
-_C_OUT = COL[OUT_COLUMNS[0]]
-_C_TIMING = COL["lateness_ns"]
-_C_VALID = COL["valid"]
-assert len(set(COLUMNS)) == NCOL
-
-
-@kernel
-def pack_row(cyc, zs, f_cmd, core_out, row, data):
-    """Copy one cycle into ``data[row]`` (``valid`` written last).
-
-    Parameters
-    ----------
-    cyc : (CYC_SIZE,) float64
-        Per-cycle scalars in the order of ``CYC_NAMES``.
-    zs : (4,) float64
-        Slider positions read from the HAL [m].
-    f_cmd : (4,) float64
-        Forces written to the HAL [N].
-    core_out : (OUT_SIZE,) float64
-        The core's output vector.
-    row : int
-        Row to fill; ignored (status ST_BAD_INPUT) when outside ``data``.
-    data : (capacity, NCOL) float64
-        The record, modified in place.
-
-    Returns
-    -------
-    int
-        ST_OK, or ST_BAD_INPUT if ``row`` is out of range.
-    """
-    if row < 0 or row >= data.shape[0]:
-        return L.ST_BAD_INPUT
-    for i in range(_N_HEAD):
-        data[row, i] = cyc[i]
-    for i in range(4):
-        data[row, _C_ZS + i] = zs[i]
-        data[row, _C_FCMD + i] = f_cmd[i]
-    for i in range(L.OUT_SIZE):
-        data[row, _C_OUT + i] = core_out[i]
-    for i in range(CYC_SIZE - _N_HEAD):
-        data[row, _C_TIMING + i] = cyc[_N_HEAD + i]
-    data[row, _C_VALID] = 1.0
-    return L.ST_OK
-
-
-# ----------------------------------------------------------------------------- metadata, paths
-def versions() -> dict[str, str]:
-    """Versions of the interpreter and of the numerical stack, for the record's metadata."""
-    import numba
-
-    import rtctl
-    return {"python": platform.python_version(), "numpy": np.__version__,
-            "numba": numba.__version__, "rtctl": rtctl.__version__,
-            "platform": platform.platform()}
-
-
-def partial_dir_for(record_path: str | os.PathLike) -> Path:
-    """The run directory used while recording ``record_path`` (``x.npz`` -> ``x.partial/``)."""
-    p = Path(record_path)
-    stem = p.name[:-4] if p.name.endswith(".npz") else p.name
-    return p.with_name(stem + ".partial")
-
-
-def jsonable(obj: Any, *, strict: bool = False) -> Any:
-    """``obj`` as plain JSON types (numpy scalars and arrays, tuples, paths converted).
-
-    ``strict=True`` also writes non-finite floats as strings ("nan", "inf"), for readers that
-    accept only standard JSON; otherwise they stay floats (``json`` writes NaN / Infinity).
-    """
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v, strict=strict) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v, strict=strict) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist(), strict=strict)
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return str(v) if strict and not math.isfinite(v) else v
-    if isinstance(obj, Path):
-        return str(obj)
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    return repr(obj)
 
 
 # ----------------------------------------------------------------------------- writer
@@ -393,72 +242,6 @@ class Telemetry:
         self._hdr = None
 
 
-# ----------------------------------------------------------------------------- reader
-@dataclass
-class Record:
-    """A run record: ``data`` (n, NCOL), column names, metadata.
-
-    ``rec["e_y_m"]`` is one column; ``rec.cols("F", "_cmd_n")`` stacks ``F1_cmd_n..F4_cmd_n``.
-    ``complete`` is True for a finalised ``.npz``, False for a partial memmap.
-    """
-
-    data: np.ndarray
-    columns: tuple[str, ...]
-    meta: dict = field(default_factory=dict)
-    complete: bool = True
-    path: Path | None = None
-
-    def __post_init__(self) -> None:
-        self.columns = tuple(self.columns)
-        self._index = {c: i for i, c in enumerate(self.columns)}
-
-    def __len__(self) -> int:
-        return int(self.data.shape[0])
-
-    def __contains__(self, name: str) -> bool:
-        return name in self._index
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        try:
-            return self.data[:, self._index[name]]
-        except KeyError:
-            raise KeyError(f"no column {name!r} in the record (columns: "
-                           f"{', '.join(self.columns[:12])}, ...)") from None
-
-    def cols(self, prefix: str, suffix: str = "", names: Sequence[str] = ("1", "2", "3", "4")
-             ) -> np.ndarray:
-        """Columns ``prefix + n + suffix`` for n in ``names`` stacked as (n_rows, len(names))."""
-        return np.column_stack([self[f"{prefix}{n}{suffix}"] for n in names])
-
-    @property
-    def fault(self) -> dict | None:
-        return self.meta.get("fault")
-
-
-def _load_partial(run_dir: Path) -> Record:
-    data = np.load(run_dir / "telemetry.npy", mmap_mode="r")
-    try:
-        header = np.load(run_dir / "header.npy")
-        n = int(header[0])
-    except (OSError, ValueError):
-        n = 0
-    valid = data[:, _C_VALID]
-    cap = data.shape[0]
-    n = min(max(n, 0), cap)
-    while n < cap and valid[n] == 1.0:        # rows written after the last header update
-        n += 1
-    meta: dict = {}
-    columns = COLUMNS
-    meta_file = run_dir / "meta.json"
-    if meta_file.exists():
-        try:
-            doc = json.loads(meta_file.read_text())
-            meta = doc.get("meta", {})
-            columns = tuple(doc.get("columns", COLUMNS))
-        except (OSError, ValueError):
-            pass
-    return Record(np.array(data[:n]), columns, meta, complete=False, path=run_dir)
-
 
 # ----------------------------------------------------------------------------- writeback
 _SYNC_FILE_RANGE_WRITE = 2
@@ -482,135 +265,3 @@ def _start_writeback(fd: int, offset: int, nbytes: int) -> None:
     if _SYNC_RANGE is not None:
         _SYNC_RANGE(fd, offset, nbytes, _SYNC_FILE_RANGE_WRITE)
 
-
-# ----------------------------------------------------------------------------- run names, recovery
-def _utc_stamp() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
-
-
-def new_run_path(directory: str | os.PathLike, prefix: str = "run") -> Path:
-    """A fresh ``<directory>/<prefix>-<UTC time to the microsecond>.npz`` (no file, final or
-    partial, of that name exists)."""
-    d = Path(directory)
-    while True:
-        p = d / f"{prefix}-{_utc_stamp()}.npz"
-        if not p.exists() and not partial_dir_for(p).exists():
-            return p
-
-
-def point_latest(latest: str | os.PathLike, target: str | os.PathLike) -> Path:
-    """Make ``latest`` a relative symlink to ``target`` (atomically). A regular file already at
-    ``latest`` (a record of an older layout) is kept: renamed to a run name first."""
-    latest, target = Path(latest), Path(target)
-    latest.parent.mkdir(parents=True, exist_ok=True)
-    if latest.exists() and not latest.is_symlink():
-        os.replace(latest, new_run_path(latest.parent, "kept"))
-    tmp = latest.with_name(f".{latest.name}.{os.getpid()}.tmp")
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
-    os.symlink(os.path.relpath(target, latest.parent), tmp)
-    os.replace(tmp, latest)
-    return latest
-
-
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def crashed_partials(directory: str | os.PathLike) -> list[Path]:
-    """Run directories (``*.partial`` with ``telemetry.npy``) in ``directory`` whose writer is
-    gone: the pid in their ``meta.json`` is neither alive nor this process's."""
-    d = Path(directory)
-    if not d.is_dir():
-        return []
-    out = []
-    for run_dir in sorted(d.glob("*.partial")):
-        if not (run_dir / "telemetry.npy").exists():
-            continue
-        try:
-            pid = int(json.loads((run_dir / "meta.json").read_text()).get("pid", 0))
-        except (OSError, ValueError, TypeError):
-            pid = 0
-        if pid == os.getpid() or _pid_alive(pid):
-            continue                          # a run that is still going
-        out.append(run_dir)
-    return out
-
-
-def recover_partial(run_dir: str | os.PathLike) -> Path:
-    """Turn a run directory into a complete ``.npz`` (every valid row, the metadata known at
-    start, ``meta["recovered"]``); the directory is removed only once the file is in place.
-
-    Returns the ``.npz`` written: the run's own final name, or ``<stem>.recovered-<UTC>.npz``
-    when a file of that name exists.
-    """
-    run_dir = Path(run_dir)
-    rec = _load_partial(run_dir)
-    stem = run_dir.name[:-len(".partial")] if run_dir.name.endswith(".partial") else run_dir.name
-    dest = run_dir.with_name(stem + ".npz")
-    if dest.exists() or dest.is_symlink():
-        dest = run_dir.with_name(f"{stem}.recovered-{_utc_stamp()}.npz")
-    meta = dict(rec.meta)
-    meta["recovered"] = {"utc": _utc_stamp(), "from": str(run_dir), "rows": len(rec),
-                         "note": "the run did not finalise (killed or crashed); every valid "
-                                 "row it wrote is kept"}
-    tmp = dest.with_name(dest.name + ".tmp.npz")
-    with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, data=np.ascontiguousarray(rec.data),
-                            columns=np.array(rec.columns), meta=np.array(json.dumps(
-                                jsonable(meta))))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, dest)
-    shutil.rmtree(run_dir, ignore_errors=True)
-    return dest
-
-
-def recover_crashed(directory: str | os.PathLike) -> list[Path]:
-    """:func:`recover_partial` for every :func:`crashed_partials` of ``directory``."""
-    return [recover_partial(d) for d in crashed_partials(directory)]
-
-
-def load_record(path: str | os.PathLike) -> Record:
-    """Read a run record: a final ``.npz`` or a partial run directory (``*.partial``).
-
-    Given ``x.npz`` while the partial directory ``x.partial/`` exists, the partial directory
-    is read: a newer run on that path is still going, or was killed before it could finalise
-    (the directory is removed when a run finalises). ``Record.complete`` tells which it was.
-
-    Raises
-    ------
-    FileNotFoundError
-        If neither exists.
-    ValueError
-        If the file is not a run record.
-    """
-    p = Path(path)
-    if p.is_symlink():                    # runs/latest.npz -> run-<time>.npz
-        p = p.parent / os.readlink(p)
-    partial = partial_dir_for(p)
-    if p.suffix == ".npz" and partial.is_dir() and (partial / "telemetry.npy").exists():
-        return _load_partial(partial)     # a newer run is going (or died) on this path
-    if p.is_dir():
-        if not (p / "telemetry.npy").exists():
-            raise ValueError(f"record = {str(p)!r}: a directory without telemetry.npy is not a "
-                             "run record")
-        return _load_partial(p)
-    if p.is_file():
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                data = np.array(z["data"])
-                columns = tuple(str(c) for c in z["columns"])
-                meta = json.loads(str(z["meta"]))
-        except (KeyError, ValueError, OSError) as exc:
-            raise ValueError(f"record = {str(p)!r}: not a run record ({exc})") from None
-        return Record(data, columns, meta, complete=True, path=p)
-    raise FileNotFoundError(f"record = {str(p)!r}: no such file (nor {partial})")
