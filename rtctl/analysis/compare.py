@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.model import layout as L
+from rtctl.model.controllers import NAMES
 from rtctl.analysis.simulate import Result, simulate_config
 
 __all__ = ["CONTROLLERS", "compare", "comparison_table", "plot_comparison"]
 
-CONTROLLERS = ("asmc", "smc", "pd_gravity", "computed_torque")
+CONTROLLERS = NAMES            # every law of the controller table (rtctl.model.controllers)
 
 _COLUMNS = (("controller", "{:<16}", 16), ("max|e_y| mm", "{:>12.4f}", 12),
             ("max|e_z| mm", "{:>12.4f}", 12), ("rms e_c mm", "{:>11.4f}", 11),

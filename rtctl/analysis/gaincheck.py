@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.model import layout as L
+from rtctl.model.controllers import GAIN_SLOTS, law_of
 from rtctl.control.core import control_step
 from rtctl.model.kinematics import inverse_kinematics
 from sim_hal.plant import plant_step
@@ -174,8 +175,11 @@ class LoopModel:
         self.params[traj + L.TRAJ_T0] = 0.0
         lim = L.OFF_LIMITS
         self.params[lim + L.LIM_FTRIP:lim + L.LIM_FTRIP + 4] = np.inf
-        if self.opts[L.OPT_CONTROLLER] == L.CTRL_SMC and self.opts[L.OPT_SWITCH] == L.SWITCH_SGN:
-            self.params[L.OFF_GAINS + L.GAIN_KSW:L.OFF_GAINS + L.GAIN_KSW + 3] = 0.0
+        law = law_of(self.opts)                    # how this law is linearised
+        if self.opts[L.OPT_SWITCH] == L.SWITCH_SGN:
+            for key in law.gain_check.zero_with_sgn:
+                g = L.OFF_GAINS + GAIN_SLOTS[key]
+                self.params[g:g + 3] = 0.0
         self.model = np.array(self.params[L.OFF_MODEL:L.OFF_MODEL + L.MODEL_SIZE])
         self.plant = np.zeros(L.PL_SIZE)
         self.plant[L.PL_FSAT:L.PL_FSAT + 4] = np.inf
@@ -186,7 +190,7 @@ class LoopModel:
         self.plant[L.PL_FOFF:L.PL_FOFF + 4] = drv[L.DRV_FOFF:L.DRV_FOFF + 4]
         self.plant[L.PL_AMP_BW:L.PL_AMP_BW + 4] = drv[L.DRV_AMP_BW:L.DRV_AMP_BW + 4]
         self.lag = bool(np.any(np.isfinite(drv[L.DRV_AMP_BW:L.DRV_AMP_BW + 4])))
-        self.adaptive = int(self.opts[L.OPT_CONTROLLER]) == L.CTRL_ASMC
+        self.adaptive = "tau_hat" in law.gain_check.state
         self.tracker = int(self.opts[L.OPT_VEL_EST]) == L.VEL_TRACK
         self.cstate = np.zeros(L.CS_SIZE)
         self.pstate = np.zeros(L.PS_SIZE)
@@ -196,10 +200,9 @@ class LoopModel:
         self.out = np.zeros(L.OUT_SIZE)
         self.zs = np.zeros(4)
         c = cfg["controller"]
-        self.label = (f"{c['type']} ({c['law']} law, sigma {c['sigma']}, switching "
-                      f"{c['switching']}, velocity {c['velocity_estimator']['kind']})")
-        if c["type"] in ("pd_gravity", "computed_torque"):
-            self.label = f"{c['type']} (velocity {c['velocity_estimator']['kind']})"
+        self.label = law.gain_check.label.format(
+            type=c["type"], law=c["law"], sigma=c["sigma"], switching=c["switching"],
+            velocity=c["velocity_estimator"]["kind"])
 
     def size(self, delay: int) -> int:
         """Length of the state vector for ``delay`` cycles."""

@@ -22,6 +22,7 @@ import argparse
 
 from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_STOP_UNCONFIRMED, EXIT_USAGE, add_config_option,
                        add_hal_option, config_error, config_from_args, write_err, write_out)
+from rtctl.model.controllers import NAMES
 
 __all__ = ["add_parser", "run"]
 
@@ -41,7 +42,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="run length in seconds, lead-in included (default: loop.duration_s)")
     p.add_argument("--controller", metavar="NAME", default=None,
-                   help="controller.type: asmc, smc, pd_gravity or computed_torque")
+                   help="controller.type: " + ", ".join(NAMES))
     p.add_argument("--trajectory", metavar="NAME", default=None,
                    help="trajectory.kind: circle, points or hold")
     p.add_argument("--record", metavar="PATH", default=None,

@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rtctl.model import layout as L
+from rtctl.model.controllers import GAIN_SLOTS, LAWS
 from rtctl.config.loader import Config, config_from_dict
 
 __all__ = [
@@ -37,9 +38,7 @@ __all__ = [
 
 #: config string -> layout code, per option slot.
 CHOICE_CODES = {
-    L.OPT_CONTROLLER: ("controller.type", {"asmc": L.CTRL_ASMC, "smc": L.CTRL_SMC,
-                                           "pd_gravity": L.CTRL_PDG,
-                                           "computed_torque": L.CTRL_CTPD}),
+    L.OPT_CONTROLLER: ("controller.type", {law.name: law.code for law in LAWS}),
     L.OPT_LAW: ("controller.law", {"printed": L.LAW_PRINTED, "reaching": L.LAW_REACHING}),
     L.OPT_SIGMA: ("controller.sigma", {"paper": L.SIGMA_PAPER, "projector": L.SIGMA_PROJECTOR}),
     L.OPT_SWITCH: ("controller.switching", {"sgn": L.SWITCH_SGN, "sat": L.SWITCH_SAT}),
@@ -209,10 +208,7 @@ def trip_mask_from_ignore(ignore) -> int:
 def _gains(c: Config) -> np.ndarray:
     g = c.controller.gains
     gains = np.zeros(L.GAIN_SIZE)
-    for slot, name in ((L.GAIN_GAMMA, "Gamma"), (L.GAIN_LAMBDA, "Lambda"), (L.GAIN_K, "k"),
-                       (L.GAIN_KW, "k_w"), (L.GAIN_KF, "k_f"), (L.GAIN_ADAPT, "gamma"),
-                       (L.GAIN_PHI, "phi"), (L.GAIN_KSW, "k_sw"), (L.GAIN_KP, "kp"),
-                       (L.GAIN_KD, "kd"), (L.GAIN_TAUHAT_MAX, "tau_hat_max")):
+    for name, slot in GAIN_SLOTS.items():
         _put(gains, slot, g[name])
     gains[L.GAIN_VEL_CUTOFF] = c.controller.velocity_estimator.cutoff_hz
     gains[L.GAIN_VEL_BANDWIDTH] = c.controller.velocity_estimator.bandwidth_hz

@@ -16,6 +16,7 @@ from hal import registry as backend_registry
 from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.schema_tools import COMMISSION, PROBE, TUNE
 from rtctl.config.spec import ConfigError, Key, Section
+from rtctl.model.controllers import LAWS
 from rtctl.model.layout import STATUS_NAMES
 
 #: trips that guard against corrupt state: ignoring one needs ``supervisor.unsafe_ignore``
@@ -122,9 +123,8 @@ _GAINS = Section("Controller gains, per axis [y, z, beta].", {
 })
 
 CONTROLLER = Section("The control law and its options.", {
-    "type": Key(str, "asmc", choices=("asmc", "smc", "pd_gravity", "computed_torque"),
-                doc="asmc: the paper's synchronized adaptive SMC; smc: conventional SMC; "
-                    "pd_gravity: PD + gravity compensation; computed_torque: computed-torque PD"),
+    "type": Key(str, LAWS[0].name, choices=tuple(law.name for law in LAWS),
+                doc="; ".join(f"{law.name}: {law.doc}" for law in LAWS)),   # the controller table
     "law": Key(str, "printed", choices=("printed", "reaching"),
                doc="printed: eq. (35) as printed; reaching: the form that enforces the reaching "
                    "law (33) (see docs/model.md)"),

@@ -14,9 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rtctl.model.controllers import LAWS
+
 __all__ = ["Dimension", "SearchSpace", "search_space", "round_sig", "SUPPORTED_TYPES"]
 
-SUPPORTED_TYPES = ("asmc", "smc")   # the laws with Lambda and k (docs/control.md)
+#: the laws with Lambda and k (docs/control.md), from the controller table
+SUPPORTED_TYPES = tuple(law.name for law in LAWS if {"Lambda", "k"} <= set(law.gains))
 
 
 def round_sig(x: float, digits: int = 3) -> float:
