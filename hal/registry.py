@@ -63,6 +63,9 @@ class Backend:
     options : tuple of str
         The keyword options the factory accepts (e.g. ``("faults",)``); any other option given
         a value other than None is refused with a ValueError.
+    emulator : str, callable or None
+        A stand-in for the hardware, run in its own process: ``(cfg, port=0) -> handle`` with
+        ``port`` and ``stop()`` (the card emulator for ``umac``; ``rtctl soak`` runs on it).
     """
 
     name: str
@@ -70,6 +73,7 @@ class Backend:
     settings: Any = None
     doc: str = ""
     options: tuple[str, ...] = ()
+    emulator: str | Callable[..., Any] | None = None
 
     def load_factory(self) -> Callable[..., Any]:
         """The factory callable (imports its module)."""
@@ -79,13 +83,20 @@ class Backend:
         """The settings Section, or None (imports its module)."""
         return _resolve(self.settings) if isinstance(self.settings, str) else self.settings
 
+    def load_emulator(self) -> Callable[..., Any]:
+        """The emulator's start function; ValueError if the backend has none."""
+        if self.emulator is None:
+            raise ValueError(f"--hal {self.name}: no emulator is registered for this backend")
+        return _resolve(self.emulator) if isinstance(self.emulator, str) else self.emulator
+
 
 #: the backends of the product, in ``--hal`` order (the first is the default)
 BUILTIN = (
     Backend("sim", "sim_hal.backend:SimHardware.from_config", "sim_hal.settings:SIM_SECTION",
             "the simulated plant", options=("faults", "pacing")),
     Backend("umac", "hal.umac.backend:UmacHardware.from_config", "hal.umac.settings:UMAC_SECTION",
-            "the Delta Tau UMAC card over TCP"),
+            "the Delta Tau UMAC card over TCP",
+            emulator="sim_hal.emulator_process:start_emulator_process"),
 )
 
 _TABLE: dict[str, Backend] = {b.name: b for b in BUILTIN}

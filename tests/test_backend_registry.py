@@ -154,3 +154,10 @@ def test_the_sim_backend_does_not_import_the_tcp_stack():
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
     assert done.returncode == 0, done.stderr
+
+
+def test_the_card_emulator_is_found_through_the_registry():
+    from sim_hal.emulator_process import start_emulator_process
+    assert registry.get("umac").load_emulator() is start_emulator_process
+    with pytest.raises(ValueError, match="no emulator is registered"):
+        registry.get("sim").load_emulator()

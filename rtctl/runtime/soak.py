@@ -1,6 +1,7 @@
 """The soak test: minutes of real-time ``--hal umac`` against the card emulator with reply jitter.
 
-:func:`soak` starts the emulator in its own process (``sim_hal.emulator``) with
+:func:`soak` starts the emulator in its own process (the ``umac`` entry's emulator in
+:mod:`hal.registry`: ``sim_hal.emulator``) with
 ``hal.umac.emulator.latency_us`` / ``jitter_us`` set, runs the controller against it in this
 process (:func:`rtctl.runtime.runner.run`, real-time mode, SIGINT / SIGTERM end it with a safe stop) and
 reports what the run met (:class:`SoakReport`):
@@ -210,9 +211,10 @@ def soak(cfg, minutes: float, *, jitter_us: float = 500.0, latency_us: float = 0
             raise ValueError(f"{name} = {value!r}: must be in [0, 1e6] (unit us)")
     if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes = {minutes!r}: must be > 0 and finite (unit min)")
+    from hal import registry
     from rtctl.runtime.runner import run
-    from sim_hal.emulator_process import start_emulator_process
 
+    start_emulator_process = registry.get("umac").load_emulator()   # the card emulator
     log = get_logger("rtctl.runtime.soak")
     base = soak_config(cfg, jitter_us=jitter_us, latency_us=latency_us, overrides=overrides)
     handle = start_emulator_process(base, port=0)
