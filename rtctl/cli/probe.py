@@ -16,8 +16,7 @@ import math
 import sys
 
 from rtctl.cli import (EXIT_FAULT, EXIT_OK, EXIT_USAGE, add_config_option, add_hal_option,
-                       config_from_args,
-                       write_err, write_out)
+                       config_from_args, write_err, write_out)
 
 __all__ = ["add_parser", "run"]
 
