@@ -383,8 +383,9 @@ identify:
   coulomb_smoothing_speed: 0.001
   # a parameter whose column of the measured regressor (unit-norm columns, QR in order) keeps
   # less than this share off the earlier ones is grouped with them (not told apart by the
-  # excitation); in (0, 1)
-  rank_tolerance: 0.03
+  # excitation); a grouped column's remainder biases the others (0.03 grouped m_l3 and biased
+  # I_p by -54 %); in (0, 1)
+  rank_tolerance: 0.003
   # Excitation runs: sums of sines per axis (trajectory.kind sines) about the start pose,
   # within the limits; frequencies and phases from a random search for the best-conditioned
   # regressor.
@@ -420,7 +421,7 @@ identify:
   # The overlay is written only when the fit passes all of these.
   checks:
     # condition number of the measured base regressor (columns scaled to unit norm); >= 1
-    max_condition: 200.0
+    max_condition: 2000.0
     # fit residual, rms over rms of the task forces' variation; > 0
     max_residual: 0.05
     # validation force prediction error, rms over rms of the task forces' variation; > 0

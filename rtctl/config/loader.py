@@ -22,7 +22,7 @@ from typing import Any, Iterator
 import yaml
 
 import rtctl
-from rtctl.config.schema import SCHEMA, check_consistency
+from rtctl.config.schema import SCHEMA, check_consistency, check_screw_lead
 from rtctl.config.spec import ConfigError, ConfigErrors, Key, Section, validate
 
 __all__ = [
@@ -264,6 +264,7 @@ def config_from_dict(data: Any, source: str = "<dict>", overrides: Iterable[str]
     errors.extend(errs)
     if not errors:
         errors.extend(check_consistency(resolved, source))
+        errors.extend(check_screw_lead(work, resolved, source))
     if errors:
         raise ConfigErrors(errors)
     return Config(resolved, source)

@@ -16,14 +16,14 @@ import importlib
 
 from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.schema_tools import COMMISSION, PROBE, TUNE
-from rtctl.config.spec import ConfigError, Key, Section
+from rtctl.config.spec import ConfigError, Key, Section, format_value
 from rtctl.layout import STATUS_NAMES
 
 #: trips that guard against corrupt state: ignoring one needs ``supervisor.unsafe_ignore``
 #: (``rtctl run --unsafe-ignore``), which the run logs and records
 CORRUPT_STATE_NAMES = ("nonfinite", "encoder_fault", "not_converged", "singular", "bad_input")
 
-__all__ = ["SCHEMA", "check_consistency", "UMAC_SECTION"]
+__all__ = ["SCHEMA", "check_consistency", "check_screw_lead", "UMAC_SECTION"]
 
 _P5 = "paper Sec. 5"
 _ASSUME = "assumption"
@@ -363,6 +363,32 @@ SCHEMA = Section("rtctl configuration.", {
     "tune": TUNE,
     "identify": IDENTIFY,
 })
+
+
+def _stated(data, path: str) -> bool:
+    """Whether the raw (unresolved) ``data`` states the dotted ``path``."""
+    for part in path.split("."):
+        if not (isinstance(data, dict) and part in data):
+            return False
+        data = data[part]
+    return True
+
+
+def check_screw_lead(data, cfg: dict, source: str = "<config>") -> list[ConfigError]:
+    """The screw lead is stated twice, for the model (``machine.drive_train.screw_lead``) and
+    for the card's force scaling (``hal.umac.drive.screw_lead_m``): when the configuration's
+    data (files and overrides, before the defaults) states both, they must agree per slider.
+    ``cfg`` is the resolved configuration."""
+    keys = ("machine.drive_train.screw_lead", "hal.umac.drive.screw_lead_m")
+    if not all(_stated(data, k) for k in keys):
+        return []
+    model = list(cfg["machine"]["drive_train"]["screw_lead"])
+    card = list(cfg["hal"]["umac"]["drive"]["screw_lead_m"])
+    if all(abs(a - b) <= 1e-12 + 1e-9 * abs(b) for a, b in zip(model, card)):
+        return []
+    return [ConfigError(source, keys[0], f"must equal {keys[1]} = {format_value(card)} (unit m; "
+                        "the same ball screws: the model's reflected inertia and the card's "
+                        "force scaling would disagree)", model)]
 
 
 def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:

@@ -70,10 +70,12 @@ IDENTIFY = Section("Identification of the machine's parameters (rtctl identify, 
     "coulomb_smoothing_speed": Key(float, 1e-3, unit="m/s", lo=0, lo_open=True,
                                    doc="v_eps of the Coulomb term Fc tanh(v / v_eps) in the fit "
                                        f"({_ASSUME})"),
-    "rank_tolerance": Key(float, 0.03, lo=0, lo_open=True, hi=1, hi_open=True,
+    "rank_tolerance": Key(float, 0.003, lo=0, lo_open=True, hi=1, hi_open=True,
                           doc="a parameter whose column of the measured regressor (unit-norm "
                               "columns, QR in order) keeps less than this share off the earlier "
-                              "ones is grouped with them (not told apart by the excitation)"),
+                              "ones is grouped with them (not told apart by the excitation); "
+                              "a grouped column's remainder biases the others (0.03 grouped "
+                              "m_l3 and biased I_p by -54 %)"),
     "excitation": Section("Excitation runs: sums of sines per axis (trajectory.kind sines) about "
                           "the start pose, within the limits; frequencies and phases from a "
                           "random search for the best-conditioned regressor.", {
@@ -109,7 +111,7 @@ IDENTIFY = Section("Identification of the machine's parameters (rtctl identify, 
         "sample_hz": Key(float, 200.0, unit="Hz", lo=1, doc="rate the samples are decimated to"),
     }),
     "checks": Section("The overlay is written only when the fit passes all of these.", {
-        "max_condition": Key(float, 200.0, lo=1, doc="condition number of the measured base "
+        "max_condition": Key(float, 2000.0, lo=1, doc="condition number of the measured base "
                              "regressor (columns scaled to unit norm)"),
         "max_residual": Key(float, 0.05, lo=0, lo_open=True,
                             doc="fit residual, rms over rms of the task forces' variation"),

@@ -6,7 +6,8 @@ rows divided by r3, then each axis weighted by 1 / its residual rms), the column
 unit norm for the solve. The base parameters are found on the regressor weighted the same way
 as the solve, so a combination dropped as below ``identify.rank_tolerance`` is orthogonal (in
 the solve's metric) to the columns kept and biases none of them. Standard errors from
-``sigma^2 (W^T W)^-1`` of the weighted problem.
+the Newey-West covariance of the weighted problem (the low pass correlates the residuals of
+neighbouring samples; ``sigma^2 (W^T W)^-1`` with no lags).
 
 Figures (``rel`` = rms of the error over the rms of the task forces' variation about their
 mean, all three axes in N after dividing beta's by r3): the fit residual, the validation
@@ -115,10 +116,28 @@ def _solve(Y, tau, w, fitted, tol):
     return base, theta, res, W / norms, norms
 
 
-def fit(model, samples, fitted, tol: float, theta_nominal, v_eps: float):
+def _covariance(Wn, e, n_axes: int, lags: int, dof: int) -> np.ndarray:
+    """Covariance of the unit-norm-column solution of ``Wn x = b`` with weighted residuals
+    ``e`` (rows sample-major, ``n_axes`` rows per sample): ``sigma^2 (W^T W)^-1`` for
+    ``lags = 0``, else the Newey-West sandwich ``(W^T W)^-1 S (W^T W)^-1`` with Bartlett
+    weights over ``lags`` samples (the residuals of neighbouring samples are correlated by
+    the low pass), scaled by ``rows / dof``."""
+    A = np.linalg.pinv(Wn.T @ Wn)
+    if lags <= 0:
+        return float(np.sum(e ** 2)) / dof * A
+    g = (Wn * e[:, None]).reshape(-1, n_axes, Wn.shape[1]).sum(axis=1)   # per sample
+    S = g.T @ g
+    for lag in range(1, lags + 1):
+        c = g[lag:].T @ g[:-lag]
+        S += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+    return (Wn.shape[0] / dof) * (A @ S @ A)
+
+
+def fit(model, samples, fitted, tol: float, theta_nominal, v_eps: float, lags: int = 0):
     """Weighted least squares of the base parameters on ``samples`` (module docstring);
     the base parameters are found (:func:`base_from_regressor`, tolerance ``tol``) on the
-    regressor weighted as in the solve. Returns ``(Fit, BaseStructure)``."""
+    regressor weighted as in the solve; ``lags`` the correlation length of the residuals in
+    samples for the standard errors (:func:`_covariance`). Returns ``(Fit, BaseStructure)``."""
     Y = measured_regressor(model, samples, v_eps)
     tau = samples.tau - known_forces(Y, fitted, theta_nominal)
     r3 = float(model[L.MODEL_RP3])
@@ -127,8 +146,7 @@ def fit(model, samples, fitted, tol: float, theta_nominal, v_eps: float):
     w = 1.0 / np.maximum(np.sqrt(np.mean(res ** 2, axis=0)), 1e-9)
     base, theta, res, Wn, norms = _solve(Y, tau, w, fitted, tol)
     dof = max(1, Wn.shape[0] - base.rank)
-    sigma2 = float(np.sum((res * w) ** 2)) / dof
-    cov = sigma2 * np.linalg.pinv(Wn.T @ Wn) / np.outer(norms, norms)
+    cov = _covariance(Wn, (res * w).reshape(-1), 3, int(lags), dof) / np.outer(norms, norms)
     f = Fit(list(base.names), theta, np.sqrt(np.abs(np.diag(cov))), base.B @ theta_nominal,
             float(np.linalg.cond(Wn)), relative_error(res, tau, r3),
             np.sqrt(np.mean(res ** 2, axis=0)), len(samples), w)

@@ -131,6 +131,12 @@ def identify(cfg, hal: str = "sim", *, signals: bool = True, write: bool = True,
     return conclude(cfg, result, hal, write=write)
 
 
+def residual_lags(fs: FilterSettings) -> int:
+    """The samples over which the low pass correlates the residuals (two of its time
+    constants ``1 / cutoff`` at the decimated rate): the lags of the standard errors."""
+    return int(np.ceil(2.0 * fs.sample_hz / fs.cutoff_hz))
+
+
 def _structure(cfg, model):
     ic, sup = cfg["identify"], cfg["supervisor"]
     return base_structure(model, param_groups(set(ic["parameters"])),
@@ -153,7 +159,8 @@ def conclude(cfg, result: Result, hal: str = "sim", *, write: bool = True) -> Re
     v_eps = float(ic["coulomb_smoothing_speed"])
     nominal = nominal_from_config(cfg)
     dtr = cfg["machine"]["drive_train"]
-    f, base = fit(model, result.samples, fitted, float(ic["rank_tolerance"]), nominal, v_eps)
+    f, base = fit(model, result.samples, fitted, float(ic["rank_tolerance"]), nominal, v_eps,
+                  residual_lags(FilterSettings.from_config(ic["filter"])))
     validate(f, model, result.validation_samples, base, v_eps, fitted, nominal)
     run_checks(f, ic["checks"])
     theta = full_parameters(base, f.theta, nominal, fitted)

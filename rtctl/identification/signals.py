@@ -7,14 +7,23 @@ How the signals are filtered (``identify.filter``):
   time row k's force was written;
 * the command ``F*_cmd_n`` of row k is held over the period after row k (zero-order hold) and
   reaches the slider through the amplifier's first-order lag and the screw (docs/model.md
-  section 8). With the configured bandwidth ``f_a`` (``machine.drive_train.
-  amplifier_bandwidth_hz``) the amplifier's output at the period boundaries is exact:
-  ``F_amp,k+1 = F_k + (F_amp,k - F_k) exp(-2 pi f_a dt)`` (:func:`rtctl.drive_train.lag_factor`),
-  continuous, so the force at sample k is ``F_amp,k``; without a lag (``.inf``) it is the mean
-  of the commands of rows k - 1 and k (the hold's half-period delay, removed). Either is
+  section 8). The force paired with row k's pose is the force the pose's second difference
+  ``q_k+1 - 2 q_k + q_k-1`` sees: the acting force weighted by the triangle of width 2 dt
+  about t_k. With the configured bandwidth ``f_a`` (``machine.drive_train.
+  amplifier_bandwidth_hz``) the amplifier's output over period k is
+  ``F_k + e_k exp(-x u)``, u in [0, 1], with ``x = 2 pi f_a dt``, ``e_k = F_amp,k - F_k``
+  and ``F_amp,k+1 = F_k + e_k exp(-x)`` (:func:`rtctl.drive_train.lag_factor`), so the
+  force at sample k is::
+
+      (F_k-1 + F_k) / 2 + e_k-1 I2 + e_k I1,
+      I1 = int_0^1 (1 - u) exp(-x u) du,  I2 = int_0^1 u exp(-x u) du
+
+  (without a lag, ``.inf``: the mean of the commands of rows k - 1 and k). The amplifier's
+  state at t_k, ``F_amp,k``, is not it: it lags the acting force by about a quarter period
+  at 900 Hz and 2 kHz, and that shift made the viscous friction 4-7 % high. The force is
   multiplied by the configured screw efficiency ``eta`` (``machine.drive_train.
-  screw_efficiency``): the samples' forces are the screw's output ``eta F_amp`` (the offset
-  and the friction are in the regressor);
+  screw_efficiency``): the samples' forces are the screw's output (the offset and the
+  friction are in the regressor);
 * pose and forces pass through the same zero-phase low pass (Butterworth of order
   ``order``, cutoff ``cutoff_hz``, run forwards and backwards: no phase shift, the magnitude
   squared); velocity and acceleration are central differences of the filtered pose. Using
@@ -88,22 +97,35 @@ def _lowpass(x: np.ndarray, fs: float, fc: float, order: int) -> np.ndarray:
     return sosfiltfilt(sos, x, axis=0)
 
 
+def _lag_weights(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(I1, I2)`` of the module text for ``x = 2 pi f_a dt`` (4,): the triangle-weighted
+    shares of a lag transient ``e exp(-x u)``, u in [0, 1], on the falling (I1) and the rising
+    (I2) side of the triangle (0 for an infinite bandwidth)."""
+    i1, i2 = np.zeros_like(x), np.zeros_like(x)
+    ok = np.isfinite(x)
+    xo = x[ok]
+    e = np.exp(-xo)
+    i1[ok] = (xo + np.expm1(-xo)) / xo ** 2          # int_0^1 (1 - u) exp(-x u) du
+    i2[ok] = (-np.expm1(-xo) - xo * e) / xo ** 2     # int_0^1 u exp(-x u) du
+    return i1, i2
+
+
 def amplifier_output(f: np.ndarray, dt: float, amp_bw) -> np.ndarray:
-    """The force at each period boundary k (rows of the held commands ``f`` (n, 4)) after
-    the amplifiers' lag of bandwidths ``amp_bw`` (4,) [Hz] (module text; the lag starts settled
-    on the first command)."""
+    """The force at the sliders at each sample time k as the pose's second difference sees it
+    (rows of the held commands ``f`` (n, 4) through the amplifiers' lag of bandwidths
+    ``amp_bw`` (4,) [Hz], module text; the lag starts settled on the first command)."""
     from rtctl.drive_train import lag_factor
     bw = np.broadcast_to(np.asarray(amp_bw, dtype=np.float64), (4,))
+    lam = np.array([lag_factor(float(b), dt) for b in bw])
+    amp = np.empty_like(f)              # the amplifiers' state at the period boundaries
+    amp[0] = f[0]
+    for k in range(f.shape[0] - 1):
+        amp[k + 1] = f[k] + (amp[k] - f[k]) * lam
+    i1, i2 = _lag_weights(2.0 * np.pi * bw * dt)
+    err = amp - f                       # the lag's error at the start of each period
     out = np.empty_like(f)
     out[0] = f[0]
-    if np.all(np.isinf(bw)):
-        out[1:] = 0.5 * (f[1:] + f[:-1])
-        return out
-    lam = np.array([lag_factor(float(b), dt) for b in bw])
-    for k in range(f.shape[0] - 1):
-        out[k + 1] = f[k] + (out[k] - f[k]) * lam
-    mid = np.isinf(bw)                     # a slider without a lag: the hold's midpoint
-    out[1:, mid] = 0.5 * (f[1:, mid] + f[:-1, mid])
+    out[1:] = 0.5 * (f[1:] + f[:-1]) + err[:-1] * i2 + err[1:] * i1
     return out
 
 
