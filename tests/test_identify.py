@@ -1,8 +1,10 @@
-"""``rtctl identify``: the regressor against the dynamics kernels, the base parameters, the
-least squares on synthetic data, and the procedure end to end on tiny runs (sim, and the UMAC
-backend: one short run through the in-process lockstep emulator). The whole procedure through
-the emulator and the recovery of a plant that differs from the model (+30 % masses, friction,
-offsets, rotors, lag) are ``-m slow``."""
+"""``rtctl identify``: the regressor against the dynamics kernels and the sim plant's equations
+of motion, the force samples against the amplifier lag, the base parameters, the least
+squares on synthetic data, the procedure end to end on a short run on plant P (masses +30 %,
+friction, offsets, rotors, lag: every base parameter within 3 %, friction within 15 %, the
+tracking with the identified overlay), the UMAC backend (one short run through the in-process
+lockstep emulator) and the screw-lead check. The whole default procedure on plant P and
+through the emulator are ``-m slow``."""
 
 from __future__ import annotations
 
@@ -67,6 +69,76 @@ def test_regressor_times_the_parameters_is_the_inverse_dynamics_plus_the_drive_t
         assert Mr.shape == (3, 3)
 
 
+def test_regressor_times_the_plants_parameters_is_the_sim_plants_force_balance():
+    """Against the sim plant's own equations of motion (sim_hal.plant, with the rotors, eta,
+    friction and offsets of plant P): at random states and forces, ``Y(q, qd, qdd) theta`` with
+    the plant's accelerations equals ``J^T eta F`` to machine precision."""
+    from rtctl import layout as L
+    from sim_hal.plant import plant_derivative
+    cfg = load_default(PLANT)
+    pl, pdt = build_plant_arrays(cfg), cfg.plant.drive_train
+    pm, pp = np.array(pl.model), np.array(pl.plant)
+    assert np.all(pm[list(R._ROTOR_SLOTS)] > 10.0)             # the rotors are in
+    theta = R.nominal_theta(pm, pdt.friction.viscous, pdt.friction.coulomb,
+                            offsets=pdt.force_offset)
+    eta = pp[L.PL_ETA:L.PL_ETA + 4]
+    rng = np.random.default_rng(4)
+    q, qd, _ = _states(pm, 20, 5)
+    for k in range(len(q)):
+        force = rng.normal(scale=300.0, size=4)
+        xdot = np.zeros(6)
+        assert plant_derivative(pm, pp, np.concatenate([q[k], qd[k]]), force, 0.0,
+                                np.zeros(64), xdot) == 0
+        Y, st = R.regressor(pm, q[k], qd[k], xdot[3:], float(pp[L.PL_VEPS]))
+        assert st == 0
+        lhs = jacobian_checked(pm, q[k]).T @ (eta * force)
+        np.testing.assert_allclose(Y[0] @ theta, lhs, rtol=1e-11, atol=1e-9)
+
+
+def test_force_samples_are_the_lagged_force_the_second_difference_sees():
+    """``amplifier_output`` against the lag integrated finely: the force acting over the two
+    periods about each sample, weighted by the triangle of the second difference
+    ``q_k+1 - 2 q_k + q_k-1`` (what the pose's acceleration estimate sees), also without a
+    lag; the amplifier's state at the sample is not it."""
+    from rtctl.identification.signals import amplifier_output
+    rng = np.random.default_rng(6)
+    dt, n, sub = 5e-4, 12, 4000
+    f = rng.normal(scale=100.0, size=(n, 4))
+    bw = np.array([900.0, 300.0, 50.0, np.inf])
+    u = (np.arange(sub) + 0.5) / sub                      # midpoints in one period
+    acting = np.empty((n, sub, 4))                        # the force inside each period
+    amp = f[0].copy()
+    for k in range(n):
+        decay = np.where(np.isinf(bw), 0.0, np.exp(-2 * np.pi * np.outer(u * dt, np.where(
+            np.isinf(bw), 0.0, bw))))
+        acting[k] = f[k] + (amp - f[k]) * decay
+        amp = f[k] + (amp - f[k]) * np.where(np.isinf(bw), 0.0, np.exp(-2 * np.pi * bw * dt))
+    out = amplifier_output(f, dt, bw)
+    for k in range(1, n - 1):
+        seen = np.mean(acting[k - 1] * u[:, None], axis=0) + np.mean(
+            acting[k] * (1.0 - u)[:, None], axis=0)
+        np.testing.assert_allclose(out[k], seen, rtol=1e-6, atol=1e-6)
+    # the lag matters: its 50 Hz slider differs from the ideal midpoint by far more
+    mid = 0.5 * (f[1:] + f[:-1])
+    assert np.max(np.abs(out[1:, 2] - mid[:, 2])) > 1.0
+
+
+def test_screw_lead_of_the_model_and_of_the_card_must_agree():
+    """The lead is stated twice (machine.drive_train.screw_lead for the model,
+    hal.umac.drive.screw_lead_m for the card's scaling): a config that sets both differently
+    is refused with both keys and values named; one set alone, or both equal, loads."""
+    from rtctl.config.spec import ConfigErrors
+    umac = ROOT / "config" / "umac.yaml"
+    assert load_config(umac).machine.drive_train.screw_lead == (0.01,) * 4
+    load_config(umac, ["machine.drive_train.screw_lead=[0.01, 0.01, 0.01, 0.01]"])
+    load_default(["machine.drive_train.screw_lead=[0.005, 0.005, 0.005, 0.005]"])
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(umac, ["machine.drive_train.screw_lead=[0.01, 0.01, 0.005, 0.01]"])
+    text = str(exc.value)
+    assert "machine.drive_train.screw_lead = [0.01, 0.01, 0.005, 0.01]" in text, text
+    assert "hal.umac.drive.screw_lead_m = [0.01, 0.01, 0.01, 0.01]" in text, text
+
+
 def test_base_parameters_group_what_only_appears_together(model):
     b = R.base_structure(model, R.param_groups(ALL), 1e-3, *LIMITS, n=120)
     # slider 4 is horizontal: its mass and a rotor's are one; a rotor of sliders 1-3 differs
@@ -94,39 +166,114 @@ def test_least_squares_recovers_the_base_parameters_of_synthetic_data(model):
     np.testing.assert_allclose(base.B @ full, f.theta, rtol=1e-9, atol=1e-9)
 
 
+#: plant P: masses +30 % (I_p +4 %), friction and offsets, the rotors and the amplifier lag of
+#: plant.drive_train on (as the controller's model has them)
+PLANT = ["plant.mass_scale=1.3", "plant.inertia_scale=0.8",
+         "plant.drive_train.friction.viscous=[20,25,15,30]",
+         "plant.drive_train.friction.coulomb=[5,6,4,8]",
+         "plant.drive_train.force_offset=[10,-10,10,-10]"]
+#: a short procedure: one 3 s excitation run (best of 3 designs), one validation run, in memory
+SHORT = ["identify.excitation.segments=1", "identify.excitation.segment_s=3",
+         "identify.excitation.candidates=3", "identify.validation.segments=1",
+         "identify.record_dir=null"]
+#: the tracking run: 1 kHz, one cycle of delay, reaching law, gains that pass the gain check
+TRACK = ["loop.rate_hz=1000", "hal.sim.delay_cycles=1", "controller.law=reaching",
+         "controller.gains.Lambda=[215,215,215]", "controller.gains.k=[88.9,88.9,88.9]",
+         "controller.gains.gamma=[20000,20000,200]", "loop.mode=fast", "telemetry.path=null"]
+#: the paper's model: no rotors, an ideal screw, no friction or offsets (the defaults)
+PAPER = ["machine.drive_train.rotor_inertia=[0,0,0,0]",
+         "machine.drive_train.screw_efficiency=[1,1,1,1]"]
+
+
+def _true_base(cfg, base):
+    """The plant's base parameters (the structure ``base`` of the fit)."""
+    pl, pdt = build_plant_arrays(cfg), cfg.plant.drive_train
+    return base.B @ R.nominal_theta(pl.model, pdt.friction.viscous, pdt.friction.coulomb,
+                                    offsets=pdt.force_offset)
+
+
+def _assert_recovered(r, cfg, z_max: float):
+    """Masses and I_p within 3 %, friction within 15 %, offsets within 1.5 N, every error
+    within ``z_max`` standard errors."""
+    true = _true_base(cfg, r.base)
+    err = r.fit.theta - true
+    for i, n in enumerate(r.fit.names):
+        rel = abs(err[i]) / abs(true[i])
+        print(f"{n:<40} {r.fit.theta[i]:11.5g} {true[i]:11.5g} {100 * rel:7.3f} % "
+              f"z {err[i] / r.fit.std[i]:6.2f}")
+    for i, n in enumerate(r.fit.names):
+        if n.startswith(("m_", "I_p")):
+            assert abs(err[i]) < 0.03 * abs(true[i]), (n, r.fit.theta[i], true[i])
+        elif n.startswith(("Fv", "Fc")):
+            assert abs(err[i]) < 0.15 * abs(true[i]), (n, r.fit.theta[i], true[i])
+        else:
+            assert abs(err[i]) < 1.5, (n, r.fit.theta[i], true[i])
+        assert abs(err[i]) < z_max * r.fit.std[i], (n, r.fit.theta[i], true[i], r.fit.std[i])
+
+
 @pytest.fixture(scope="module")
-def tiny_sim(tmp_path_factory):
-    """One tiny identification on the sim backend (+20 % masses), shared by the tests below."""
+def short_p(tmp_path_factory):
+    """One short identification of plant P on the sim backend, shared by the tests below."""
     from rtctl.identification.procedure import identify
     out = tmp_path_factory.mktemp("identify") / "identified.yaml"
-    over = [*TINY, f"identify.output={out}", "plant.mass_scale=1.2",
-            "identify.parameters=[rigid, offset]", "identify.checks.max_condition=1e6",
-            "identify.checks.max_residual=1", "identify.checks.max_validation_error=1"]
-    return identify(load_default(over), "sim", signals=False), out, over
+    over = [*PLANT, *SHORT, f"identify.output={out}"]
+    cfg = load_default(over)
+    return identify(cfg, "sim", signals=False), out, over, cfg
 
 
-def test_tiny_sim_identification_writes_a_valid_overlay(tiny_sim):
-    result, out, _ = tiny_sim
-    assert result.fit.passed and result.overlay_path == out and out.exists()
+def test_short_identification_recovers_plant_p(short_p):
+    """The issue's targets; the standard errors cover the errors."""
+    result, _, _, cfg = short_p
+    assert result.fit.passed, result.fit.table()
+    assert "I_p" in result.fit.names and "m_l3" in result.fit.names    # told apart
+    _assert_recovered(result, cfg, z_max=4.0)
+
+
+def test_short_identification_writes_a_valid_overlay(short_p):
+    result, out, _, _ = short_p
+    assert result.overlay_path == out and out.exists()
     cfg = load_config([ROOT / "config" / "default.yaml", out])     # loads as an overlay
     assert cfg["machine"]["masses"]["platform"] == pytest.approx(result.theta_full[0])
-    # the identified model is heavier, as the plant is (+20 %): the total moving mass
+    assert cfg["machine"]["platform_inertia"] == pytest.approx(result.theta_full[8])
+    # the identified model is heavier, as the plant is (+30 %): the total moving mass
     total = sum(result.theta_full[:8]) - result.theta_full[4]
     nominal = sum(build_core_arrays(load_default()).model[[0, 1, 2, 3, 5, 6, 7]])
-    assert total == pytest.approx(1.2 * nominal, rel=0.03)
+    assert total == pytest.approx(1.3 * nominal, rel=0.01)
 
 
-def test_a_failed_check_writes_no_overlay(tiny_sim, tmp_path):
+def test_a_failed_check_writes_no_overlay(short_p, tmp_path):
     """The same samples concluded with a condition limit they cannot meet."""
     import copy
     from rtctl.identification.procedure import conclude
-    result, _, over = tiny_sim
+    result, _, over, _ = short_p
     fail = tmp_path / "never.yaml"
     cfg = load_default([*over, f"identify.output={fail}", "identify.checks.max_condition=1.0"])
     r = conclude(cfg, copy.copy(result), "sim")
     assert not r.fit.passed and r.overlay_path is None and not fail.exists()
     assert not r.fit.checks["condition"]["ok"] and r.fit.checks["residual"]["ok"]
     assert r.fit.condition == pytest.approx(result.fit.condition)
+
+
+def _max_tracking_error(files, over) -> np.ndarray:
+    """max |e_y|, |e_z| [m] of a circle run on plant P from 1 s on (after the lead-in's
+    transient)."""
+    from rtctl.runner import run
+    res = run(load_config(files, [*PLANT, *TRACK, *over]), "sim", signals=False)
+    assert res.exit_code == 0, res.stop_reason
+    rec = res.record
+    after = rec["t_s"] >= 1.0
+    return np.array([np.max(np.abs(rec[c][after])) for c in ("e_y_m", "e_z_m")])
+
+
+def test_identified_overlay_tracks_within_50_um_5x_better_than_the_paper_model(short_p):
+    """1 kHz, one cycle of delay, plant P: the identified overlay against the paper's model."""
+    _, out, _, _ = short_p
+    default = ROOT / "config" / "default.yaml"
+    ident = _max_tracking_error([default, out], [])
+    paper = _max_tracking_error([default], PAPER)
+    print("max |e| y, z [mm]: identified", ident * 1e3, "paper's model", paper * 1e3)
+    assert np.all(ident <= 0.05e-3), ident
+    assert np.all(paper >= 5.0 * ident), (paper, ident)
 
 
 def test_cli_identify_rejects_a_bad_key(capsys):
@@ -194,17 +341,9 @@ def test_umac_identification_through_the_lockstep_emulator(tmp_path):
     assert not any(state["amp_enabled"]) and not state["killed_by_heartbeat"]
 
 
-#: the plant of the slow recovery: masses +30 % (I_p +4 %), friction and offsets, the rotors
-#: and the amplifier lag of plant.drive_train on (as the controller's model has them)
-PLANT = ["plant.mass_scale=1.3", "plant.inertia_scale=0.8",
-         "plant.drive_train.friction.viscous=[20,25,15,30]",
-         "plant.drive_train.friction.coulomb=[5,6,4,8]",
-         "plant.drive_train.force_offset=[10,-10,10,-10]"]
-
-
 @pytest.mark.slow
-def test_recovers_a_plant_with_heavier_masses_friction_rotors_and_lag(tmp_path):
-    """The base parameters within 3 %, the friction within 15 %, the offsets within 1.5 N."""
+def test_default_procedure_recovers_plant_p(tmp_path):
+    """The whole default procedure (4 excitation runs of 6 s, 12 designs, 2 validation runs)."""
     from rtctl.identification.procedure import identify
     cfg = load_default([*PLANT, "identify.record_dir=null",
                         f"identify.output={tmp_path / 'id.yaml'}"])
@@ -213,16 +352,4 @@ def test_recovers_a_plant_with_heavier_masses_friction_rotors_and_lag(tmp_path):
     r = identify(cfg, "sim", signals=False)
     print(r.table())
     assert r.fit.passed
-    pl = build_plant_arrays(cfg)
-    true = r.base.B @ R.nominal_theta(pl.model, pdt.friction.viscous, pdt.friction.coulomb,
-                                      offsets=pdt.force_offset)
-    err = np.abs(r.fit.theta - true) / np.maximum(np.abs(true), 1e-9)
-    for i, n in enumerate(r.fit.names):
-        print(f"{n:<40} {r.fit.theta[i]:10.4g} {true[i]:10.4g} {100 * err[i]:6.2f} %")
-    for i, n in enumerate(r.fit.names):
-        if n.startswith(("m_", "I_p")):
-            assert err[i] < 0.03, (n, r.fit.theta[i], true[i])
-        elif n.startswith(("Fv", "Fc")):
-            assert err[i] < 0.15, (n, r.fit.theta[i], true[i])
-        else:
-            assert abs(r.fit.theta[i] - true[i]) < 1.5, (n, r.fit.theta[i], true[i])
+    _assert_recovered(r, cfg, z_max=8.0)
