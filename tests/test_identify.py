@@ -69,6 +69,28 @@ def test_regressor_times_the_parameters_is_the_inverse_dynamics_plus_the_drive_t
         assert Mr.shape == (3, 3)
 
 
+def test_each_regressor_column_is_the_lagrangian_of_its_parameter_alone():
+    """Against the energies of docs/model.md built independently (tests/reference/model_twin:
+    body points, complex-step Jacobians, Christoffel symbols of that M): every rigid and rotor
+    column, i.e. the beta row's ``I_p``, leg and slider terms one by one, at random states."""
+    from tests.reference import model_twin as T
+    geo = T.paper_model()
+    q, qd, qdd = _states(geo, 6, 7)
+    Y, st = R.regressor(geo, q, qd, qdd, 1e-3)
+    assert st == 0
+    slots = [s for _, s in R.RIGID] + list(R._ROTOR_SLOTS)
+    cols = list(range(9)) + [R.I_REFL + i for i in range(4)]
+    for slot, col in zip(slots, cols):
+        m = geo.copy()
+        m[[s for _, s in R.RIGID] + list(R._ROTOR_SLOTS)] = 0.0
+        m[slot] = 1.0
+        for k in range(len(q)):
+            expect = (T.mass_matrix_twin(m, q[k]) @ qdd[k] + T.coriolis_twin(m, q[k], qd[k]) @ qd[k]
+                      + T.gravity_twin(m, q[k]))
+            np.testing.assert_allclose(Y[k, :, col], expect, rtol=1e-6, atol=1e-6,
+                                       err_msg=R.PARAM_NAMES[col])
+
+
 def test_regressor_times_the_plants_parameters_is_the_sim_plants_force_balance():
     """Against the sim plant's own equations of motion (sim_hal.plant, with the rotors, eta,
     friction and offsets of plant P): at random states and forces, ``Y(q, qd, qdd) theta`` with
