@@ -1,9 +1,9 @@
 """A plain-NumPy implementation of the per-cycle step, the in-run reference of the benchmarks.
 
-:func:`numpy_control_step` computes what :func:`rtctl.control.core.control_step` computes, from the same
-arrays (``params``, ``opts``, ``cstate``, ``inp``; layouts of :mod:`rtctl.model.layout`), written the
-way one would write it without numba: small NumPy arrays, ``np.linalg`` for the solves, the
-condition number and the null space, Python control flow. It allocates freely. The benchmarks
+:func:`numpy_control_step` computes what :func:`rtctl.control.core.control_step` computes, from the
+same arrays (``params``, ``opts``, ``cstate``, ``inp``; layouts of :mod:`rtctl.model.layout`),
+written the way one would write it without numba: small NumPy arrays, ``np.linalg`` for the solves,
+the condition number and the null space, Python control flow. It allocates freely. The benchmarks
 time both on the same recorded inputs in the same run and assert the speed-up of the compiled
 kernel; ``test_bench_kernels.py`` first checks that both give the same forces and signals, so
 the comparison is between two implementations of one step.
@@ -485,7 +485,8 @@ def _finish(st, out):
 
 
 def numpy_control_step(params, opts, cstate, inp, out) -> int:
-    """One control cycle in plain NumPy; same arrays and meaning as ``rtctl.control.core.control_step``.
+    """One control cycle in plain NumPy; same arrays and meaning as
+    ``rtctl.control.core.control_step``.
 
     Parameters
     ----------

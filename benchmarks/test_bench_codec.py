@@ -276,7 +276,8 @@ def test_emulator_round_trip(bench, cfg, period_s, unpinned):
     """One exchange with the emulator on loopback: budget, and the ratio to a bare echo."""
     from hal.interface import HAL_FAULT_MASK
     from rtctl.config import build_core_arrays, load_default
-    emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
+    emulator = pytest.importorskip("sim_hal.emulator_process",
+                                   reason="sim_hal.emulator_process not available")
 
     t0 = time.perf_counter()
     with unpinned():
@@ -340,7 +341,8 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
     the decode is recorded beside it.
     """
     from hal.umac.transport import Transport
-    emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
+    emulator = pytest.importorskip("sim_hal.emulator_process",
+                                   reason="sim_hal.emulator_process not available")
     with unpinned():
         handle = emulator.start_emulator_process(cfg, port=0)
     try:

@@ -1,11 +1,11 @@
 """The product's own cycle, as ``rtctl run`` runs it, over the sim backend and the emulator link.
 
-* ``test_product_cycle_sim``: :func:`rtctl.runtime.runner.run` (the real :class:`rtctl.runtime.loop.Loop`,
-  core, supervisor, telemetry and :class:`sim_hal.SimHardware`, built by the runner) in fast
-  mode, two runs of ``PRODUCT_CYCLES / 2`` cycles. One cycle = the difference of two
-  consecutive cycle starts (``start_ns`` of the record): HAL read, control step, supervisor,
-  HAL write, telemetry row and the loop's bookkeeping. The lower bound measured in the same
-  run, alternating with the product runs: the bare re-implementation of the cycle
+* ``test_product_cycle_sim``: :func:`rtctl.runtime.runner.run` (the real
+  :class:`rtctl.runtime.loop.Loop`, core, supervisor, telemetry and :class:`sim_hal.SimHardware`,
+  built by the runner) in fast mode, two runs of ``PRODUCT_CYCLES / 2`` cycles. One cycle = the
+  difference of two consecutive cycle starts (``start_ns`` of the record): HAL read, control step,
+  supervisor, HAL write, telemetry row and the loop's bookkeeping. The lower bound measured in the
+  same run, alternating with the product runs: the bare re-implementation of the cycle
   (:class:`test_bench_cycle.SimCycle`: read, step, write, row; no supervisor, no loop).
   Budgets: median <= 10 us (0.02 of the period) and <= 2x the lower bound; p99 and max recorded.
 * ``test_product_cycle_umac``: the same over the UMAC backend against the card emulator in its
@@ -98,7 +98,8 @@ def test_product_cycle_sim(cfg, period_s, tmp_path):
 def test_product_cycle_umac(cfg, period_s, tmp_path, unpinned):
     """The product's cycle over the emulator link (fast mode): recorded."""
     from rtctl.config.loader import load_config
-    emulator = pytest.importorskip("sim_hal.emulator", reason="sim_hal.emulator not available")
+    emulator = pytest.importorskip("sim_hal.emulator_process",
+                                   reason="sim_hal.emulator_process not available")
     from conftest import ROOT
     sets = ["trajectory.kind=hold", "hal.umac.heartbeat.timeout_servo_cycles=4000",
             "hal.umac.exchange_timeout_fraction=50"]

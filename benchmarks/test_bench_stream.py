@@ -1,7 +1,7 @@
 """The product loop's timing with the live stream on against off, in the same run.
 
-The loop is :class:`rtctl.runtime.loop.Loop` with the real core, the sim backend, the supervisor and an
-in-memory telemetry record, built as the runner builds it; "on" adds a
+The loop is :class:`rtctl.runtime.loop.Loop` with the real core, the sim backend, the supervisor and
+an in-memory telemetry record, built as the runner builds it; "on" adds a
 :class:`rtctl.runtime.stream.TelemetryStream` at 50 Hz to a UDP socket on 127.0.0.1, started before
 the real-time set-up as the runner starts it. The runs alternate (off, on, off, on, ...) so
 both see the same machine load.

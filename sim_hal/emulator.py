@@ -14,8 +14,9 @@ right after a reply when a scan is due, in the gap before the next request, and 
 thread when no client has scanned for a tick (the host is silent). Sockets use
 ``TCP_NODELAY``.
 
-Use it as a separate process (:func:`start_emulator_process`, or ``rtctl emulate``), or in
-the same process (:class:`Emulator`, for codec tests).
+Use it as a separate process (``rtctl emulate``, or
+:func:`sim_hal.emulator_process.start_emulator_process`), or in the same process
+(:class:`Emulator`, for codec tests).
 
 Faults (``hal.umac.emulator.inject``, ``rtctl emulate --inject``, or at run time with the
 control command ``EMU INJECT <spec>``); a spec is ``kind[:arg[:arg]][@t_s]`` with ``t_s``
@@ -78,8 +79,7 @@ from hal.umac import protocol as proto
 from sim_hal.emulator_card import Card, Port
 from sim_hal.emulator_wiring import WIRING_KINDS, apply_wiring, parse_wiring
 
-__all__ = ["Emulator", "EmulatorHandle", "Fault", "parse_fault", "start_emulator_process",
-           "control_command", "DEFAULT_PLC_FILE", "FAULT_KINDS"]
+__all__ = ["Emulator", "Fault", "parse_fault", "DEFAULT_PLC_FILE", "FAULT_KINDS"]
 
 log = structlog.get_logger("sim_hal.emulator")
 
@@ -577,8 +577,3 @@ class Emulator:
         return {"served": self.n_served, "service_median_us": float(np.median(us)),
                 "service_p99_us": float(np.percentile(us, 99)),
                 "service_max_us": float(us.max())}
-
-
-# the process wrapper lives in sim_hal.emulator_process (re-exported here)
-from sim_hal.emulator_process import (EmulatorHandle, control_command,  # noqa: E402
-                                      start_emulator_process)

@@ -40,7 +40,7 @@ from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
 from rtctl.control.hold import hold_forces
 from rtctl.model.kinematics import forward_kinematics_checked
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from sim_hal.emulator_card import KILLED, OPEN, Card
 from tests.faults import (SubprocessRun, WriteHook, assert_record_intact, events, run_captured,
                           wait_until)
@@ -90,7 +90,8 @@ def _cfg(port: int, *extra):
 
 
 def run_with_hook(cfg, path, action, duration=DURATION_S):
-    """``rtctl.runtime.runner.run`` with ``action(n)`` before write ``AT``; the run must get there."""
+    """``rtctl.runtime.runner.run`` with ``action(n)`` before write ``AT``; the run must get
+    there."""
     with WriteHook(UmacHardware, AT, action) as hook:
         out = run_captured(cfg, path, hal="umac", duration=duration)
     assert hook.fired_n == AT, (out.error, out.fault)

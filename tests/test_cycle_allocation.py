@@ -1,8 +1,8 @@
 """The per-cycle path of the sim keeps no memory in steady state, within one real run.
 
-:func:`rtctl.runtime.runner.run` builds and runs the real :class:`rtctl.runtime.loop.Loop` (core, supervisor,
-telemetry on a memory-mapped record, :class:`sim_hal.backend.SimHardware`) in fast mode. Its
-injected clock is the probe: in fast mode the loop reads the clock once before the first cycle
+:func:`rtctl.runtime.runner.run` builds and runs the real :class:`rtctl.runtime.loop.Loop` (core,
+supervisor, telemetry on a memory-mapped record, :class:`sim_hal.backend.SimHardware`) in fast mode.
+Its injected clock is the probe: in fast mode the loop reads the clock once before the first cycle
 and four times per cycle (the cycle's start, after the read, after the step, after the write),
 so clock reading ``1 + 4 k`` is the start of cycle ``k``. The probe counts the interpreter's
 allocated blocks there at cycle ``START`` and at cycle ``START + N_CYCLES``, in the same run,

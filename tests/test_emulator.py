@@ -21,7 +21,8 @@ from hal.umac.scaling import build_scale, force_from_percent
 from hal.umac.transport import Transport
 from rtctl.config.loader import config_from_dict
 from sim_hal import emulator_servo as SV
-from sim_hal.emulator import (DEFAULT_PLC_FILE, Emulator, parse_fault, start_emulator_process)
+from sim_hal.emulator import DEFAULT_PLC_FILE, Emulator, parse_fault
+from sim_hal.emulator_process import start_emulator_process
 from sim_hal.emulator_card import CLOSED, KILLED, OPEN, Card, Port
 from sim_hal.emulator_commands import Commands
 from sim_hal.emulator_plc import PlcError, PlcProgram, parse_condition, parse_expression

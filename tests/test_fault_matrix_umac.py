@@ -1,5 +1,5 @@
-"""The fault matrix on the UMAC backend, end to end: ``rtctl.runtime.runner.run(hal="umac")`` (or the
-``rtctl run`` command) against the card emulator in its own process.
+"""The fault matrix on the UMAC backend, end to end: ``rtctl.runtime.runner.run(hal="umac")`` (or
+the ``rtctl run`` command) against the card emulator in its own process.
 
 Each fault is injected at the n-th in-loop write (row n of the record), through the
 emulator (``EMU INJECT``: drop, stall, garbage, ERRnnn, count mismatch, amplifier fault, encoder
@@ -37,7 +37,7 @@ import pytest
 
 from hal.umac.backend import UmacHardware
 from rtctl.config.loader import load_default
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from tests.faults import (FaultProxy, SubprocessRun, WriteHook, assert_record_intact,
                           assert_safe_stop, assert_signal_stop, events, free_port, run_captured,
                           skip_unless_selected_slow, wait_until)

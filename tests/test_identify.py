@@ -174,7 +174,7 @@ def test_umac_segment_through_the_lockstep_emulator():
 @pytest.mark.slow
 def test_umac_identification_through_the_lockstep_emulator(tmp_path):
     from rtctl.analysis.identification.procedure import identify
-    from sim_hal.emulator import start_emulator_process
+    from sim_hal.emulator_process import start_emulator_process
     umac = ROOT / "config" / "umac.yaml"
     cfg = load_config(umac)
     dt = 1.0 / float(cfg.loop.rate_hz)

@@ -66,8 +66,8 @@ import numpy as np
 from numba.core.registry import CPUDispatcher
 from rtctl.config import load_default
 from rtctl.control.core import Core
-import rtctl.control.core, rtctl.model.kinematics, rtctl.model.dynamics, rtctl.control.laws, rtctl.control.allocation
-import rtctl.control.trajectory
+import rtctl.control.allocation, rtctl.control.core, rtctl.control.laws, rtctl.control.trajectory
+import rtctl.model.dynamics, rtctl.model.kinematics
 core = Core.from_config(load_default())
 core.warm_up()
 misses = 0

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from rtctl.cli.main import main
-from rtctl.runtime.latency import (MARGIN, STANDARD_RATES_HZ, Percentiles, format_table, holdable_rate,
-                           required_period_ns, run_latency)
+from rtctl.runtime.latency import (MARGIN, STANDARD_RATES_HZ, Percentiles, format_table,
+                                   holdable_rate, required_period_ns, run_latency)
 
 US = 1_000
 P = 1_000_000            # period at 1 kHz [ns]

@@ -37,7 +37,7 @@ from rtctl.config.loader import config_from_dict, load_config
 from rtctl.config.spec import iter_keys
 from rtctl.model.kinematics import jacobian_checked
 from rtctl.model.layout import ST_FORCE_SATURATED, ST_NONFINITE
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET_PLANT = {"gravity": 0.0, "disturbance": {"amplitude": [0.0, 0.0, 0.0]}}

@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 
 from rtctl.config.loader import load_default
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from tests.test_cycle_allocation import CLOCK_CALLS_PER_CYCLE, N_CYCLES, _Probe
 
 START = 500                # the first sample (past the start-up exchanges and the first cycles)

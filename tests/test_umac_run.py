@@ -13,8 +13,8 @@ checked:
 * both runs end normally (exit code 0, every cycle recorded, no fault);
 * the emulated card is left with zero outputs and every amplifier killed, by the host's stop
   (not by the heartbeat PLC), and its plant never left the workspace;
-* tracking after the transient (lead-in + ``rtctl.runtime.runner.TRANSIENT_S``) within |e_y| < 0.5 mm,
-  |e_z| < 0.8 mm for both; the UMAC maxima within what the card's servo clock adds (below);
+* tracking after the transient (lead-in + ``rtctl.runtime.runner.TRANSIENT_S``) within |e_y| < 0.5
+  mm, |e_z| < 0.8 mm for both; the UMAC maxima within what the card's servo clock adds (below);
 * the card returns to its power-on state on ``EMU RESET``: a second run on the same emulator
   (in this process, through ``rtctl.runtime.runner.run``) records the very same cycles as the first.
 
@@ -40,7 +40,7 @@ import pytest
 from rtctl.config.loader import load_config
 from rtctl.runtime.runner import TRANSIENT_S
 from rtctl.runtime.telemetry import load_record
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[1]
 UMAC_YAML = ROOT / "config" / "umac.yaml"

@@ -27,7 +27,7 @@ from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_default
 from rtctl.runtime.loop import Loop
 from rtctl.runtime.runner import TRANSIENT_S
-from sim_hal.emulator import start_emulator_process
+from sim_hal.emulator_process import start_emulator_process
 from tests.test_loop import FakeCore, FakeHal, make_loop
 
 RATE_HZ = 250.0

@@ -16,7 +16,8 @@ from hal.umac.backend import UmacHardware, force_clip_newtons
 from rtctl.config.build import build_core_arrays
 from rtctl.config.loader import load_config, load_default
 from rtctl.analysis.gaincheck import enforce_gain_check
-from sim_hal.emulator import Emulator, start_emulator_process
+from sim_hal.emulator import Emulator
+from sim_hal.emulator_process import start_emulator_process
 
 UMAC_YAML = Path(__file__).resolve().parents[1] / "config" / "umac.yaml"
 SLOW_OK = "hal.umac.exchange_timeout_fraction=5.0"     # the emulator shares this process

@@ -3,8 +3,8 @@
 Each controller (``asmc``, ``smc``, ``pd_gravity``, ``computed_torque``) runs the same offline
 closed loop (:func:`rtctl.analysis.simulate.simulate_config`: same plant, trajectory, lead-in, rate,
 delay and seed); only ``controller.type`` changes. The table lists the figures of
-:class:`rtctl.analysis.simulate.Metrics`: max |e_y| and |e_z| after the transient, RMS contour error,
-time to converge within 0.1 mm, peak and RMS slider force, chattering (RMS of the
+:class:`rtctl.analysis.simulate.Metrics`: max |e_y| and |e_z| after the transient, RMS contour
+error, time to converge within 0.1 mm, peak and RMS slider force, chattering (RMS of the
 cycle-to-cycle force change), and the first trip-set status if any.
 """
 

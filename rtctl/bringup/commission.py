@@ -41,7 +41,7 @@ import numpy as np
 
 from rtctl.model.dynamics import mass_matrix_checked
 from rtctl.model.kinematics import (forward_kinematics_checked, inverse_kinematics_checked,
-                              jacobian_checked)
+                                    jacobian_checked)
 
 __all__ = ["Finding", "Wiring", "WIRINGS", "response_matrix", "null_vector", "consistency",
            "rest_wiring", "predicted", "fix_of", "fit_scale", "check_offsets"]

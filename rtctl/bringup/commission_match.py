@@ -5,8 +5,8 @@ controller's drive train the slider receives ``eta_c d_c`` (the screw; the force
 hold cancel in half the difference of a push each way), through the amplifier's first-order lag
 of bandwidth ``f_a,c``; at rest (``qd = 0``: no Coriolis term, gravity held) the sliders
 accelerate along ``P[:, c] eta_c F_amp,c(t)``, ``P = J M^-1 J^T`` with the reflected rotor
-inertias in ``M`` (:func:`rtctl.bringup.commission.response_matrix`). After ``T`` seconds of push the
-sliders have moved::
+inertias in ``M`` (:func:`rtctl.bringup.commission.response_matrix`). After ``T`` seconds of push
+the sliders have moved::
 
     dz[:, c] = P[:, c] eta_c d_c s_c(T),   s(T) = T^2/2 - tau T + tau^2 (1 - exp(-T / tau))
 

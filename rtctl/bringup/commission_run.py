@@ -10,8 +10,8 @@ reading noise (:func:`read_rest`); the mapping check weighs the pushes against t
 (:mod:`rtctl.bringup.commission_match`).
 
 A push (channel ``c``, direction ``+-1``): the readings give the pose (FK) and the forces that
-hold it (:func:`rtctl.control.hold.hold_forces`); the enable is the backend's enable line (``#nO`` with
-the hold outputs, the PLC's kill latch re-armed, the heartbeat); then, for
+hold it (:func:`rtctl.control.hold.hold_forces`); the enable is the backend's enable line (``#nO``
+with the hold outputs, the PLC's kill latch re-armed, the heartbeat); then, for
 ``commission.push_s``, the backend's cycle line with the hold plus ``commission.force_share x
 allocation.force_max[c]`` on motor ``c`` (written to the output registers, DAC units), one line
 per loop period; then the kill (``#nK``), and the amplifiers read back off. Every reply is

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the latency test; returns the exit code."""
     from rtctl.config.spec import ConfigErrors
     from rtctl.runtime.latency import (MAX_CYCLES, Percentiles, format_table, measure_work,
-                               run_latency, work_from_record)
+                                       run_latency, work_from_record)
     from rtctl.runtime.realtime import RtSettings
 
     for name, value, unit in (("--rate", args.rate, "Hz"), ("--seconds", args.seconds, "s"),

@@ -56,7 +56,7 @@ def run(args: argparse.Namespace, *, clock=None, sleep=None) -> int:
     from rtctl.config.build import build_core_arrays
     from rtctl.config.loader import write_overlay
     from rtctl.bringup.probe import (format_table, heartbeat_needed, measure_rate, overlay_data,
-                             summarize)
+                                     summarize)
     from hal.umac.backend import UmacHardware
 
     cfg = config_from_args(args)

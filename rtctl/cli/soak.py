@@ -7,9 +7,9 @@ Usage::
     python -m rtctl.cli.soak --minutes 10 --jitter-us 500
 
 Starts the emulator on a free loopback port with the given reply delay, runs the controller
-against it (:mod:`rtctl.runtime.soak`: PD + gravity compensation holding a fixed pose at 100 Hz unless
-``--set`` says otherwise) and prints the deadline misses, the lateness p50 / p99 / p99.9 / max,
-the link's round trip and the fault, if any. Ctrl-C ends the run early with a safe stop and the
+against it (:mod:`rtctl.runtime.soak`: PD + gravity compensation holding a fixed pose at 100 Hz
+unless ``--set`` says otherwise) and prints the deadline misses, the lateness p50 / p99 / p99.9 /
+max, the link's round trip and the fault, if any. Ctrl-C ends the run early with a safe stop and the
 report. Exit code 0: no fault (and at most ``--max-missed`` missed cycles); 1: a fault or too
 many misses; 2: bad arguments or configuration.
 """
@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from hal.interface import HalError
     from rtctl.config.spec import ConfigErrors
     from rtctl.runtime.soak import report_json, soak
+    from sim_hal.emulator_process import start_emulator_process
 
     problem = _check(args)
     if problem:
@@ -79,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     try:
         cfg = config_from_args(args, overrides=[])     # --set goes on after the preset
-        report = soak(cfg, args.minutes, jitter_us=args.jitter_us, latency_us=args.latency_us,
+        report = soak(cfg, args.minutes, start_emulator=start_emulator_process,
+                      jitter_us=args.jitter_us, latency_us=args.latency_us,
                       record_path=args.record, overrides=args.overrides,
                       late_fraction=args.late_fraction, max_missed=args.max_missed)
     except ConfigErrors as exc:

@@ -1,4 +1,5 @@
-"""Configuration -> the flat parameter arrays the kernels take (slots from :mod:`rtctl.model.layout`).
+"""Configuration -> the flat parameter arrays the kernels take (slots from
+:mod:`rtctl.model.layout`).
 
 * :func:`build_core_arrays`: the controller's ``params`` = model | gains | limits | traj at
   ``OFF_MODEL``, ``OFF_GAINS``, ``OFF_LIMITS``, ``OFF_TRAJ``; ``opts`` (int64); the trip mask.

@@ -50,7 +50,8 @@ from rtctl.control.allocation import ALLOC_WS_SIZE, allocate_bounded_t, finite_t
 from rtctl.control.laws import advance_integrals_t, gain_tuple, control_law_t, options_valid
 from rtctl.control.trajectory import plan_lead_in, reference_t, tangent_angle_t, traj_tuple
 from rtctl.model.drive_train import drive_command_t, slider_bounds_t
-from rtctl.model.dynamics import coriolis9, gravity_of_legs, inertia_of_legs, mass_matrix9, mass_params
+from rtctl.model.dynamics import (coriolis9, gravity_of_legs, inertia_of_legs, mass_matrix9,
+                                  mass_params)
 from rtctl.model.kinematics import (
     fk_inputs_status, fk_solve, inverse_kinematics, leg_geometry, legs, margins_of_legs,
 )

@@ -5,11 +5,11 @@ At rest (``qd = qdd = 0``) the dynamics ``M qdd + C qd + G = J^T F`` reduce to `
 (:func:`rtctl.model.dynamics.gravity_vector`) and maps it to four slider forces with the allocation
 the core uses (``allocation.kind``: minimum-norm, or bounded with the configured limits and
 preload; :func:`rtctl.control.allocation.allocate_forces`). The command is the drive train's
-inverse of those slider forces (:func:`rtctl.model.drive_train.drive_command_checked`: efficiency and
-force offset; no friction at rest), and the bounds hold the command as in the core. The runner passes them to the
-backend's ``activate(hold_forces)``, so the enable already holds the measured start pose, and
-starts the loop's held output (the force a ramp stop starts from before the first computed
-force) from them. Not for the cycle: it allocates.
+inverse of those slider forces (:func:`rtctl.model.drive_train.drive_command_checked`: efficiency
+and force offset; no friction at rest), and the bounds hold the command as in the core. The runner
+passes them to the backend's ``activate(hold_forces)``, so the enable already holds the measured
+start pose, and starts the loop's held output (the force a ramp stop starts from before the first
+computed force) from them. Not for the cycle: it allocates.
 """
 
 from __future__ import annotations

@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 from rtctl.model._jit import kernel
-from rtctl.model.layout import (TRAJ_BETA, TRAJ_CENTER, TRAJ_SINES_AMP, TRAJ_SINES_FREQ, TRAJ_SINES_N,
-                          TRAJ_SINES_PHASE)
+from rtctl.model.layout import (TRAJ_BETA, TRAJ_CENTER, TRAJ_SINES_AMP, TRAJ_SINES_FREQ,
+                                TRAJ_SINES_N, TRAJ_SINES_PHASE)
 
 __all__ = ["sines_target"]
 

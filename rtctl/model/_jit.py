@@ -53,7 +53,8 @@ def source_digest() -> str:
     for pkg in _PACKAGES:
         for path in sorted((_ROOT / pkg).rglob("*.py")):
             data = path.read_bytes()
-            if b"rtctl.model._jit import" in data or b"import numba" in data or b"from numba" in data:
+            if (b"rtctl.model._jit import" in data or b"import numba" in data
+                    or b"from numba" in data):
                 h.update(path.relative_to(_ROOT).as_posix().encode())
                 h.update(data)
     return h.hexdigest()[:16]

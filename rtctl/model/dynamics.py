@@ -1,8 +1,8 @@
 """Task-space dynamics ``M(q) qdd + C(q, qd) qd + G(q) = tau`` of the manipulator.
 
 Derived from the energies (Lagrange, ``L = T - U``), see ``docs/model.md``. With the leg terms
-of :func:`rtctl.model.kinematics.leg_terms` (D1, D2, D3), ``K3 = r3 cos(beta) - D3`` (= dz3/dbeta) and
-``H3 = r3 cos(beta) - D3/2`` (= dz_G3/dbeta)::
+of :func:`rtctl.model.kinematics.leg_terms` (D1, D2, D3), ``K3 = r3 cos(beta) - D3`` (= dz3/dbeta)
+and ``H3 = r3 cos(beta) - D3/2`` (= dz_G3/dbeta)::
 
     T = 1/2 m_p (ydot^2 + zdot^2) + 1/2 I_p betadot^2                          platform
       + sum_i 1/2 m_li |v_Gi|^2  (+ 1/24 m_li |d(B_i - P_i)/dt|^2 if LEG_ROT)     legs

@@ -1,8 +1,8 @@
 """Latency test of this machine with the loop's own wait: what ``rtctl latency`` runs.
 
 Like LinuxCNC's ``latency-test`` or ``cyclictest``, it runs a cycle that does no work at a
-fixed rate and measures how late it runs. Here the cycle is :class:`rtctl.runtime.loop.Loop` itself in
-``realtime`` mode (absolute deadlines, sleep to ``deadline - spin window``, spin to the
+fixed rate and measures how late it runs. Here the cycle is :class:`rtctl.runtime.loop.Loop` itself
+in ``realtime`` mode (absolute deadlines, sleep to ``deadline - spin window``, spin to the
 deadline, skip-ahead on overruns), with a core and a HAL that do nothing, so the wait measured
 is the one ``rtctl run --realtime`` uses, and with ``rt=True`` the best-effort real-time set-up
 of :mod:`rtctl.runtime.realtime` (``loop.realtime.*``) that the run applies.
@@ -264,8 +264,8 @@ def measure_work(cfg, seconds: float = 1.0, skip: int = 20,
     """Work of the product's cycle over the simulated plant, paced at ``loop.rate_hz`` [ns].
 
     Builds the core, the sim backend, the supervisor and an in-memory telemetry record from
-    ``cfg`` as the runner does, and runs :class:`rtctl.runtime.loop.Loop` in ``realtime`` mode; work =
-    HAL read + control step + HAL write + checks of each running cycle. The reference holds the
+    ``cfg`` as the runner does, and runs :class:`rtctl.runtime.loop.Loop` in ``realtime`` mode; work
+    = HAL read + control step + HAL write + checks of each running cycle. The reference holds the
     start pose and the plant advances one period per cycle (``lockstep``), so a missed deadline
     on a loaded machine neither inflates the next cycle's integration nor trips the run.
     """

@@ -33,7 +33,8 @@ only reads telemetry rows the loop has finished; the loop does nothing for it.
 The live status line is therefore printed *between cycles* by the loop itself, at most every
 ``loop.status_interval_s``, only in real-time mode and only when stderr is a TTY or
 ``status=True`` (``rtctl run --status``). Another process can follow a run without touching
-it by reading the partial record (:func:`rtctl.runtime.telemetry.load_record` on ``<record>.partial``).
+it by reading the partial record (:func:`rtctl.runtime.telemetry.load_record` on
+``<record>.partial``).
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ from rtctl.runtime.loop import Loop, LoopStats, SignalStop, StopRequested
 from rtctl.runtime.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.runtime.supervisor import Fault, Supervisor
 from rtctl.runtime.telemetry import (Record, Telemetry, new_run_path, point_latest, recover_crashed,
-                             versions)
+                                     versions)
 
 __all__ = ["run", "RunResult", "summarize", "format_summary", "start_pose", "TRANSIENT_S",
            "EXIT_STOP_UNCONFIRMED", "gain_check_delays"]

@@ -1,9 +1,10 @@
 """The soak test: minutes of real-time ``--hal umac`` against the card emulator with reply jitter.
 
-:func:`soak` starts the emulator in its own process (``sim_hal.emulator``) with
+:func:`soak` starts the emulator in its own process (the ``start_emulator`` it is given:
+``rtctl soak`` passes ``sim_hal.emulator_process.start_emulator_process``) with
 ``hal.umac.emulator.latency_us`` / ``jitter_us`` set, runs the controller against it in this
-process (:func:`rtctl.runtime.runner.run`, real-time mode, SIGINT / SIGTERM end it with a safe stop) and
-reports what the run met (:class:`SoakReport`):
+process (:func:`rtctl.runtime.runner.run`, real-time mode, SIGINT / SIGTERM end it with a safe stop)
+and reports what the run met (:class:`SoakReport`):
 
 * deadline misses: overrun events and the grid cycles they skipped (``missed``), and the cycles
   that woke later than ``late_fraction`` of a period;
@@ -170,8 +171,9 @@ def report_from_record(rec, *, jitter_us: float, latency_us: float, late_fractio
         exit_code=1 if bad else 0, record_path=record_path)
 
 
-def soak(cfg, minutes: float, *, jitter_us: float = 500.0, latency_us: float = 0.0,
-         record_path: str | Path | None = "runs/soak.npz", overrides=(), late_fraction: float = 0.1,
+def soak(cfg, minutes: float, *, start_emulator, jitter_us: float = 500.0,
+         latency_us: float = 0.0, record_path: str | Path | None = "runs/soak.npz",
+         overrides=(), late_fraction: float = 0.1,
          max_missed: int | None = None, status: bool | None = None) -> SoakReport:
     """Run the soak and return its report (the record is finalised either way).
 
@@ -181,6 +183,11 @@ def soak(cfg, minutes: float, *, jitter_us: float = 500.0, latency_us: float = 0
         Base configuration (the preset and ``overrides`` are applied on top).
     minutes : float
         Length of the run [min], > 0 and finite.
+    start_emulator : callable
+        ``start_emulator(cfg, port=0)`` starts the emulated card in its own process and returns
+        a handle with ``port`` and ``stop()`` (``rtctl soak`` passes
+        ``sim_hal.emulator_process.start_emulator_process``; the runtime does not import the
+        emulator).
     jitter_us, latency_us : float
         Uniform random and fixed extra delay of every reply of the emulated card [us], >= 0.
     record_path : path or None
@@ -211,11 +218,10 @@ def soak(cfg, minutes: float, *, jitter_us: float = 500.0, latency_us: float = 0
     if not (isinstance(minutes, (int, float)) and math.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes = {minutes!r}: must be > 0 and finite (unit min)")
     from rtctl.runtime.runner import run
-    from sim_hal.emulator import start_emulator_process
 
     log = get_logger("rtctl.runtime.soak")
     base = soak_config(cfg, jitter_us=jitter_us, latency_us=latency_us, overrides=overrides)
-    handle = start_emulator_process(base, port=0)
+    handle = start_emulator(base, port=0)
     try:
         run_cfg = soak_config(cfg, port=handle.port, jitter_us=jitter_us,
                               latency_us=latency_us, overrides=overrides)

@@ -22,8 +22,8 @@ values are sent as ``null``.
 
 How it stays out of the cycle
     The loop knows nothing of the stream. It writes each cycle's row into the preallocated
-    telemetry buffer (:class:`rtctl.runtime.telemetry.Telemetry`, ``data[n]``, then ``n += 1``), as it
-    does without a stream. A sender thread wakes ``stream_hz`` times a second (of wall time),
+    telemetry buffer (:class:`rtctl.runtime.telemetry.Telemetry`, ``data[n]``, then ``n += 1``), as
+    it does without a stream. A sender thread wakes ``stream_hz`` times a second (of wall time),
     reads ``tel.n``, and formats and sends the due rows below it: rows the loop has finished
     and never writes again. The bounded queue is the span between the sender's next row and the loop's
     write head: when more than ``queue_rows`` messages are pending (the sender was starved),

@@ -33,8 +33,8 @@ Columns (units in the names, as everywhere in the records)
 -----------------------------------------------------------
 ``cycle`` grid index, ``t_s`` (the reading's sample time [s] on the HAL's clock, 0 at the
 activation's first reading: the card's servo counter on the UMAC, the plant's grid in the
-simulation; :mod:`rtctl.runtime.loop`), ``dt_s`` (the time since the previous reading [s], the core's
-``dt``), ``core_status`` (ST_* bits), ``hal_read_status`` and
+simulation; :mod:`rtctl.runtime.loop`), ``dt_s`` (the time since the previous reading [s], the
+core's ``dt``), ``core_status`` (ST_* bits), ``hal_read_status`` and
 ``hal_write_status`` (HAL_* bits), ``stop_state`` (0 running, 1 ramping down, 2 stopped),
 ``missed_total`` and ``overruns_total`` (loop), ``z1_fb_m..z4_fb_m`` (slider positions read),
 ``F1_cmd_n..F4_cmd_n`` (forces written to the HAL), the core's outputs with units

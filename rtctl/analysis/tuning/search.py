@@ -2,10 +2,10 @@
 
 Per candidate (:func:`evaluate`):
 
-1. the gain check over the uncertainty set (:func:`rtctl.analysis.tuning.robust.robust_check`) at the
-   rate and delay; a candidate that fails is not simulated;
-2. the offline closed loop (:func:`rtctl.analysis.simulate.simulate_config`, as ``rtctl compare`` runs
-   it: the configured trajectory, lead-in, encoder noise, disturbance) for ``tune.duration_s``
+1. the gain check over the uncertainty set (:func:`rtctl.analysis.tuning.robust.robust_check`) at
+   the rate and delay; a candidate that fails is not simulated;
+2. the offline closed loop (:func:`rtctl.analysis.simulate.simulate_config`, as ``rtctl compare``
+   runs it: the configured trajectory, lead-in, encoder noise, disturbance) for ``tune.duration_s``
    at the rate and delay against every corner of ``tune.uncertainty`` (mass, rotor inertia,
    amplifier bandwidth, viscous and Coulomb friction; the rest of the configured plant, e.g.
    its screw efficiency and force offset, stays), stopping at the first trip;
@@ -14,8 +14,8 @@ Per candidate (:func:`evaluate`):
 
 The choice (:func:`choose`) is the passing, qualified candidate with the lowest score (ties:
 the lower peak force). The search (:func:`tune`): the configured gains and the coarse grid of
-:mod:`rtctl.analysis.tuning.space`, then ``tune.search.refine_steps`` rounds of the 3^n - 1 neighbours
-of the best at half the previous log step.
+:mod:`rtctl.analysis.tuning.space`, then ``tune.search.refine_steps`` rounds of the 3^n - 1
+neighbours of the best at half the previous log step.
 """
 
 from __future__ import annotations
