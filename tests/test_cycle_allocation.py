@@ -1,9 +1,9 @@
 """The per-cycle path of the sim keeps no memory in steady state, within one real run.
 
-:func:`rtctl.runtime.runner.run` builds and runs the real :class:`rtctl.runtime.loop.Loop` (core, supervisor,
-telemetry on a memory-mapped record, :class:`sim_hal.backend.SimHardware`) in fast mode, in a
-child interpreter (:mod:`tests.alloc_probe`: the count covers every thread of a process, and the
-test process may run other threads). The probe counts the interpreter's allocated blocks at
+:func:`rtctl.runtime.runner.run` builds and runs the real :class:`rtctl.runtime.loop.Loop` (core,
+supervisor, telemetry on a memory-mapped record, :class:`sim_hal.backend.SimHardware`) in fast
+mode, in a child interpreter (:mod:`tests.alloc_probe`: the count covers every thread of a
+process, and the test process may run other threads). The probe counts the interpreter's allocated blocks at
 cycle ``START`` and at cycle ``START + 10^4``: in steady state the difference is zero blocks
 (the Python integers and floats a cycle creates are freed within it), within ``SLACK_BLOCKS``.
 On a failure the child runs again under :mod:`tracemalloc` to name the lines that keep memory.
