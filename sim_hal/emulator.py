@@ -14,8 +14,9 @@ right after a reply when a scan is due, in the gap before the next request, and 
 thread when no client has scanned for a tick (the host is silent). Sockets use
 ``TCP_NODELAY``.
 
-Use it as a separate process (:func:`sim_hal.emulator_process.start_emulator_process`, or
-``rtctl emulate``), or in the same process (:class:`Emulator`, for codec tests).
+Use it as a separate process (``rtctl emulate``, or
+:func:`sim_hal.emulator_process.start_emulator_process`), or in the same process
+(:class:`Emulator`, for codec tests).
 
 Faults (``hal.umac.emulator.inject``, ``rtctl emulate --inject``, ``EMU INJECT <spec>``) and
 the ``EMU`` control commands: :mod:`sim_hal.emulator_control`.
@@ -481,4 +482,3 @@ class Emulator:
         return {"served": self.n_served, "service_median_us": float(np.median(us)),
                 "service_p99_us": float(np.percentile(us, 99)),
                 "service_max_us": float(us.max())}
-

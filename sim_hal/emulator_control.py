@@ -23,7 +23,8 @@ Faults that act on "the next" reply skip empty command lines (the link's sync pr
 Control commands (a GETRESPONSE line starting with ``EMU``, any connection): ``EMU STATE``
 (one JSON line: servo cycle, outputs, amplifiers, heartbeat kill, ...), ``EMU INJECT spec``,
 ``EMU CLEAR`` (clear faults, stalls and the heartbeat-kill record; restart the service-time
-statistics), ``EMU RESET [LOCKSTEP period_us [JITTER us SEED n]]``, ``EMU ADVANCE n``, ``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
+statistics), ``EMU RESET [LOCKSTEP period_us [JITTER us SEED n]]``, ``EMU ADVANCE n``,
+``EMU SHUTDOWN``. ``EMU STATE`` includes the emulator's service time per receive
 (receive to reply ready: ``service_median_us``, ``service_p99_us``, ``service_max_us``).
 """
 

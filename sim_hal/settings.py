@@ -1,4 +1,4 @@
-"""The ``hal.sim`` configuration section: the simulated backend (the plant itself is ``plant.*``)."""
+"""The ``hal.sim`` configuration section: the simulated backend (the plant is ``plant.*``)."""
 
 from __future__ import annotations
 

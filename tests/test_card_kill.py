@@ -90,7 +90,8 @@ def _cfg(port: int, *extra):
 
 
 def run_with_hook(cfg, path, action, duration=DURATION_S):
-    """``rtctl.runtime.runner.run`` with ``action(n)`` before write ``AT``; the run must get there."""
+    """``rtctl.runtime.runner.run`` with ``action(n)`` before write ``AT``; the run must get
+    there."""
     with WriteHook(UmacHardware, AT, action) as hook:
         out = run_captured(cfg, path, hal="umac", duration=duration)
     assert hook.fired_n == AT, (out.error, out.fault)

@@ -1,5 +1,5 @@
-"""The fault matrix on the UMAC backend, end to end: ``rtctl.runtime.runner.run(hal="umac")`` (or the
-``rtctl run`` command) against the card emulator in its own process.
+"""The fault matrix on the UMAC backend, end to end: ``rtctl.runtime.runner.run(hal="umac")`` (or
+the ``rtctl run`` command) against the card emulator in its own process.
 
 Each fault is injected at the n-th in-loop write (row n of the record), through the
 emulator (``EMU INJECT``: drop, stall, garbage, ERRnnn, count mismatch, amplifier fault, encoder

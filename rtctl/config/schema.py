@@ -1,7 +1,8 @@
 """The one configuration schema of rtctl.
 
 Every key the product reads is declared here (or, for ``hal.<backend>``, in the backend's
-settings section, found through :mod:`hal.registry`) with its kind, default, unit, meaning and allowed values.
+settings section, found through :mod:`hal.registry`) with its kind, default, unit, meaning and
+allowed values.
 Defaults are the paper's machine (Section 5 of the paper) in simulation; values the paper does
 not give are marked "assumption" in their description. Units are SI throughout.
 
@@ -15,7 +16,7 @@ from __future__ import annotations
 from hal import registry as backend_registry
 from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.schema_tools import COMMISSION, PROBE, TUNE
-from rtctl.config.spec import ConfigError, Key, Section
+from rtctl.config.spec import ConfigError, Key, Section, format_value
 from rtctl.model.controllers import LAWS
 from rtctl.model.layout import STATUS_NAMES
 
@@ -23,7 +24,7 @@ from rtctl.model.layout import STATUS_NAMES
 #: (``rtctl run --unsafe-ignore``), which the run logs and records
 CORRUPT_STATE_NAMES = ("nonfinite", "encoder_fault", "not_converged", "singular", "bad_input")
 
-__all__ = ["SCHEMA", "check_consistency"]
+__all__ = ["SCHEMA", "check_consistency", "check_screw_lead"]
 
 _P5 = "paper Sec. 5"
 _ASSUME = "assumption"
@@ -337,6 +338,32 @@ SCHEMA = Section("rtctl configuration.", {
     "tune": TUNE,
     "identify": IDENTIFY,
 })
+
+
+def _stated(data, path: str) -> bool:
+    """Whether the raw (unresolved) ``data`` states the dotted ``path``."""
+    for part in path.split("."):
+        if not (isinstance(data, dict) and part in data):
+            return False
+        data = data[part]
+    return True
+
+
+def check_screw_lead(data, cfg: dict, source: str = "<config>") -> list[ConfigError]:
+    """The screw lead is stated twice, for the model (``machine.drive_train.screw_lead``) and
+    for the card's force scaling (``hal.umac.drive.screw_lead_m``): when the configuration's
+    data (files and overrides, before the defaults) states both, they must agree per slider.
+    ``cfg`` is the resolved configuration."""
+    keys = ("machine.drive_train.screw_lead", "hal.umac.drive.screw_lead_m")
+    if not all(_stated(data, k) for k in keys):
+        return []
+    model = list(cfg["machine"]["drive_train"]["screw_lead"])
+    card = list(cfg["hal"]["umac"]["drive"]["screw_lead_m"])
+    if all(abs(a - b) <= 1e-12 + 1e-9 * abs(b) for a, b in zip(model, card)):
+        return []
+    return [ConfigError(source, keys[0], f"must equal {keys[1]} = {format_value(card)} (unit m; "
+                        "the same ball screws: the model's reflected inertia and the card's "
+                        "force scaling would disagree)", model)]
 
 
 def check_consistency(cfg: dict, source: str = "<config>") -> list[ConfigError]:
