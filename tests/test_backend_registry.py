@@ -4,6 +4,7 @@ with one call and runs through :func:`rtctl.runtime.runner.run` and ``rtctl run`
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -138,6 +139,12 @@ def test_options_a_backend_does_not_take_are_refused():
         registry.unregister("umac")
 
 
+def _in_a_fresh_interpreter(code: str) -> None:
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 0, done.stderr
+
+
 def test_the_sim_backend_does_not_import_the_tcp_stack():
     """Only the card's settings section (the schema's ``hal.umac``) is imported."""
     code = ("import sys\n"
@@ -151,6 +158,13 @@ def test_the_sim_backend_does_not_import_the_tcp_stack():
             "bad = sorted(m for m in sys.modules if m.startswith('hal.umac')\n"
             "             and m not in ('hal.umac', 'hal.umac.settings'))\n"
             "assert not bad, bad\n")
-    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                          text=True, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
-    assert done.returncode == 0, done.stderr
+    _in_a_fresh_interpreter(code)
+
+
+def test_the_registry_itself_imports_no_backend():
+    """The table names its backends' modules; importing it (the schema does) loads none."""
+    code = ("import sys\n"
+            "import hal.registry\n"
+            "bad = sorted(m for m in sys.modules if m.startswith(('sim_hal', 'hal.umac')))\n"
+            "assert not bad, bad\n")
+    _in_a_fresh_interpreter(code)
