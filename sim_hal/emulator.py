@@ -11,7 +11,8 @@ Threads: one accepts connections, one serves each client, one ticks. A request o
 the servo loop up (in compiled code, without the GIL: :mod:`sim_hal.emulator_servo`) and runs
 its command line. The PLCs (the heartbeat watchdog) scan at ``hal.umac.emulator.tick_hz``:
 right after a reply when a scan is due, in the gap before the next request, and on the tick
-thread when no client has scanned for a tick (the host is silent). Sockets use
+thread when no client has scanned for a tick (the host is silent); in lockstep, after every
+request instead (below). Sockets use
 ``TCP_NODELAY``.
 
 Use it as a separate process (``rtctl emulate``, or
@@ -52,11 +53,15 @@ Servo clock. By default it follows the wall clock (as the card does). ``EMU RESE
 cycle line (a line that begins by assigning ``hal.umac.heartbeat.variable``, as the backend's
 per-cycle line does) first advances it by exactly ``p`` microseconds, and ``EMU ADVANCE n``
 advances it by ``n`` servo cycles (a silent host), with a PLC scan every ``tick_hz`` period
-of virtual time (the PLCs also scan on the wall clock's tick, so the host's alive check of
-the PLC passes; the watchdog's verdict still depends only on the servo counter). The card's
-response to a run then depends only on the lines it receives,
-not on how the host, the link or the machine's scheduler timed them: what the tests need.
-``EMU RESET`` alone returns to the wall clock.
+of virtual time. Besides, the PLCs scan once after every request (its reply sent, before the
+next request of that connection is read), and never on the wall clock's tick: the card's
+background PLCs scan many times between two host commands, and one scan stands for them, so
+the host's alive check of the PLC (a changed scan counter) passes at its second poll, and the
+watchdog sees every cycle line. The card's response to a run, the scan counter and the
+number of the host's polls included, then depends only on the lines it receives, not on how
+the host, the link or the machine's scheduler timed them: what the tests need. (A wall-clock
+tick in lockstep made the number of scans, and so of the host's polls, depend on the
+machine's load.) ``EMU RESET`` alone returns to the wall clock.
 """
 
 from __future__ import annotations
@@ -329,17 +334,18 @@ class Emulator:
 
     # ------------------------------------------------------------------ threads
     def _tick_loop(self) -> None:
-        """Every tick: scan the PLCs unless a client did within the tick; apply timed faults."""
-        tick = self.tick_ns
-        while not self._stop.wait(tick * 1e-9):
-            if self._timed:
-                self._apply_due()
-            card = self.card
-            # in lockstep the PLCs scan on the wall clock's tick (a background task on the
-            # card): the scan counter shows the PLC alive, and while the host sends cycle
-            # lines the watchdog's verdict depends only on the servo counter they advance
-            if self.lockstep_ns or self._now() - card.last_scan_ns >= tick:
-                card.scan_plcs()
+        while not self._stop.wait(self.tick_ns * 1e-9):
+            self._tick()
+
+    def _tick(self) -> None:
+        """One tick of the background thread: timed faults, and on the wall clock a PLC scan
+        unless a client scanned within the tick. In lockstep the PLCs scan after every request
+        instead (:meth:`_client_loop`), never on the wall clock's tick."""
+        if self._timed:
+            self._apply_due()
+        card = self.card
+        if not self.lockstep_ns and self._now() - card.last_scan_ns >= self.tick_ns:
+            card.scan_plcs()
 
     def _apply_due(self) -> None:
         now = time.monotonic() - self.t_start
@@ -386,13 +392,15 @@ class Emulator:
                         if self.latency_s or self.jitter_s:
                             self._delay()
                         send(reply)
+                    if self.lockstep_ns:
+                        self.card.scan_plcs()   # one scan per request (module docstring)
                     t0 = clock()
                 ring[self.n_served % SERVICE_RING] = busy
                 self.n_served += 1
                 # the PLC scan that is due runs now, in the gap after a reply, rather than on
                 # the tick thread, where it could hold up the next request
                 card = self.card
-                if self._now() - card.last_scan_ns >= self.tick_ns:
+                if not self.lockstep_ns and self._now() - card.last_scan_ns >= self.tick_ns:
                     card.scan_plcs()
         except OSError:
             pass
