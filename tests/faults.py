@@ -36,7 +36,7 @@ REPEATS = max(1, int(os.environ.get("RTCTL_TEST_REPEATS", "1")))
 
 __all__ = ["time_limit", "skip_unless_selected_slow", "Outcome", "run_captured",
            "assert_record_intact", "assert_safe_stop", "events", "FaultProxy", "SubprocessRun",
-           "free_port", "wait_until", "WriteHook"]
+           "refused_port", "wait_until", "WriteHook"]
 
 
 # ----------------------------------------------------------------------------- watchdog
@@ -78,11 +78,14 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 
         time.sleep(poll_s)
 
 
-def free_port() -> int:
-    """A loopback TCP port nobody listens on (connecting to it is refused)."""
+@contextlib.contextmanager
+def refused_port():
+    """A loopback TCP port nobody listens on (connecting to it is refused), held for the
+    ``with`` block: the socket stays bound and never listens, so no other process (another
+    test worker's emulator binding port 0) can take the port while the test connects to it."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        yield s.getsockname()[1]
 
 
 # ----------------------------------------------------------------------------- in-process runs

@@ -39,7 +39,7 @@ from hal.umac.backend import UmacHardware
 from rtctl.config.loader import load_default
 from sim_hal.emulator_process import start_emulator_process
 from tests.faults import (FaultProxy, SubprocessRun, WriteHook, assert_record_intact,
-                          assert_safe_stop, assert_signal_stop, events, free_port, run_captured,
+                          assert_safe_stop, assert_signal_stop, events, refused_port, run_captured,
                           skip_unless_selected_slow, wait_until)
 
 RATE_HZ = 100
@@ -316,8 +316,8 @@ def test_overrun_storm_on_the_link_trips_and_stops(tmp_path, card):
 
 # ---------------------------------------------------------------------- start-up and processes
 def test_connection_refused_at_start_fails_before_any_cycle(tmp_path):
-    port = free_port()
-    out = run_captured(cfg_for(port), tmp_path / "r.npz", hal="umac", duration=DURATION_S)
+    with refused_port() as port:
+        out = run_captured(cfg_for(port), tmp_path / "r.npz", hal="umac", duration=DURATION_S)
     from hal.interface import HalError
     assert isinstance(out.error, HalError) and "cannot connect" in str(out.error)
     assert len(out.record) == 0 and out.record.complete
@@ -326,11 +326,11 @@ def test_connection_refused_at_start_fails_before_any_cycle(tmp_path):
 
 
 def test_connection_refused_cli_exits_1_naming_the_address(tmp_path):
-    port = free_port()
-    run = SubprocessRun(["run", "--hal", "umac", "--duration", "0.5", "--record",
-                         str(tmp_path / "r.npz"), *sum((["--set", s] for s in BASE), []),
-                         "--set", f"hal.umac.port={port}"], tmp_path)
-    code = run.wait(120.0)
+    with refused_port() as port:
+        run = SubprocessRun(["run", "--hal", "umac", "--duration", "0.5", "--record",
+                             str(tmp_path / "r.npz"), *sum((["--set", s] for s in BASE), []),
+                             "--set", f"hal.umac.port={port}"], tmp_path)
+        code = run.wait(120.0)
     assert code == 1
     assert "cannot connect" in run.stderr() and f"127.0.0.1:{port}" in run.stderr()
 
