@@ -272,14 +272,12 @@ def test_send_now_ignores_the_latch(server):
 
 
 def test_connect_failure_names_the_address():
-    probe = socket.socket()
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
-    with pytest.raises(HalError, match=f"127.0.0.1:{port}"):
-        Transport("127.0.0.1", port, connect_timeout_s=0.5).connect()
-    tr = Transport("127.0.0.1", port)
-    assert tr.exchange(_cmd("X"), P.ReplyParser(), _deadline()) == HAL_IO_ERROR
+    from tests.faults import refused_port
+    with refused_port() as port:
+        with pytest.raises(HalError, match=f"127.0.0.1:{port}"):
+            Transport("127.0.0.1", port, connect_timeout_s=0.5).connect()
+        tr = Transport("127.0.0.1", port)
+        assert tr.exchange(_cmd("X"), P.ReplyParser(), _deadline()) == HAL_IO_ERROR
 
 
 def test_stats_summarise_round_trips(server):
