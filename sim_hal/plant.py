@@ -30,11 +30,13 @@ import numpy as np
 from rtctl.model._jit import kernel
 from rtctl.model.drive_train import friction_force, lag_factor
 from rtctl.model.dynamics import (
-    gravity_of_legs, inertia_of_legs, kinetic_energy, mass_params, potential_energy,
+    coriolis9, gravity_of_legs, inertia_of_legs, kinetic_energy, mass_params, potential_energy,
 )
-from rtctl.model.kinematics import check_model, leg_geometry, legs, solve_spd3
+from rtctl.model.kinematics import check_model
+from rtctl.model.legs import geometry, legs, slider_positions, slider_rates, task_forces
+from rtctl.model.linalg3 import solve_spd3
 from rtctl.model.layout import (
-    MODEL_RP3, PL_AMP_BW, PL_COUL, PL_CPM, PL_DIST_AMP, PL_DIST_BIAS, PL_DIST_FREQ,
+    PL_AMP_BW, PL_COUL, PL_CPM, PL_DIST_AMP, PL_DIST_BIAS, PL_DIST_FREQ,
     PL_DIST_PHASE, PL_DT_SUB, PL_ENC_OFFSET, PL_ETA, PL_FOFF, PL_FSAT, PL_NOISE, PL_SIZE, PL_VEPS,
     PL_VISC, PS_FAMP, PS_Q, PS_QD, PS_SIZE, PS_T,
     ST_BAD_INPUT, ST_NONFINITE, ST_OK, ST_SINGULAR,
@@ -63,11 +65,16 @@ assert PL_SIZE == 50
 
 
 @kernel
+def saturated(force, limit):
+    """``clip(force, -limit, limit)``: an amplifier's output limit PL_FSAT [N]."""
+    return min(max(force, -limit), limit)
+
+
+@kernel
 def _net_slider_force(pl, i, force, zsdot):
     """Force on slider ``i`` [N]: the screw's share of the (saturated) amplifier force plus the
     offset, minus friction."""
-    fs = pl[PL_FSAT + i]
-    f = min(max(force, -fs), fs)
+    f = saturated(force, pl[PL_FSAT + i])
     fr = friction_force(pl[PL_VISC + i], pl[PL_COUL + i], pl[PL_VEPS], zsdot)
     return pl[PL_ETA + i] * f + pl[PL_FOFF + i] - fr
 
@@ -95,22 +102,22 @@ def plant_derivative_t(geo, mass, pl, x, forces, t):
             return ST_NONFINITE, x
     y, b, yd, zd, bd = x[0], x[2], x[3], x[4], x[5]
     lt = legs(geo, y, b)
-    if lt[0] & ST_NONFINITE:
-        return lt[0], x
+    if lt.status & ST_NONFINITE:
+        return lt.status, x
     st, m11, m12, m22, m23, m33, a, bb, c, d = inertia_of_legs(geo, mass, lt)
     if st != ST_OK:
         return st, x
     _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
-    d1, d2 = lt[7], lt[8]
-    k3 = geo[6] * lt[12] - lt[9]
-    f1 = _net_slider_force(pl, 0, forces[0], zd - d1 * yd)
-    f2 = _net_slider_force(pl, 1, forces[1], zd - d2 * yd)
-    f3 = _net_slider_force(pl, 2, forces[2], zd + k3 * bd)
-    f4 = _net_slider_force(pl, 3, forces[3], -yd)
-    # rhs = J^T f - tau_d - C qd - G, with C qd = [a yd^2/2, b yd^2 + c bd^2, d bd^2/2]
-    r1 = -d1 * f1 - d2 * f2 - f4 - _disturbance(pl, 0, t) - 0.5 * a * yd * yd - g1
-    r2 = f1 + f2 + f3 - _disturbance(pl, 1, t) - bb * yd * yd - c * bd * bd - g2
-    r3 = k3 * f3 - _disturbance(pl, 2, t) - 0.5 * d * bd * bd - g3
+    v = slider_rates(lt, yd, zd, bd)
+    tf = task_forces(lt, _net_slider_force(pl, 0, forces[0], v[0]),
+                     _net_slider_force(pl, 1, forces[1], v[1]),
+                     _net_slider_force(pl, 2, forces[2], v[2]),
+                     _net_slider_force(pl, 3, forces[3], v[3]))
+    # rhs = J^T f - tau_d - C qd - G (C qd by the non-zero entries of C, row by row)
+    cm = coriolis9(a, bb, c, d, yd, bd)
+    r1 = tf[0] - _disturbance(pl, 0, t) - cm[0] * yd - g1
+    r2 = tf[1] - _disturbance(pl, 1, t) - cm[3] * yd - cm[5] * bd - g2
+    r3 = tf[2] - _disturbance(pl, 2, t) - cm[8] * bd - g3
     ok, a1, a2, a3 = solve_spd3(m11, m12, 0.0, m22, m23, m33, r1, r2, r3)
     if not ok:
         return ST_SINGULAR, x
@@ -137,7 +144,7 @@ def plant_derivative(model, plant, x, forces, t, ws, out_xdot):
     int : ST_OK; ST_SINGULAR outside the workspace or with M not positive definite,
     ST_NONFINITE for non-finite x or forces (out_xdot untouched in both cases).
     """
-    st, xd = plant_derivative_t(leg_geometry(model), mass_params(model), plant_tuple(plant),
+    st, xd = plant_derivative_t(geometry(model), mass_params(model), plant_tuple(plant),
                                 (x[0], x[1], x[2], x[3], x[4], x[5]),
                                 (forces[0], forces[1], forces[2], forces[3]), t)
     if st == ST_OK:
@@ -180,7 +187,7 @@ def _rk4_substep(geo, mass, pl, x, fa, fm, fb, t, h):
     for v in xn:
         if not math.isfinite(v):
             return ST_NONFINITE, x
-    return legs(geo, xn[0], xn[2])[0], xn
+    return legs(geo, xn[0], xn[2]).status, xn
 
 
 @kernel
@@ -211,7 +218,7 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
             return ST_NONFINITE
     if t_end == t0:
         return ST_OK
-    geo, mass, pl = leg_geometry(model), mass_params(model), plant_tuple(plant)
+    geo, mass, pl = geometry(model), mass_params(model), plant_tuple(plant)
     fc = _clip4(pl, forces[0], forces[1], forces[2], forces[3])
     f0 = (pstate[PS_FAMP], pstate[PS_FAMP + 1], pstate[PS_FAMP + 2], pstate[PS_FAMP + 3])
     bw = (pl[PL_AMP_BW], pl[PL_AMP_BW + 1], pl[PL_AMP_BW + 2], pl[PL_AMP_BW + 3])
@@ -247,10 +254,8 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
 @kernel(inline="always")
 def _clip4(pl, f1, f2, f3, f4):
     """The command clipped to the amplifiers' limits PL_FSAT."""
-    return (min(max(f1, -pl[PL_FSAT]), pl[PL_FSAT]),
-            min(max(f2, -pl[PL_FSAT + 1]), pl[PL_FSAT + 1]),
-            min(max(f3, -pl[PL_FSAT + 2]), pl[PL_FSAT + 2]),
-            min(max(f4, -pl[PL_FSAT + 3]), pl[PL_FSAT + 3]))
+    return (saturated(f1, pl[PL_FSAT]), saturated(f2, pl[PL_FSAT + 1]),
+            saturated(f3, pl[PL_FSAT + 2]), saturated(f4, pl[PL_FSAT + 3]))
 
 
 @kernel(inline="always")
@@ -303,14 +308,12 @@ def plant_measure(model, plant, pstate, rng_state, ws, out_zs):
     non-finite pose; ST_BAD_INPUT if PL_NOISE > 0 on a slider with PL_CPM = 0 (noise skipped).
     """
     y, z, beta = pstate[PS_Q], pstate[PS_Q + 1], pstate[PS_Q + 2]
-    lt = legs(leg_geometry(model), y, beta)       # inverse_kinematics() of the true pose
-    st = lt[0]
+    geo = geometry(model)
+    lt = legs(geo, y, beta)       # inverse_kinematics() of the true pose
+    st = lt.status
     if st & ST_NONFINITE or not math.isfinite(z):
         return ST_NONFINITE
-    ws[0] = z + lt[4]
-    ws[1] = z + lt[5]
-    ws[2] = z + model[MODEL_RP3] * lt[11] + lt[6]
-    ws[3] = -y
+    ws[0], ws[1], ws[2], ws[3] = slider_positions(geo, lt, y, z)
     u1 = _next_uniform(rng_state)
     u2 = _next_uniform(rng_state)
     rad = math.sqrt(-2.0 * math.log(u1))

@@ -265,20 +265,6 @@ def test_bad_options_and_wrapper_errors():
         laws.control_law_checked(gains, _opts(), z3, z3, z3, z3, z3, 0.0, np.eye(2), M, z3)
 
 
-def test_solve3_matches_numpy_and_flags_singular():
-    rng = np.random.default_rng(4)
-    x = np.zeros(3)
-    for _ in range(200):
-        A = rng.normal(size=(3, 3))
-        b = rng.normal(size=3)
-        assert laws.solve3(A, b, x) == L.ST_OK
-        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9,
-                                   atol=1e-9 * np.abs(np.linalg.solve(A, b)).max())
-    A = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
-    assert laws.solve3(A, np.ones(3), x) == L.ST_SINGULAR
-    np.testing.assert_array_equal(x, 0.0)
-
-
 def test_computed_torque_decouples_the_error_dynamics(model):
     """On the exact model: e_ddot = -diag(M)^-1 (kd edot + kp e), axis by axis."""
     rng = np.random.default_rng(5)

@@ -45,17 +45,13 @@ from rtctl.model._jit import kernel
 from rtctl.model.layout import (
     ST_ALLOC_INFEASIBLE, ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK, ST_SINGULAR,
 )
+from rtctl.model.linalg3 import GRAM_RTOL, solve_gram3, t4
+from rtctl.control.allocation_box import (  # noqa: F401  (residual_norm_t: re-exported)
+    ALLOC_WS_SIZE, box_forces_t, dot4_0, line_interval, move_along_null_t, residual_norm_t,
+)
 
-ALLOC_WS_SIZE = 64      # float64 scratch needed by the kernels of this module
-SINGULAR_RTOL = 1e-12   # det(J^T J) <= SINGULAR_RTOL * prod(diag(J^T J)) means rank(J) < 3
-_N_ZERO = 1e-14         # |n_i| below this: slider i does not move along the null space
+SINGULAR_RTOL = GRAM_RTOL   # det(J^T J) <= SINGULAR_RTOL * prod(diag(J^T J)): rank(J) < 3
 _SIGN_RTOL = 1e-6       # components below this fraction of max|n_i| do not fix the sign
-_FEAS_RTOL = 1e-12      # slack when testing a bound (absorbs rounding of F0 and n)
-
-# ws carving (offsets into ws), used by the infeasible case only: its result, then the
-# enumeration's best and trial forces, normal equations, solution and right-hand side
-_W_F0, _W_BEST, _W_TRY, _W_G, _W_X, _W_R = 0, 16, 20, 24, 33, 36
-_W_GR = 39              # 20 slots: Gram of the rows of J (16) and J tau (4); ends at 59
 
 
 @kernel
@@ -63,11 +59,6 @@ def j_tuple(J):
     """J (4, 3) as a row-major 12-tuple."""
     return (J[0, 0], J[0, 1], J[0, 2], J[1, 0], J[1, 1], J[1, 2], J[2, 0], J[2, 1], J[2, 2],
             J[3, 0], J[3, 1], J[3, 2])
-
-
-@kernel
-def _t4(v):
-    return (v[0], v[1], v[2], v[3])
 
 
 @kernel
@@ -83,50 +74,6 @@ def finite_tuple(t):
 def _col_dot(j, a, b):
     """``sum_i J[i, a] J[i, b]`` summed from 0.0 in row order."""
     return 0.0 + j[a] * j[b] + j[3 + a] * j[3 + b] + j[6 + a] * j[6 + b] + j[9 + a] * j[9 + b]
-
-
-@kernel
-def _solve3_t(g, rhs):
-    """:func:`_solve3` on tuples: ``(ok, x0, x1, x2)``."""
-    c00 = g[4] * g[8] - g[5] * g[7]
-    c01 = g[5] * g[6] - g[3] * g[8]
-    c02 = g[3] * g[7] - g[4] * g[6]
-    det = g[0] * c00 + g[1] * c01 + g[2] * c02
-    if not det > SINGULAR_RTOL * abs(g[0] * g[4] * g[8]):
-        return False, 0.0, 0.0, 0.0
-    c10 = g[2] * g[7] - g[1] * g[8]
-    c11 = g[0] * g[8] - g[2] * g[6]
-    c12 = g[1] * g[6] - g[0] * g[7]
-    c20 = g[1] * g[5] - g[2] * g[4]
-    c21 = g[2] * g[3] - g[0] * g[5]
-    c22 = g[0] * g[4] - g[1] * g[3]
-    return (True, (c00 * rhs[0] + c10 * rhs[1] + c20 * rhs[2]) / det,
-            (c01 * rhs[0] + c11 * rhs[1] + c21 * rhs[2]) / det,
-            (c02 * rhs[0] + c12 * rhs[1] + c22 * rhs[2]) / det)
-
-
-@kernel
-def _solve3(g, rhs, out_x):
-    """Solve the symmetric 3x3 ``g x = rhs`` (g flat (9,), row-major) by Cramer's rule.
-
-    Returns False (out_x untouched) when ``det(g) <= SINGULAR_RTOL * g00 g11 g22``
-    (Hadamard's bound makes this a scale-free rank test for a Gram matrix).
-    """
-    ok, x0, x1, x2 = _solve3_t((g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8]),
-                               (rhs[0], rhs[1], rhs[2]))
-    if ok:
-        out_x[0], out_x[1], out_x[2] = x0, x1, x2
-    return ok
-
-
-@kernel
-def residual_norm_t(j, f, tau):
-    """``||J^T F - tau||_2`` for a 12-tuple J, 4-tuple F and 3-tuple tau."""
-    acc = 0.0
-    for k in range(3):
-        r = -tau[k] + j[k] * f[0] + j[3 + k] * f[1] + j[6 + k] * f[2] + j[9 + k] * f[3]
-        acc += r * r
-    return np.sqrt(acc)
 
 
 @kernel
@@ -210,7 +157,7 @@ def min_norm_t(j, tau):
     f = zero
     r = tau
     for _ in range(2):                      # solve, then refine once on the residual
-        ok, x0, x1, x2 = _solve3_t(g, r)
+        ok, x0, x1, x2 = solve_gram3(g, r)
         if not ok:
             return ST_SINGULAR, zero
         f = (f[0] + (j[0] * x0 + j[1] * x1 + j[2] * x2),
@@ -280,204 +227,6 @@ def effective_bounds_t(fmin, fmax, preload):
 
 
 @kernel
-def _line_interval(F, n, lo, hi):
-    """Interval ``[a, b]`` of ``lam`` with ``lo <= F + lam n <= hi`` (a > b: empty); arrays or
-    4-tuples."""
-    a = -np.inf
-    b = np.inf
-    for i in range(4):
-        tol = _FEAS_RTOL * (1.0 + abs(F[i]))
-        if abs(n[i]) <= _N_ZERO:
-            if F[i] < lo[i] - tol or F[i] > hi[i] + tol:
-                return 1.0, -1.0
-            continue
-        t1 = (lo[i] - tol - F[i]) / n[i]
-        t2 = (hi[i] + tol - F[i]) / n[i]
-        if t1 > t2:
-            t1, t2 = t2, t1
-        if t1 > a:
-            a = t1
-        if t2 < b:
-            b = t2
-    return a, b
-
-
-@kernel
-def move_along_null_t(f, n, lo, hi, target):
-    """``F + lam n`` (4-tuple) with ``lam`` the point of the box's interval nearest ``target``,
-    clipped to the box (see :func:`_move_along_null`)."""
-    a, b = _line_interval(f, n, lo, hi)
-    lam = target
-    if lam < a:
-        lam = a
-    if lam > b:
-        lam = b
-    if not a <= b:
-        lam = 0.0
-    return (min(max(f[0] + lam * n[0], lo[0]), hi[0]), min(max(f[1] + lam * n[1], lo[1]), hi[1]),
-            min(max(f[2] + lam * n[2], lo[2]), hi[2]), min(max(f[3] + lam * n[3], lo[3]), hi[3]))
-
-
-@kernel
-def _move_along_null(F, n, lo, hi, target):
-    """``F += lam n`` with ``lam`` the point of the box's interval nearest ``target``, clipped."""
-    F[0], F[1], F[2], F[3] = move_along_null_t(_t4(F), _t4(n), _t4(lo), _t4(hi), target)
-
-
-@kernel
-def _dot4_0(a, b):
-    return 0.0 + a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
-
-
-@kernel
-def _pattern_free_set(lo, hi, n, code, out_F):
-    """Fixed forces of pattern ``code`` (base 3 per slider: 0 free, 1 at lo, 2 at hi).
-
-    Returns ``(mask, drop)``: the bit mask of the free sliders whose least-squares problem is
-    solved, and ``drop``, a free slider left out because the free set contains the support of
-    ``n`` (its columns are then dependent; ``-1`` otherwise). ``mask = -1``: the pattern puts a
-    slider on an infinite bound.
-    """
-    mask = 0
-    c = code
-    for i in range(4):
-        d = c % 3
-        c //= 3
-        if d == 0:
-            mask |= 1 << i
-            out_F[i] = 0.0
-        else:
-            v = lo[i] if d == 1 else hi[i]
-            if not np.isfinite(v):
-                return -1, -1
-            out_F[i] = v
-    for i in range(4):
-        if abs(n[i]) > _N_ZERO and not (mask >> i) & 1:
-            return mask, -1
-    drop = -1
-    big = 0.0
-    for i in range(4):                  # drop the free slider with the largest |n_i|
-        if (mask >> i) & 1 and abs(n[i]) > big:
-            big = abs(n[i])
-            drop = i
-    return mask & ~(1 << drop), drop
-
-
-@kernel
-def _pattern_solve(jt, tau, lo, hi, n, code, gr, g, x, rhs, out_F):
-    """Least squares of one active-set pattern (see :func:`_pattern_free_set`).
-
-    Returns the residual, or ``inf`` when the pattern is not admissible (infinite bound,
-    dependent free columns, or no solution of the pattern inside the box). When the free set
-    contains the support of ``n`` its solutions form a line along ``n``: the point of the line
-    inside the box with the smallest norm is taken. ``gr`` (20,) holds the Gram matrix of the
-    rows of ``J`` (16, row-major) then ``J tau`` (4); ``g`` (9,), ``x`` (3,), ``rhs`` (3,) are
-    scratch.
-    """
-    mask, drop = _pattern_free_set(lo, hi, n, code, out_F)
-    if mask < 0:
-        return np.inf
-    i0 = -1
-    i1 = -1
-    i2 = -1
-    for i in range(4):
-        if (mask >> i) & 1:
-            if i0 < 0:
-                i0 = i
-            elif i1 < 0:
-                i1 = i
-            else:
-                i2 = i
-    idx = (i0, i1, i2)
-    for j in range(3):                  # normal equations of the free columns, padded with I
-        rj = idx[j]
-        if rj < 0:
-            rhs[j] = 0.0
-            for k in range(3):
-                g[3 * j + k] = 1.0 if j == k else 0.0
-            continue
-        acc = gr[16 + rj]               # J_rj . (tau - sum over fixed sliders of J_i F_i)
-        for i in range(4):
-            if not (mask >> i) & 1:
-                acc -= gr[4 * rj + i] * out_F[i]
-        rhs[j] = acc
-        for k in range(3):
-            rk = idx[k]
-            g[3 * j + k] = 0.0 if rk < 0 else gr[4 * rj + rk]
-    if not _solve3(g, rhs, x):
-        return np.inf
-    for j in range(3):
-        if idx[j] >= 0:
-            out_F[idx[j]] = x[j]
-    if drop >= 0:                       # a line of solutions: move along n into the box
-        a, b = _line_interval(out_F, n, lo, hi)
-        if not a <= b:
-            return np.inf
-        fn = 0.0
-        for i in range(4):
-            fn += out_F[i] * n[i]
-        _move_along_null(out_F, n, lo, hi, -fn)
-    else:
-        for i in range(4):
-            tol = 1e-9 * (1.0 + abs(out_F[i]))
-            if out_F[i] < lo[i] - tol or out_F[i] > hi[i] + tol:
-                return np.inf
-            out_F[i] = min(max(out_F[i], lo[i]), hi[i])
-    return residual_norm_t(jt, _t4(out_F), tau)
-
-
-@kernel
-def _box_least_squares(jt, tau, lo, hi, n, ws, out_F):
-    """Minimise ``||J^T F - tau||`` over the box by active-set enumeration (smallest ``||F||``
-    among near-equal residuals). Returns False if no pattern was admissible."""
-    best = ws[_W_BEST:_W_BEST + 4]
-    trial = ws[_W_TRY:_W_TRY + 4]
-    g = ws[_W_G:_W_G + 9]
-    x = ws[_W_X:_W_X + 3]
-    rhs = ws[_W_R:_W_R + 3]
-    gr = ws[_W_GR:_W_GR + 20]
-    for i in range(4):
-        a = 3 * i
-        for k in range(4):
-            b = 3 * k
-            gr[4 * i + k] = jt[a] * jt[b] + jt[a + 1] * jt[b + 1] + jt[a + 2] * jt[b + 2]
-        gr[16 + i] = jt[a] * tau[0] + jt[a + 1] * tau[1] + jt[a + 2] * tau[2]
-    best_r = np.inf
-    best_nrm = np.inf
-    for code in range(81):
-        r = _pattern_solve(jt, tau, lo, hi, n, code, gr, g, x, rhs, trial)
-        if not r < np.inf:
-            continue
-        nrm = 0.0
-        for i in range(4):
-            nrm += trial[i] * trial[i]
-        tie = 1e-12 * (1.0 + best_r) if best_r < np.inf else 0.0
-        if r < best_r - tie or (r <= best_r + tie and nrm < best_nrm):
-            best_r = r
-            best_nrm = nrm
-            for i in range(4):
-                best[i] = trial[i]
-    if best_nrm == np.inf:
-        return False
-    for i in range(4):
-        out_F[i] = best[i]
-    return True
-
-
-@kernel
-def box_forces_t(j, tau, lo, hi, n, f0, ws):
-    """Forces of the infeasible case (step 2 of the module docstring) on tuples; ``ws``
-    (>= ALLOC_WS_SIZE,) holds the enumeration's scratch. Returns F (4-tuple)."""
-    fb = ws[_W_F0:_W_F0 + 4]
-    if _box_least_squares(j, tau, lo, hi, n, ws, fb):
-        f = (fb[0], fb[1], fb[2], fb[3])
-    else:
-        f = (min(max(f0[0], lo[0]), hi[0]), min(max(f0[1], lo[1]), hi[1]),
-             min(max(f0[2], lo[2]), hi[2]), min(max(f0[3], lo[3]), hi[3]))
-    return move_along_null_t(f, n, lo, hi, -_dot4_0(f, n))
-
-
-@kernel
 def allocate_bounded_t(j, tau, fmin, fmax, preload, ws):
     """:func:`allocate_bounded` on tuples (J a row-major 12-tuple, tau a 3-tuple, limits
     4-tuples); ``ws`` is only used when the allocation is infeasible.
@@ -498,7 +247,7 @@ def allocate_bounded_t(j, tau, fmin, fmax, preload, ws):
     st = st_m | st_n
     if st != ST_OK:
         return st, zero, residual_norm_t(j, zero, tau), 0.0
-    a, b = _line_interval(f0, n, lo, hi)
+    a, b = line_interval(f0, n, lo, hi)
     if a <= b:
         f = move_along_null_t(f0, n, lo, hi, 0.0)
         for i in range(4):
@@ -507,7 +256,7 @@ def allocate_bounded_t(j, tau, fmin, fmax, preload, ws):
     else:
         f = box_forces_t(j, tau, lo, hi, n, f0, ws)
         st = ST_ALLOC_INFEASIBLE
-    return st, f, residual_norm_t(j, f, tau), _dot4_0(f, n)
+    return st, f, residual_norm_t(j, f, tau), dot4_0(f, n)
 
 
 @kernel
@@ -543,7 +292,7 @@ def allocate_bounded(J, tau, fmin, fmax, preload, ws, out_F, out_info):
         ``ST_BAD_INPUT`` (some ``lo_i > hi_i``).
     """
     st, f, out_info[0], out_info[1] = allocate_bounded_t(
-        j_tuple(J), (tau[0], tau[1], tau[2]), _t4(fmin), _t4(fmax), _t4(preload), ws)
+        j_tuple(J), (tau[0], tau[1], tau[2]), t4(fmin), t4(fmax), t4(preload), ws)
     out_F[0], out_F[1], out_F[2], out_F[3] = f
     return st
 

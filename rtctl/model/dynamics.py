@@ -1,7 +1,7 @@
 """Task-space dynamics ``M(q) qdd + C(q, qd) qd + G(q) = tau`` of the manipulator.
 
 Derived from the energies (Lagrange, ``L = T - U``), see ``docs/model.md``. With the leg terms
-of :func:`rtctl.model.kinematics.leg_terms` (D1, D2, D3), ``K3 = r3 cos(beta) - D3`` (= dz3/dbeta) and
+of :func:`rtctl.model.legs.legs` (D1, D2, D3, ``K3 = r3 cos(beta) - D3`` = dz3/dbeta) and
 ``H3 = r3 cos(beta) - D3/2`` (= dz_G3/dbeta)::
 
     T = 1/2 m_p (ydot^2 + zdot^2) + 1/2 I_p betadot^2                          platform
@@ -32,13 +32,14 @@ so that ``Mdot - 2C`` is skew-symmetric. ``G = dU/dq``::
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
 from rtctl.model._jit import kernel
-from rtctl.model.kinematics import (
-    _vec, check_model, check_pose, leg_derivatives, leg_geometry, leg_terms, legs,
-)
+from rtctl.model.kinematics import _vec, check_model, check_pose
+from rtctl.model.legs import geometry, leg_rates, legs
+from rtctl.model.linalg3 import store9
 from rtctl.model.layout import (
     MODEL_G, MODEL_IP, MODEL_LEG_ROT, MODEL_MB1, MODEL_MB2, MODEL_MB3, MODEL_MB4, MODEL_ML1,
     MODEL_ML2, MODEL_ML3, MODEL_MP, MODEL_MR1, MODEL_MR2, MODEL_MR3, MODEL_MR4, MODEL_RP3,
@@ -46,34 +47,39 @@ from rtctl.model.layout import (
 )
 
 
+#: the masses of a MODEL_* vector [kg, kg m^2], gravity ``g`` [m/s^2], ``leg_rot`` (LEG_ROT)
+#: and the reflected rotor inertias ``mr1..mr4`` [kg] of the sliders
+Mass = namedtuple("Mass", "mp mb1 mb2 mb3 mb4 ml1 ml2 ml3 ip g leg_rot mr1 mr2 mr3 mr4")
+
+
 @kernel(inline="always")
 def mass_params(model):
-    """``(m_p, m_b1, m_b2, m_b3, m_b4, m_l1, m_l2, m_l3, I_p, g, LEG_ROT, m_r1, .., m_r4)`` of
-    a MODEL_* vector (the ``mass`` tuple of :func:`inertia_of_legs` and
-    :func:`gravity_of_legs`); ``m_ri`` is the reflected rotor inertia of slider i."""
-    return (model[MODEL_MP], model[MODEL_MB1], model[MODEL_MB2], model[MODEL_MB3],
-            model[MODEL_MB4], model[MODEL_ML1], model[MODEL_ML2], model[MODEL_ML3],
-            model[MODEL_IP], model[MODEL_G], model[MODEL_LEG_ROT], model[MODEL_MR1],
-            model[MODEL_MR2], model[MODEL_MR3], model[MODEL_MR4])
+    """The :data:`Mass` of a MODEL_* vector (for :func:`inertia_of_legs`,
+    :func:`gravity_of_legs`)."""
+    return Mass(model[MODEL_MP], model[MODEL_MB1], model[MODEL_MB2], model[MODEL_MB3],
+                model[MODEL_MB4], model[MODEL_ML1], model[MODEL_ML2], model[MODEL_ML3],
+                model[MODEL_IP], model[MODEL_G], model[MODEL_LEG_ROT], model[MODEL_MR1],
+                model[MODEL_MR2], model[MODEL_MR3], model[MODEL_MR4])
 
 
 @kernel
 def inertia_of_legs(geo, mass, lt):
-    """:func:`inertia_terms` from the tuples of :func:`rtctl.model.kinematics.legs` (``lt``, at a
-    finite pose), :func:`rtctl.model.kinematics.leg_geometry` and :func:`mass_params`."""
-    st, _, _, _, _, _, _, d1, d2, d3, _, sb, cb = lt
-    mp, mb1, mb2, mb3, mb4, ml1, ml2, ml3, ip, _, rot, mr1, mr2, mr3, mr4 = mass
+    """:func:`inertia_terms` from the :data:`rtctl.model.legs.Legs` ``lt`` (at a finite pose),
+    the :data:`rtctl.model.legs.Geometry` and the :data:`Mass`."""
+    st, d1, d2, d3, sb, cb, k3 = lt.status, lt.d1, lt.d2, lt.d3, lt.sb, lt.cb, lt.k3
+    mp, ml1, ml2, ml3, ip, rot = mass.mp, mass.ml1, mass.ml2, mass.ml3, mass.ip, mass.leg_rot
     # the rotor of slider i adds 1/2 m_ri zs_i_dot^2 to T, exactly as the slider's own mass
     # does (zs_dot = J qd), and nothing to U: M += J^T diag(m_r) J (docs/model.md section 8)
-    mb1 += mr1
-    mb2 += mr2
-    mb3 += mr3
-    mb4 += mr4
+    mb1 = mass.mb1 + mass.mr1
+    mb2 = mass.mb2 + mass.mr2
+    mb3 = mass.mb3 + mass.mr3
+    mb4 = mass.mb4 + mass.mr4
     if rot != 0.0 and rot != 1.0:
         st |= ST_BAD_INPUT
         rot = 0.0
-    dd1, dd2, dd3 = leg_derivatives(geo, lt)
-    r3 = geo[6]
+    lr = leg_rates(geo, lt)
+    dd1, dd2, dd3, dk3 = lr.dd1, lr.dd2, lr.dd3, lr.dk3
+    r3 = geo.rp3
     # y-dependent block (legs 1, 2 and sliders 1, 2, 4)
     c1 = mb1 + ml1 / 4.0 + rot * ml1 / 12.0
     c2 = mb2 + ml2 / 4.0 + rot * ml2 / 12.0
@@ -84,9 +90,7 @@ def inertia_of_legs(geo, mass, lt):
     b = -(mb1 + ml1 / 2.0) * dd1 - (mb2 + ml2 / 2.0) * dd2
     m22 = mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3
     # beta-dependent block (leg 3 and slider 3)
-    k3 = r3 * cb - d3
     h3 = r3 * cb - 0.5 * d3
-    dk3 = -r3 * sb - dd3
     dh3 = -r3 * sb - 0.5 * dd3
     m23 = mb3 * k3 + ml3 * h3
     c = mb3 * dk3 + ml3 * dh3
@@ -105,30 +109,31 @@ def inertia_terms(model, y, beta):
     ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
     derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is not 0 or 1.
     """
-    geo = leg_geometry(model)
+    geo = geometry(model)
     lt = legs(geo, y, beta)
-    if lt[0] & ST_NONFINITE:
-        return lt[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if lt.status & ST_NONFINITE:
+        return lt.status, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     return inertia_of_legs(geo, mass_params(model), lt)
 
 
 @kernel
 def gravity_of_legs(geo, mass, lt):
-    """``(status, G1, G2, G3)`` of :func:`gravity_terms` from the tuples of
-    :func:`inertia_of_legs`."""
-    st, _, _, _, _, _, _, d1, d2, d3, _, _, cb = lt
-    mp, mb1, mb2, mb3, _, ml1, ml2, ml3, _, g, _, _, _, _, _ = mass
-    k3 = geo[6] * cb - d3
-    g1 = -g * ((mb1 + 0.5 * ml1) * d1 + (mb2 + 0.5 * ml2) * d2)
-    g2 = g * (mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
+    """``(status, G1, G2, G3)`` of :func:`gravity_terms` from the named tuples of
+    :func:`inertia_of_legs`. (``G3 = g (m_b3 K3 + m_l3 H3)`` with ``H3`` written
+    ``K3 + D3/2``.)"""
+    d3, k3 = lt.d3, lt.k3
+    mb1, mb2, mb3, ml1, ml2, ml3, g = (mass.mb1, mass.mb2, mass.mb3, mass.ml1, mass.ml2,
+                                       mass.ml3, mass.g)
+    g1 = -g * ((mb1 + 0.5 * ml1) * lt.d1 + (mb2 + 0.5 * ml2) * lt.d2)
+    g2 = g * (mass.mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
     g3 = g * (mb3 * k3 + ml3 * (k3 + 0.5 * d3))
-    return st, g1, g2, g3
+    return lt.status, g1, g2, g3
 
 
 @kernel
 def gravity_terms(model, y, beta):
     """``(status, G1, G2, G3)`` [N, N, N m], the gradient of U (gravity along -Z)."""
-    geo = leg_geometry(model)
+    geo = geometry(model)
     return gravity_of_legs(geo, mass_params(model), legs(geo, y, beta))
 
 
@@ -146,26 +151,12 @@ def coriolis9(a, b, c, d, qd0, qd2):
 
 @kernel
 def _write_M(m11, m12, m22, m23, m33, out_M):
-    out_M[0, 0] = m11
-    out_M[0, 1] = m12
-    out_M[0, 2] = 0.0
-    out_M[1, 0] = m12
-    out_M[1, 1] = m22
-    out_M[1, 2] = m23
-    out_M[2, 0] = 0.0
-    out_M[2, 1] = m23
-    out_M[2, 2] = m33
+    store9(mass_matrix9(m11, m12, m22, m23, m33), out_M)
 
 
 @kernel
 def _write_C(a, b, c, d, qd, out_C):
-    for i in range(3):
-        for j in range(3):
-            out_C[i, j] = 0.0
-    out_C[0, 0] = 0.5 * a * qd[0]
-    out_C[1, 0] = b * qd[0]
-    out_C[1, 2] = c * qd[2]
-    out_C[2, 2] = 0.5 * d * qd[2]
+    store9(coriolis9(a, b, c, d, qd[0], qd[2]), out_C)
 
 
 @kernel
@@ -231,11 +222,11 @@ def gravity_vector(model, pose, out_G):
 @kernel
 def dynamics_terms(model, pose, qd, out_M, out_C, out_G):
     """M (3, 3), C (3, 3) and G (3,) together, sharing the leg terms; status as the three."""
-    geo = leg_geometry(model)
+    geo = geometry(model)
     mass = mass_params(model)
     lt = legs(geo, pose[0], pose[2])
-    if lt[0] & ST_NONFINITE:
-        return lt[0]
+    if lt.status & ST_NONFINITE:
+        return lt.status
     st, m11, m12, m22, m23, m33, a, b, c, d = inertia_of_legs(geo, mass, lt)
     if not (_finite3(qd) and math.isfinite(pose[1])):
         return st | ST_NONFINITE
@@ -262,7 +253,8 @@ def kinetic_energy(model, pose, qd):
 @kernel
 def potential_energy(model, pose):
     """Potential energy U(q) [J] (zero at the XOY plane, gravity along -Z); NaN outside."""
-    st, _, _, _, s1, s2, s3, _, _, _, _ = leg_terms(model, pose[0], pose[2])
+    lt = legs(geometry(model), pose[0], pose[2])
+    st, s1, s2, s3 = lt.status, lt.s1, lt.s2, lt.s3
     if st != ST_OK or not math.isfinite(pose[1]):
         return np.nan
     z = pose[1]
