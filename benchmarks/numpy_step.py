@@ -214,7 +214,7 @@ def _on_circle(traj, theta, w, wd):
     return pos, vel, acc
 
 
-def _target(traj, kind, tt):
+def _target(traj, p0, kind, tt):
     if kind == L.TRAJ_KIND_CIRCLE:
         cyc = traj[L.TRAJ_FREQ] * tt
         cyc -= math.floor(cyc)
@@ -233,19 +233,21 @@ def _target(traj, kind, tt):
         s, s1, s2 = _quintic((local - dwell) / move)
         return L.ST_OK, *_on_circle(traj, traj[L.TRAJ_PHASE] + step * (k + s), step * s1 / move,
                                     step * s2 / (move * move))
-    p0 = traj[L.TRAJ_P0:L.TRAJ_P0 + 3].copy()
+    p0 = p0.copy()
     return (L.ST_OK if kind == L.TRAJ_KIND_HOLD else L.ST_BAD_INPUT), p0, np.zeros(3), np.zeros(3)
 
 
-def reference(traj, kind, t):
-    """``(status, qd, qd_dot, qd_ddot)`` at controller time ``t`` (lead-in blended)."""
-    p0 = traj[L.TRAJ_P0:L.TRAJ_P0 + 3]
-    st = L.ST_OK if np.all(np.isfinite(traj)) and math.isfinite(t) else L.ST_NONFINITE
-    lead, tt = traj[L.TRAJ_LEAD_T], t - traj[L.TRAJ_T0]
+def reference(traj, start, kind, t):
+    """``(status, qd, qd_dot, qd_ddot)`` at controller time ``t`` (lead-in blended) for the
+    run's ``start`` (START_*)."""
+    p0 = start[L.START_P0:L.START_P0 + 3]
+    finite = np.all(np.isfinite(traj)) and np.all(np.isfinite(start)) and math.isfinite(t)
+    st = L.ST_OK if finite else L.ST_NONFINITE
+    lead, tt = start[L.START_LEAD], t - start[L.START_T0]
     if st == L.ST_OK and not lead >= 0.0:
         st = L.ST_BAD_INPUT
     if st == L.ST_OK and tt >= 0.0:
-        st, x, v, a = _target(traj, kind, tt)
+        st, x, v, a = _target(traj, p0, kind, tt)
         if st == L.ST_OK and tt < lead:
             h, h1, h2 = _quintic(tt / lead)
             h1, h2 = h1 / lead, h2 / lead ** 2
@@ -469,7 +471,7 @@ def _check_inputs(opts, cstate, inp):
             or opts[L.OPT_VEL_EST] not in _VEL_KINDS
             or opts[L.OPT_TRAJ] not in (L.TRAJ_KIND_CIRCLE, L.TRAJ_KIND_POINTS, L.TRAJ_KIND_HOLD)):
         st |= L.ST_BAD_INPUT
-    if not (np.all(np.isfinite(inp[L.IN_ZS:L.IN_ZS + 4])) and np.all(np.isfinite(cstate))):
+    if not (np.all(np.isfinite(inp[L.IN_ZS:L.IN_ZS + 4])) and np.all(np.isfinite(cstate[:L.CS_START]))):
         st |= L.ST_NONFINITE
     return st
 
@@ -526,7 +528,8 @@ def numpy_control_step(params, opts, cstate, inp, out) -> int:
     mst, m = margins(model, q, lim[L.LIM_MARGIN_MIN], lim[L.LIM_COND_MAX])
     st |= mst
     out[L.SIG_MARGIN], out[L.SIG_COND] = m[:3].min(), m[3]
-    rst, qd, qd_dot, qd_ddot = reference(traj, opts[L.OPT_TRAJ], t)
+    rst, qd, qd_dot, qd_ddot = reference(traj, cstate[L.CS_START:L.CS_START + L.START_SIZE],
+                                         opts[L.OPT_TRAJ], t)
     st |= rst
     alpha = tangent_angle(qd_dot, cstate[L.CS_ALPHA])
     out[L.SIG_QD:L.SIG_QD + 3], out[L.SIG_QD_DOT:L.SIG_QD_DOT + 3] = qd, qd_dot

@@ -16,7 +16,7 @@ import rtctl
 from rtctl.model import layout as L
 from rtctl.cli.main import main
 from rtctl.config.build import (
-    build_core_arrays, build_plant_arrays, model_from_config, params_with_start,
+    build_core_arrays, build_plant_arrays, model_from_config,
     trip_mask_from_ignore,
 )
 from rtctl.config.loader import (
@@ -604,7 +604,7 @@ CORE_SLOTS = [
     (L.OFF_TRAJ + L.TRAJ_NPOINTS, 1, "trajectory.points.count"),
     (L.OFF_TRAJ + L.TRAJ_MOVE_T, 1, "trajectory.points.move_time"),
     (L.OFF_TRAJ + L.TRAJ_DWELL_T, 1, "trajectory.points.dwell_time"),
-    (L.OFF_TRAJ + L.TRAJ_LEAD_T, 1, "trajectory.lead_in.min_duration"),
+    (L.OFF_TRAJ + L.TRAJ_LEAD_MIN, 1, "trajectory.lead_in.min_duration"),
     (L.OFF_TRAJ + L.TRAJ_SINES_T, 1, "trajectory.sines.duration"),
     (L.OFF_TRAJ + L.TRAJ_SINES_RAMP, 1, "trajectory.sines.ramp"),
     (L.OFF_TRAJ + L.TRAJ_SINES_AMP, 9, "trajectory.sines.amplitude"),
@@ -648,10 +648,7 @@ def test_core_params_every_slot(distinct):
                                rtol=1e-15)
     covered.update(range(mr.start, mr.stop))
     rest = sorted(set(range(L.PARAM_SIZE)) - covered)
-    expected_rest = ([L.OFF_MODEL + L.MODEL_LEG_ROT]
-                     + list(range(L.OFF_TRAJ + L.TRAJ_P0, L.OFF_TRAJ + L.TRAJ_P0 + 3))
-                     + [L.OFF_TRAJ + L.TRAJ_T0])
-    assert rest == sorted(expected_rest)
+    assert rest == [L.OFF_MODEL + L.MODEL_LEG_ROT]     # every other slot is configured
     assert np.all(core.params[rest] == 0.0)
     np.testing.assert_array_equal(core.model, core.params[:L.MODEL_SIZE])
     np.testing.assert_array_equal(core.traj, core.params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE])
@@ -691,8 +688,8 @@ def test_each_choice_code(dotted, codes):
 
 def test_lead_in_disabled_gives_zero_lead_time(default_config):
     cfg = config_from_dict(default_config.to_dict(), overrides=["trajectory.lead_in.enabled=false"])
-    assert build_core_arrays(cfg).params[L.OFF_TRAJ + L.TRAJ_LEAD_T] == 0.0
-    assert build_core_arrays(default_config).params[L.OFF_TRAJ + L.TRAJ_LEAD_T] == 0.2
+    assert build_core_arrays(cfg).params[L.OFF_TRAJ + L.TRAJ_LEAD_MIN] == 0.0
+    assert build_core_arrays(default_config).params[L.OFF_TRAJ + L.TRAJ_LEAD_MIN] == 0.2
 
 
 def test_plant_arrays(distinct):
@@ -745,19 +742,6 @@ def test_parameter_arrays_are_read_only(distinct, default_config):
 def test_nominal_plant_equals_controller_model(default_arrays, default_config):
     pa = build_plant_arrays(default_config)
     np.testing.assert_array_equal(pa.model, default_arrays.model)
-
-
-def test_params_with_start(default_arrays):
-    out = params_with_start(default_arrays.params, [0.01, 0.02, 0.03], 0.4, 1.5)
-    assert not out.flags.writeable and out is not default_arrays.params
-    np.testing.assert_array_equal(out[L.OFF_TRAJ + L.TRAJ_P0:L.OFF_TRAJ + L.TRAJ_P0 + 3],
-                                  [0.01, 0.02, 0.03])
-    assert (out[L.OFF_TRAJ + L.TRAJ_LEAD_T], out[L.OFF_TRAJ + L.TRAJ_T0]) == (0.4, 1.5)
-    assert np.all(out[:L.OFF_TRAJ] == default_arrays.params[:L.OFF_TRAJ])
-    with pytest.raises(ValueError, match="p0"):
-        params_with_start(default_arrays.params, [0, np.nan, 0], 0.1)
-    with pytest.raises(ValueError, match="lead_time = -1"):
-        params_with_start(default_arrays.params, [0, 0, 0], -1)
 
 
 def test_builder_validates_plain_mappings():

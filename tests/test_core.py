@@ -37,8 +37,15 @@ def warm_core(arrays):
     return core
 
 
-def _core(arrays, **opts):
-    """A fresh Core sharing the compiled kernel (same array types), options overridden."""
+def _core(arrays, params=(), **opts):
+    """A fresh Core sharing the compiled kernel (same array types), options overridden and
+    ``params`` ((slot, value) pairs, slot an index or a slice) changed before the build (the
+    Core's parameters are read-only)."""
+    if params:
+        p = np.array(arrays.params)
+        for slot, value in params:
+            p[slot] = value
+        arrays = arrays._replace(params=p)
     core = Core(arrays, LeadIn(enabled=False))
     for slot, value in opts.items():
         core.opts[getattr(L, slot)] = value
@@ -192,8 +199,8 @@ def test_limit_statuses(arrays):
     st = core.step(ik_twin(core.model, np.array([0.0, 0.001, 0.0])), core.dt, core.dt)
     assert_status(st, required=L.ST_VELOCITY_LIMIT)
     # force trip: 1 N trip level, gravity alone needs more
-    core = _core(arrays)
-    core.params[L.OFF_LIMITS + L.LIM_FTRIP:L.OFF_LIMITS + L.LIM_FTRIP + 4] = 1.0
+    core = _core(arrays, [(slice(L.OFF_LIMITS + L.LIM_FTRIP, L.OFF_LIMITS + L.LIM_FTRIP + 4),
+                           1.0)])
     _hold(core)
     st = core.step(zs_home, 0.0, core.dt)
     assert_status(st, required=L.ST_FORCE_LIMIT)
@@ -207,10 +214,10 @@ def test_limit_statuses(arrays):
 
 
 def test_bounded_allocation_keeps_forces_inside(arrays):
-    core = _core(arrays, OPT_ALLOC=L.ALLOC_BOUNDED)
     lim = L.OFF_LIMITS
-    core.params[lim + L.LIM_FMAX:lim + L.LIM_FMAX + 4] = 200.0
-    core.params[lim + L.LIM_FMIN:lim + L.LIM_FMIN + 4] = -200.0
+    core = _core(arrays, [(slice(lim + L.LIM_FMAX, lim + L.LIM_FMAX + 4), 200.0),
+                          (slice(lim + L.LIM_FMIN, lim + L.LIM_FMIN + 4), -200.0)],
+                 OPT_ALLOC=L.ALLOC_BOUNDED)
     _hold(core)
     st = core.step(ik_twin(core.model, HOME), 0.0, core.dt)   # gravity needs ~260 N per slider
     assert_status(st, required=L.ST_ALLOC_INFEASIBLE,
@@ -219,15 +226,18 @@ def test_bounded_allocation_keeps_forces_inside(arrays):
     assert core.out[L.SIG_ALLOC_ERR] > 0.0
 
 
-def test_activate_writes_the_lead_in(arrays):
+def test_activate_sets_the_start_in_the_state(arrays):
     core = Core(arrays, LeadIn(enabled=True, max_slider_speed=0.2, max_slider_accel=100.0,
                                min_duration=0.2))
     p0 = np.array([0.02, -0.01, 0.0])
     lead = core.activate(p0, 1.5)
-    traj = core.params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE]
-    np.testing.assert_array_equal(traj[L.TRAJ_P0:L.TRAJ_P0 + 3], p0)
-    assert traj[L.TRAJ_T0] == 1.5 and traj[L.TRAJ_LEAD_T] == lead >= 0.2
+    start = core.cstate[L.CS_START:L.CS_START + L.START_SIZE]
+    np.testing.assert_array_equal(start[L.START_P0:L.START_P0 + 3], p0)
+    assert start[L.START_T0] == 1.5 and start[L.START_LEAD] == lead >= 0.2
+    np.testing.assert_array_equal(core.start, start)
     np.testing.assert_array_equal(core.cstate[L.CS_QFK:L.CS_QFK + 3], p0)
+    core.reset(HOME)                                        # a reset keeps the run's start
+    np.testing.assert_array_equal(core.start[L.START_P0:L.START_P0 + 3], p0)
     core.step(ik_twin(core.model, p0), 1.0, core.dt)        # before t0: hold p0
     assert_close(core.out[L.SIG_QD:L.SIG_QD + 3], p0, atol=1e-15)
     off = Core(arrays, LeadIn(enabled=False))
@@ -238,13 +248,34 @@ def test_activate_writes_the_lead_in(arrays):
     raw = Core(build_core_arrays(load_default(["trajectory.lead_in.enabled=false"])))
     assert raw.lead_in.enabled is False and raw.activate(p0, 0.0) == 0.0
     assert Core(arrays).lead_in == LeadIn(min_duration=0.2)
-    assert off.params[L.OFF_TRAJ + L.TRAJ_LEAD_T] == 0.0
+    assert off.start[L.START_LEAD] == 0.0 and off.lead_time == 0.0
     with pytest.raises(ValueError, match="p0"):
         core.activate([0.0, np.nan, 0.0], 0.0)
     with pytest.raises(ValueError, match="t0"):
         core.activate(p0, np.inf)
     with pytest.raises(ValueError, match="pose_guess"):
         core.reset([0.0, 0.0])
+
+
+def test_parameters_are_read_only_and_a_whole_run_leaves_them_unchanged(arrays):
+    core = Core(arrays, LeadIn(enabled=True, min_duration=0.2))
+    before = core.params.copy()
+    assert not core.params.flags.writeable and not arrays.params.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        core.params[L.OFF_TRAJ + L.TRAJ_RADIUS] = 0.0
+    core.warm_up()
+    core.opts[L.OPT_TRAJ] = L.TRAJ_KIND_CIRCLE
+    p0 = np.array([0.01, -0.005, 0.02])
+    lead = core.activate(p0, 0.25)
+    assert lead > 0.2
+    for k in range(4000):                               # lead-in and part of the circle
+        t = 0.25 + k * core.dt
+        qd = np.array(core.out[L.SIG_QD:L.SIG_QD + 3]) if k else p0
+        core.step(ik_twin(core.model, qd), t, core.dt)
+    core.reset(p0)
+    core.activate(HOME, 3.0)
+    np.testing.assert_array_equal(core.params, before)
+    np.testing.assert_array_equal(arrays.params, before)
 
 
 # ----------------------------------------------------------------------------- the tracker
@@ -361,8 +392,8 @@ def test_tracker_uses_each_cycles_dt(arrays):
 
 @pytest.mark.parametrize("bandwidth", [0.0, -100.0, np.nan])
 def test_tracker_bad_bandwidth_is_bad_input_from_the_first_cycle(arrays, bandwidth):
-    core = _core(arrays, OPT_VEL_EST=L.VEL_TRACK)
-    core.params[L.OFF_GAINS + L.GAIN_VEL_BANDWIDTH] = bandwidth
+    core = _core(arrays, [(L.OFF_GAINS + L.GAIN_VEL_BANDWIDTH, bandwidth)],
+                 OPT_VEL_EST=L.VEL_TRACK)
     _hold(core)
     zs = ik_twin(core.model, HOME)
     for k in range(2):

@@ -41,16 +41,62 @@ def test_enough_cases(golden):
         assert set(np.unique(golden["cs_opts"][:, slot]).tolist()) == set(values), slot
 
 
-def test_control_step_is_bit_identical(golden):
+# The recording predates the run's start moving from the parameters to the controller state:
+# its params hold the start in the trajectory block (P0 at 10..12, T0 at 13, the planned
+# lead-in at 9, 43 slots) and its cstate has the 23 slots before CS_START. The replay moves
+# the start into the state, checks that what is left is exactly the configured parameters,
+# and runs on those (read-only, as the loop does).
+_REC_TRAJ_LEAD, _REC_TRAJ_P0, _REC_TRAJ_T0, _REC_TRAJ_SIZE = 9, 10, 13, 43
+
+
+def _replay_arrays(g, k, built):
+    """``(params, cstate0, n_state)`` of recorded sequence ``k`` in the current layout;
+    ``n_state`` is the number of recorded state slots (compared at the end)."""
+    params = np.array(g["cs_params"][k], dtype=np.float64, order="C")
+    cstate = np.array(g["cs_cstate0"][k], dtype=np.float64, order="C")
+    if cstate.shape[0] == L.CS_SIZE:
+        params.flags.writeable = False
+        return params, cstate, L.CS_SIZE
+    assert cstate.shape[0] == L.CS_START and params.shape[0] == L.PARAM_SIZE + 4
+    rec_traj = params[L.OFF_TRAJ:L.OFF_TRAJ + _REC_TRAJ_SIZE]
+    start = np.zeros(L.START_SIZE)
+    start[L.START_P0:L.START_P0 + 3] = rec_traj[_REC_TRAJ_P0:_REC_TRAJ_P0 + 3]
+    start[L.START_T0] = rec_traj[_REC_TRAJ_T0]
+    start[L.START_LEAD] = rec_traj[_REC_TRAJ_LEAD]
+    assert _same(start[L.START_P0:L.START_P0 + 3], g["cs_p0"][k])
+    assert start[L.START_T0] == g["cs_t0"][k] and start[L.START_LEAD] == g["cs_lead"][k]
+    rest = np.concatenate((params[:L.OFF_TRAJ + _REC_TRAJ_LEAD],
+                           rec_traj[_REC_TRAJ_T0 + 1:],
+                           params[L.OFF_TRAJ + _REC_TRAJ_SIZE:]))
+    now = built[int(g["cs_cfg"][k])]
+    # every slot but TRAJ_LEAD_MIN (the configured minimum; the recording held the planned
+    # lead-in there) is the configuration's
+    assert _same(np.delete(now, L.OFF_TRAJ + L.TRAJ_LEAD_MIN), rest), k
+    new_state = np.zeros(L.CS_SIZE)
+    new_state[:L.CS_START] = cstate
+    new_state[L.CS_START:L.CS_START + L.START_SIZE] = start
+    return now, new_state, L.CS_START
+
+
+@pytest.fixture(scope="module")
+def built_params():
+    from golden.record import CONFIGS, ROOT
+    from rtctl.config.build import build_core_arrays
+    from rtctl.config.loader import load_config
+    return [build_core_arrays(load_config([ROOT / p for p in c])).params for c in CONFIGS]
+
+
+def test_control_step_is_bit_identical(golden, built_params):
     g = golden
     n_seq, n_step = g["cs_out"].shape[:2]
     ws = np.zeros(L.WS_SIZE)
     out = np.zeros(L.OUT_SIZE)
     bad = []
     for k in range(n_seq):
-        params = np.array(g["cs_params"][k], dtype=np.float64, order="C")
+        params, cstate, n_state = _replay_arrays(g, k, built_params)
+        before, start0 = params.copy(), cstate[L.CS_START:].copy()
+        assert not params.flags.writeable
         opts = np.array(g["cs_opts"][k], dtype=np.int64, order="C")
-        cstate = np.array(g["cs_cstate0"][k], dtype=np.float64, order="C")
         ws[:] = 0.0
         for j in range(n_step):
             inp = np.array(g["cs_inp"][k, j], dtype=np.float64, order="C")
@@ -61,9 +107,11 @@ def test_control_step_is_bit_identical(golden):
                                            != g["cs_out"][k, j].view(np.uint64)).tolist()))
                 break
         else:
-            if not _same(cstate, g["cs_cstate1"][k]):
+            if not _same(cstate[:n_state], g["cs_cstate1"][k]):
                 bad.append((k, "final state", opts.tolist()))
-        if not _same(params, g["cs_params"][k]):
+            if not _same(cstate[L.CS_START:], start0):
+                bad.append((k, "start written"))
+        if not _same(params, before):
             bad.append((k, "params written"))
     assert not bad, f"{len(bad)} of {n_seq} sequences differ, first: {bad[:3]}"
 

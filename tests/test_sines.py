@@ -21,14 +21,12 @@ def traj():
                         "trajectory.beta=0.1", "trajectory.sines.duration=3.0",
                         "trajectory.sines.ramp=0.7",
                         "trajectory.sines.phase=[[0.3, 1, 2], [0.5, 0, 4], [1, 2, 3]]"])
-    tr = np.array(build_core_arrays(cfg).params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE])
-    tr[L.TRAJ_LEAD_T] = 0.0
-    return tr
+    return np.array(build_core_arrays(cfg).params[L.OFF_TRAJ:L.OFF_TRAJ + L.TRAJ_SIZE])
 
 
 def _ref(tr, t):
     q, qd, qdd = np.zeros(3), np.zeros(3), np.zeros(3)
-    st = reference(tr, SINES, t, q, qd, qdd)
+    st = reference(tr, np.zeros(L.START_SIZE), SINES, t, q, qd, qdd)   # no lead-in, T0 = 0
     return st, q, qd, qdd
 
 

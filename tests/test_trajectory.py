@@ -22,13 +22,13 @@ TABLE1_MM = [(50.0, 0.0), (43.301, 25.0), (25.0, 43.300), (0.0, 50.0), (-25.0, 4
              (25.0, -43.30), (43.301, -25.0)]
 
 
-def sample(traj, kind, ts):
-    """Kernel output on times ts: (q, qd, qdd, status) with shapes (n, 3) x3, (n,)."""
+def sample(run, kind, ts):
+    """Kernel output on times ts for a ``tw.Run``: (q, qd, qdd, status), (n, 3) x3, (n,)."""
     out = np.zeros((3, len(ts), 3))
     st = np.zeros(len(ts), dtype=np.int64)
     q, qd, qdd = np.zeros(3), np.zeros(3), np.zeros(3)
     for k, t in enumerate(ts):
-        st[k] = T.reference(traj, kind, t, q, qd, qdd)
+        st[k] = T.reference(run.traj, run.start, kind, t, q, qd, qdd)
         out[0, k], out[1, k], out[2, k] = q, qd, qdd
     return out[0], out[1], out[2], st
 
@@ -167,15 +167,15 @@ def test_bad_parameters_give_status_and_p0_at_rest():
     p0 = [0.01, 0.02, 0.0]
     q, qd, qdd = np.zeros(3), np.ones(3), np.ones(3)
     traj = tw.make_traj(p0=p0)
-    assert T.reference(traj, 7, 1.0, q, qd, qdd) == L.ST_BAD_INPUT
+    assert T.reference(*traj, 7, 1.0, q, qd, qdd) == L.ST_BAD_INPUT
     np.testing.assert_allclose(q, p0)
     assert np.all(qd == 0) and np.all(qdd == 0)
-    assert T.reference(traj, CIRCLE, np.nan, q, qd, qdd) == L.ST_NONFINITE
+    assert T.reference(*traj, CIRCLE, np.nan, q, qd, qdd) == L.ST_NONFINITE
     for bad in (dict(npoints=0), dict(move_t=0.0), dict(dwell_t=-1.0)):
-        assert T.reference(tw.make_traj(**bad), POINTS, 1.0, q, qd, qdd) == L.ST_BAD_INPUT
-    assert T.reference(tw.make_traj(lead_t=-1.0), CIRCLE, 1.0, q, qd, qdd) == L.ST_BAD_INPUT
-    bad = tw.make_traj(p0=[np.nan, 0, 0])
-    assert T.reference(bad, HOLD, 1.0, q, qd, qdd) == L.ST_NONFINITE
+        assert T.reference(*tw.make_traj(**bad), POINTS, 1.0, q, qd, qdd) == L.ST_BAD_INPUT
+    assert T.reference(*tw.make_traj(lead_t=-1.0), CIRCLE, 1.0, q, qd, qdd) == L.ST_BAD_INPUT
+    for bad in (tw.make_traj(p0=[np.nan, 0, 0]), tw.make_traj(t0=np.inf)):
+        assert T.reference(*bad, HOLD, 1.0, q, qd, qdd) == L.ST_NONFINITE
     assert np.all(np.isfinite(q))
 
 
@@ -199,29 +199,27 @@ def fd_slider_rates(model, traj, kind, t_start, duration, n=4001):
 def test_points_lead_in_respects_limits_and_is_shortest(model):
     traj = tw.make_traj()
     p0 = np.array([-0.03, 0.04, 0.1])
-    plan = T.plan_lead_in_report(model, traj, POINTS, p0, 2.0, 0.2, 100.0, 0.2)
+    plan = T.plan_lead_in_report(model, traj.traj, POINTS, p0, 2.0, 0.2, 100.0, 0.2)
     assert plan.target_within_limits
     np.testing.assert_allclose(plan.speed_bound, 0.2)
     assert plan.duration > 0.2                                   # the speed limit binds
-    run = traj.copy()
-    run[L.TRAJ_P0:L.TRAJ_P0 + 3], run[L.TRAJ_T0], run[L.TRAJ_LEAD_T] = p0, 2.0, plan.duration
+    run = tw.with_start(traj, p0=p0, t0=2.0, lead_t=plan.duration)
     v, a = fd_slider_rates(model, run, POINTS, 2.0, plan.duration)
     assert np.all(v <= 0.2 * (1 + 1e-4)) and np.all(a <= 100.0)
     assert v.max() > 0.19                                        # and is nearly reached
-    shorter = run.copy()
-    shorter[L.TRAJ_LEAD_T] = 0.97 * plan.duration
-    v2, _ = T.slider_rates_along(model, shorter, POINTS, 2.0 + np.linspace(0, shorter[9], 4001))
+    shorter = tw.with_start(run, lead_t=0.97 * plan.duration)
+    v2, _ = T.slider_rates_along(model, *shorter, POINTS,
+                                 2.0 + np.linspace(0, 0.97 * plan.duration, 4001))
     assert v2.max() > 0.2
-    vt, at = T.slider_rates_along(model, traj, POINTS, np.linspace(0.0, 12.0, 24001))
+    vt, at = T.slider_rates_along(model, *traj, POINTS, np.linspace(0.0, 12.0, 24001))
     assert np.all(vt <= 0.2) and np.all(at <= 100.0)             # the experiment's limits hold
 
 
 def test_accel_limit_binds(model):
     traj = tw.make_traj()
     p0 = np.array([0.0, -0.05, 0.0])
-    d = T.plan_lead_in(model, traj, POINTS, p0, 0.0, 10.0, 1.0, 0.05)
-    run = traj.copy()
-    run[L.TRAJ_P0:L.TRAJ_P0 + 3], run[L.TRAJ_LEAD_T] = p0, d
+    d = T.plan_lead_in(model, traj.traj, POINTS, p0, 0.0, 10.0, 1.0, 0.05)
+    run = tw.with_start(traj, p0=p0, lead_t=d)
     v, a = fd_slider_rates(model, run, POINTS, 0.0, d)
     assert a.max() <= 1.0 * (1 + 1e-3) and a.max() > 0.95
 
@@ -230,22 +228,21 @@ def test_circle_exceeds_limits_and_is_reported(model):
     traj = tw.make_traj()
     p0 = np.array([0.02, -0.01, 0.0])                         # the paper's initial pose
     with capture_logs() as logs:
-        d = T.plan_lead_in(model, traj, CIRCLE, p0, 0.0, 0.2, 100.0, 0.2)
+        d = T.plan_lead_in(model, traj.traj, CIRCLE, p0, 0.0, 0.2, 100.0, 0.2)
     assert isinstance(d, float) and d >= 0.2
     assert [e["event"] for e in logs] == ["lead_in.target_exceeds_limits"]
-    plan = T.plan_lead_in_report(model, traj, CIRCLE, p0, 0.0, 0.2, 100.0, 0.2)
+    plan = T.plan_lead_in_report(model, traj.traj, CIRCLE, p0, 0.0, 0.2, 100.0, 0.2)
     assert not plan.target_within_limits
     np.testing.assert_allclose(plan.target_max_speed[3], 2 * np.pi * 0.05, rtol=1e-6)
     np.testing.assert_allclose(plan.target_max_speed[2], 2 * np.pi * 0.05, rtol=1e-6)
-    run = traj.copy()
-    run[L.TRAJ_P0:L.TRAJ_P0 + 3], run[L.TRAJ_LEAD_T] = p0, d
+    run = tw.with_start(traj, p0=p0, lead_t=d)
     v, _ = fd_slider_rates(model, run, CIRCLE, 0.0, d)
     assert np.all(v <= plan.speed_bound * (1 + 1e-4))
     assert np.all(v <= 1.05 * plan.target_max_speed * (1 + 1e-4))
 
 
 def test_planner_errors(model):
-    traj = tw.make_traj()
+    traj = tw.make_traj().traj
     with pytest.raises(ValueError, match="max_slider_speed"):
         T.plan_lead_in(model, traj, POINTS, [0.1, -0.05, 0], 0.0, 0.01, 100.0, 0.2,
                        max_duration=1.0)
@@ -256,8 +253,7 @@ def test_planner_errors(model):
     with pytest.raises(ValueError, match="kind"):
         T.plan_lead_in(model, traj, 5, [0, 0, 0], 0.0, 0.2, 100.0, 0.2)
     with pytest.raises(ValueError, match="workspace"):
-        T.slider_rates_along(model, tw.make_traj(radius=0.3), CIRCLE, np.linspace(0, 1, 11))
+        T.slider_rates_along(model, *tw.make_traj(radius=0.3), CIRCLE, np.linspace(0, 1, 11))
+    with pytest.raises(ValueError, match="start"):
+        T.slider_rates_along(model, traj, np.zeros(3), CIRCLE, np.linspace(0, 1, 11))
     assert T.plan_lead_in(model, traj, HOLD, [0.01, 0, 0], 0.0, 0.2, 100.0, 0.2) == 0.2
-    unset = traj.copy()
-    unset[L.TRAJ_P0:L.TRAJ_P0 + 3] = np.nan                  # P0 is set by the planner
-    assert T.plan_lead_in(model, unset, HOLD, [0.01, 0, 0], 0.0, 0.2, 100.0, 0.2) == 0.2

@@ -169,9 +169,6 @@ class LoopModel:
         self.params = np.array(arrays.params, dtype=np.float64)
         self.opts = np.array(arrays.opts, dtype=np.int64)
         self.opts[L.OPT_TRAJ] = L.TRAJ_KIND_HOLD
-        traj = L.OFF_TRAJ
-        self.params[traj + L.TRAJ_LEAD_T] = 0.0
-        self.params[traj + L.TRAJ_T0] = 0.0
         lim = L.OFF_LIMITS
         self.params[lim + L.LIM_FTRIP:lim + L.LIM_FTRIP + 4] = np.inf
         if self.opts[L.OPT_CONTROLLER] == L.CTRL_SMC and self.opts[L.OPT_SWITCH] == L.SWITCH_SGN:
@@ -209,7 +206,7 @@ class LoopModel:
     def hold(self, pose) -> np.ndarray:
         """Hold ``pose`` (3,); returns its slider positions (4,); ValueError if outside."""
         pose = np.asarray(pose, dtype=np.float64)
-        self.params[L.OFF_TRAJ + L.TRAJ_P0:L.OFF_TRAJ + L.TRAJ_P0 + 3] = pose
+        self.cstate[L.CS_START + L.START_P0:L.CS_START + L.START_P0 + 3] = pose
         zs = np.zeros(4)
         st = inverse_kinematics(self.model, pose, zs)
         if st != L.ST_OK:
@@ -225,7 +222,7 @@ class LoopModel:
         only)]``.
         """
         cs, ps = self.cstate, self.pstate
-        cs[:] = 0.0
+        cs[:L.CS_START] = 0.0                  # the run's start: the held pose, at t0 = 0
         cs[L.CS_QPREV:L.CS_QPREV + 3] = x[6:9]
         cs[L.CS_QDOT:L.CS_QDOT + 3] = x[9:12]
         cs[L.CS_QFK:L.CS_QFK + 3] = pose

@@ -11,11 +11,10 @@
 Parameter arrays are returned read-only (``flags.writeable = False``). numba compiles read-only
 arrays as a type of their own, so the loop must warm up with, and run on, these same arrays.
 
-Slots filled at activation, not from the configuration: ``TRAJ_P0`` (the lead-in start pose,
-the measured pose; zeros here), ``TRAJ_T0`` (0 here) and the final ``TRAJ_LEAD_T`` (here
-``trajectory.lead_in.min_duration`` when the lead-in is enabled, else 0; the trajectory code
-lengthens it to respect the slider speed and acceleration limits). Use
-:func:`params_with_start` to obtain a read-only copy with these slots set.
+The run's start (start pose, start time, planned lead-in) is not a parameter: it is set at
+activation into the controller state (``cstate[CS_START:]``, :meth:`rtctl.control.core.Core.
+activate`). ``TRAJ_LEAD_MIN`` is ``trajectory.lead_in.min_duration`` when the lead-in is
+enabled, else 0; the trajectory code lengthens it to respect the slider limits.
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ from rtctl.config.loader import Config, config_from_dict
 __all__ = [
     "CoreArrays", "PlantArrays", "build_core_arrays", "build_plant_arrays", "model_from_config",
     "drive_from_config",
-    "params_with_start", "trip_mask_from_ignore", "CHOICE_CODES",
+    "trip_mask_from_ignore", "CHOICE_CODES",
 ]
 
 #: config string -> layout code, per option slot.
@@ -249,7 +248,7 @@ def _traj(c: Config) -> np.ndarray:
     traj[L.TRAJ_NPOINTS] = float(t.points.count)
     traj[L.TRAJ_MOVE_T] = t.points.move_time
     traj[L.TRAJ_DWELL_T] = t.points.dwell_time
-    traj[L.TRAJ_LEAD_T] = t.lead_in.min_duration if t.lead_in.enabled else 0.0
+    traj[L.TRAJ_LEAD_MIN] = t.lead_in.min_duration if t.lead_in.enabled else 0.0
     sn = t.sines
     traj[L.TRAJ_SINES_T] = sn.duration
     traj[L.TRAJ_SINES_RAMP] = sn.ramp
@@ -293,42 +292,6 @@ def build_core_arrays(cfg: Config | Mapping) -> CoreArrays:
     rate = float(c.loop.rate_hz)
     return CoreArrays(_readonly(params), _readonly(opts),
                       trip_mask_from_ignore(c.supervisor.ignore), rate, 1.0 / rate)
-
-
-def params_with_start(params: npt.NDArray[np.float64], p0, lead_time: float,
-                      t0: float = 0.0) -> npt.NDArray[np.float64]:
-    """A read-only copy of ``params`` with the activation-time trajectory slots set.
-
-    Parameters
-    ----------
-    params : ndarray, shape (PARAM_SIZE,)
-        From :func:`build_core_arrays`.
-    p0 : array_like, shape (3,)
-        Lead-in start pose (the measured pose) [m, m, rad] -> ``TRAJ_P0``.
-    lead_time : float
-        Lead-in duration [s], >= 0 -> ``TRAJ_LEAD_T``.
-    t0 : float
-        Trajectory start time [s] -> ``TRAJ_T0``.
-
-    Returns
-    -------
-    ndarray, shape (PARAM_SIZE,), read-only (same numba type as ``params``).
-    """
-    params = np.asarray(params, dtype=np.float64)
-    if params.shape != (L.PARAM_SIZE,):
-        raise ValueError(f"params shape = {params.shape}: must be ({L.PARAM_SIZE},)")
-    p0 = np.asarray(p0, dtype=np.float64)
-    if p0.shape != (3,) or not np.all(np.isfinite(p0)):
-        raise ValueError(f"p0 = {p0!r}: must be 3 finite numbers [m, m, rad]")
-    if not (np.isfinite(lead_time) and lead_time >= 0):
-        raise ValueError(f"lead_time = {lead_time!r}: must be >= 0 and finite (unit s)")
-    if not np.isfinite(t0):
-        raise ValueError(f"t0 = {t0!r}: must be finite (unit s)")
-    out = params.copy()
-    out[L.OFF_TRAJ + L.TRAJ_P0:L.OFF_TRAJ + L.TRAJ_P0 + 3] = p0
-    out[L.OFF_TRAJ + L.TRAJ_LEAD_T] = lead_time
-    out[L.OFF_TRAJ + L.TRAJ_T0] = t0
-    return _readonly(out)
 
 
 def build_plant_arrays(cfg: Config | Mapping) -> PlantArrays:

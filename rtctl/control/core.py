@@ -52,14 +52,14 @@ from rtctl.control.laws import contour_error_t, control_law_t, gains_of
 from rtctl.control.stages import (
     advance_state, allocate, check_inputs, limit_checks, measure, reference_and_model, sanitize,
 )
-from rtctl.control.trajectory import plan_lead_in
+from rtctl.control.trajectory import plan_lead_in, start_vector
 from rtctl.model.kinematics import inverse_kinematics
 from rtctl.model.layout import (
-    CS_QFK, CS_RHO, CS_TAUHAT, IN_DT, IN_T, MODEL_SIZE, OFF_GAINS, OFF_MODEL, OFF_TRAJ,
-    OPT_CONTROLLER, OPT_LAW, OPT_RHO_NORM, OPT_SIGMA, OPT_SWITCH, OPT_TRAJ, OUT_F, OUT_SIZE,
-    SIG_E, SIG_EC, SIG_Q, SIG_QD, SIG_QDOT, SIG_QD_DDOT, SIG_QD_DOT, SIG_RHO, SIG_S, SIG_TAU,
-    SIG_TAUHAT, ST_BAD_INPUT, ST_NONFINITE, ST_OK, ST_SINGULAR, TRAJ_LEAD_T, TRAJ_P0, TRAJ_SIZE,
-    TRAJ_T0, WS_SIZE,
+    CS_QFK, CS_RHO, CS_START, CS_TAUHAT, IN_DT, IN_T, MODEL_SIZE, OFF_GAINS, OFF_MODEL,
+    OFF_TRAJ, OPT_CONTROLLER, OPT_LAW, OPT_RHO_NORM, OPT_SIGMA, OPT_SWITCH, OPT_TRAJ, OUT_F,
+    OUT_SIZE, SIG_E, SIG_EC, SIG_Q, SIG_QD, SIG_QDOT, SIG_QD_DDOT, SIG_QD_DOT, SIG_RHO, SIG_S,
+    SIG_TAU, SIG_TAUHAT, START_SIZE, ST_BAD_INPUT, ST_NONFINITE, ST_OK, ST_SINGULAR,
+    TRAJ_LEAD_MIN, TRAJ_SIZE, WS_SIZE,
 )
 
 __all__ = ["control_step", "Core", "LeadIn", "CORE_WS_MIN", "tracker_gains", "tracker_step",
@@ -159,9 +159,9 @@ class LeadIn:
 
     @classmethod
     def from_arrays(cls, arrays) -> "LeadIn":
-        """What ``CoreArrays`` tell: ``params[TRAJ_LEAD_T]`` is the minimum duration when the
+        """What ``CoreArrays`` tell: ``params[TRAJ_LEAD_MIN]`` is the minimum duration when the
         lead-in is enabled and 0 when it is not; the slider limits are the schema defaults."""
-        lead = float(arrays.params[OFF_TRAJ + TRAJ_LEAD_T])
+        lead = float(arrays.params[OFF_TRAJ + TRAJ_LEAD_MIN])
         return cls(enabled=lead > 0.0, min_duration=lead if lead > 0.0 else cls.min_duration)
 
 
@@ -178,8 +178,9 @@ class Core:
     Parameters
     ----------
     arrays : rtctl.config.build.CoreArrays
-        From ``build_core_arrays(cfg)``. ``params`` and ``opts`` are copied into writable
-        arrays owned by this object (activation writes the lead-in slots into ``params``).
+        From ``build_core_arrays(cfg)``. ``params`` is copied into a read-only array and
+        ``opts`` into a writable one, both owned by this object; nothing writes ``params``
+        afterwards (the run's start is controller state: ``cstate[CS_START:]``).
     lead_in : LeadIn, optional
         Lead-in settings; default :meth:`LeadIn.from_arrays` (enabled and minimum duration as
         built from the configuration, slider limits of the schema). :meth:`from_config` takes
@@ -193,6 +194,8 @@ class Core:
         The very arrays passed to :func:`control_step` every cycle; ``out[OUT_F:OUT_F + 4]``
         holds the forces to write [N].
     trip_mask : int; rate_hz : float; dt : float [s]; lead_time : float [s] (after activate).
+    start : ndarray
+        View (START_SIZE,) of the run's start in ``cstate`` (START_P0, START_T0, START_LEAD).
 
     Notes
     -----
@@ -202,6 +205,7 @@ class Core:
 
     def __init__(self, arrays, lead_in: LeadIn | None = None, pose_guess=(0.0, 0.0, 0.0)):
         self.params = np.array(arrays.params, dtype=np.float64, copy=True, order="C")
+        self.params.flags.writeable = False
         self.opts = np.array(arrays.opts, dtype=np.int64, copy=True, order="C")
         if self.params.shape != (L.PARAM_SIZE,) or self.opts.shape != (L.OPT_SIZE,):
             raise ValueError(f"arrays: params {self.params.shape} / opts {self.opts.shape}, "
@@ -235,14 +239,20 @@ class Core:
         return self.params[OFF_TRAJ:OFF_TRAJ + TRAJ_SIZE]
 
     @property
+    def start(self) -> np.ndarray:
+        """View (START_SIZE,) of the run's start in ``cstate`` (set by :meth:`activate`)."""
+        return self.cstate[CS_START:CS_START + START_SIZE]
+
+    @property
     def forces(self) -> np.ndarray:
         """View (4,) of the slider forces of the last cycle [N]."""
         return self.out[OUT_F:OUT_F + 4]
 
     def reset(self, pose_guess=(0.0, 0.0, 0.0)) -> None:
-        """Zero the controller state; the next cycle starts the velocity estimate afresh."""
+        """Zero the controller state but the run's start; the next cycle starts the velocity
+        estimate afresh."""
         guess = _pose3("pose_guess", pose_guess)
-        self.cstate[:] = 0.0
+        self.cstate[:CS_START] = 0.0
         self.cstate[CS_QFK:CS_QFK + 3] = guess
         self.out[:] = 0.0
 
@@ -274,9 +284,9 @@ class Core:
     def activate(self, p0, t0: float = 0.0) -> float:
         """Start the trajectory at ``t0`` [s] from the measured pose ``p0`` (3,).
 
-        Writes ``TRAJ_P0``, ``TRAJ_T0`` and the planned ``TRAJ_LEAD_T`` (0 when the lead-in
-        is disabled: the paper's raw start) into :attr:`params`, resets the state with the FK
-        warm start ``p0`` and returns the lead-in duration [s].
+        Sets the run's start (:attr:`start`: ``p0``, ``t0`` and the planned lead-in, 0 when the
+        lead-in is disabled: the paper's raw start), resets the state with the FK warm start
+        ``p0`` and returns the lead-in duration [s].
 
         Raises
         ------
@@ -286,16 +296,13 @@ class Core:
         p0 = _pose3("p0", p0)
         if not math.isfinite(t0):
             raise ValueError(f"t0 = {t0!r}: must be a finite time [s]")
-        traj = self.traj
-        traj[TRAJ_P0:TRAJ_P0 + 3] = p0
-        traj[TRAJ_T0] = t0
-        traj[TRAJ_LEAD_T] = 0.0
         lead = 0.0
         if self.lead_in.enabled:
             li = self.lead_in
-            lead = float(plan_lead_in(self.model, traj, int(self.opts[OPT_TRAJ]), p0, float(t0),
-                                      li.max_slider_speed, li.max_slider_accel, li.min_duration))
-        traj[TRAJ_LEAD_T] = lead
+            lead = float(plan_lead_in(self.model, self.traj, int(self.opts[OPT_TRAJ]), p0,
+                                      float(t0), li.max_slider_speed, li.max_slider_accel,
+                                      li.min_duration))
+        self.start[:] = start_vector(p0, float(t0), lead)
         self.lead_time = lead
         self.reset(p0)
         return lead

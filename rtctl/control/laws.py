@@ -77,7 +77,7 @@ from rtctl.control.sliding import (  # noqa: F401  (re-exported: the laws' build
     Gains, contour_error, contour_error_t, coupling_matrix, gains_of, sigma_matrix,
     sliding_surface_t, switch_value, switching_term, switching_term_t, sync_matrices,
 )
-from rtctl.model.linalg3 import IDENTITY9, madd, mv, solve_lu3, store3, store9, t3, t9
+from rtctl.model.linalg3 import IDENTITY9, madd, mv, solve_lu3, store3, store_rows, t3, t9
 from rtctl.model.layout import (
     ADAPT_DIAG, ADAPT_FULL, CTRL_ASMC, CTRL_CTPD, CTRL_PDG, CTRL_SMC, GAIN_SIZE, LAW_PRINTED,
     LAW_REACHING, OPT_ADAPT, OPT_CONTROLLER, OPT_LAW, OPT_RHO_NORM, OPT_SIGMA, OPT_SIZE,
@@ -304,7 +304,7 @@ def control_law(gains, opts, rho, tau_hat, qd, qd_dot, qd_ddot, q, qdot, alpha, 
         opts[OPT_SWITCH], opts[OPT_RHO_NORM], t3(rho), t3(tau_hat), t3(qd), t3(qd_dot),
         t3(qd_ddot), t3(q), t3(qdot), alpha, math.sin(alpha), math.cos(alpha), t9(M), t9(C),
         t3(G))
-    store9(A, out_A)
+    store_rows(A, out_A)
     store3(e, out_e)
     store3(s, out_s)
     store3(tau, out_tau)

@@ -12,7 +12,7 @@ import math
 from collections import namedtuple
 
 from rtctl.model._jit import kernel
-from rtctl.model.linalg3 import dot3_0, store3, store9, t3
+from rtctl.model.linalg3 import dot3_0, store3, store_rows, t3
 from rtctl.model.layout import (
     GAIN_ADAPT, GAIN_GAMMA, GAIN_K, GAIN_KD, GAIN_KF, GAIN_KP, GAIN_KSW, GAIN_KW, GAIN_LAMBDA,
     GAIN_PHI, GAIN_SIZE, GAIN_TAUHAT_MAX, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, RHO_NORM2,
@@ -55,7 +55,7 @@ def gains_of(params, o):
 # ----------------------------------------------------------------------------- building blocks
 @kernel
 def sigma_matrix(sigma_kind, sa, ca):
-    """``(status, sigma)`` (9-tuple) for ``sa, ca = sin, cos(alpha)``; see :func:`sync_matrices`."""
+    """``(status, sigma)`` (9-tuple) for ``sa, ca = sin, cos(alpha)`` (:func:`sync_matrices`)."""
     if sigma_kind == SIGMA_PAPER:
         return ST_OK, (-sa * sa, ca * sa, 0.0, -ca * sa, ca * ca, 0.0, 0.0, 0.0, 1.0)
     if sigma_kind == SIGMA_PROJECTOR:
@@ -93,8 +93,8 @@ def sync_matrices(gains, sigma_kind, alpha, out_sigma, out_A):
     else:
         st = ST_OK
     st_k, sig = sigma_matrix(sigma_kind, math.sin(alpha), math.cos(alpha))
-    store9(sig, out_sigma)
-    store9(coupling_matrix(gains_of(gains, 0), sig), out_A)
+    store_rows(sig, out_sigma)
+    store_rows(coupling_matrix(gains_of(gains, 0), sig), out_A)
     return st | st_k
 
 

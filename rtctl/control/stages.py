@@ -19,7 +19,7 @@ from rtctl.control.estimators import (
     backward_difference, dirty_derivative, lowpass_coefficient, tracker_axis, tracker_gains_t,
 )
 from rtctl.control.laws import advance_integrals_t, gains_of, options_valid
-from rtctl.control.trajectory import reference_t, tangent_angle_t, traj_tuple
+from rtctl.control.trajectory import reference_t, start_tuple, tangent_angle_t, traj_tuple
 from rtctl.model._jit import kernel
 from rtctl.model.drive_train import drive_command_t, slider_bounds_t
 from rtctl.model.dynamics import (
@@ -29,7 +29,8 @@ from rtctl.model.fk import fk_inputs_status, fk_solve
 from rtctl.model.kinematics import margins_of_legs
 from rtctl.model.layout import (
     ALLOC_BOUNDED, ALLOC_MIN_NORM, CS_AHAT, CS_ALPHA, CS_INIT, CS_QDOT, CS_QFK, CS_QHAT, CS_QPREV,
-    CS_RHO, CS_TAUHAT, CTRL_ASMC, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, IN_DT, IN_T, IN_ZS,
+    CS_RHO, CS_START, CS_TAUHAT, CTRL_ASMC, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, IN_DT, IN_T,
+    IN_ZS,
     LIM_COND_MAX, LIM_ENC_RES, LIM_FE_MAX, LIM_FK_ITER, LIM_FK_TOL, LIM_FMAX, LIM_FMIN, LIM_FTRIP,
     LIM_MARGIN_MIN, LIM_PRELOAD, LIM_QMAX, LIM_QMIN, LIM_VMAX, OFF_DRIVE, OFF_GAINS, OFF_LIMITS,
     OFF_MODEL, OFF_TRAJ, OPT_ADAPT, OPT_ALLOC, OPT_CONTROLLER, OPT_FK_EXCLUDE, OPT_TRAJ,
@@ -70,7 +71,7 @@ def check_inputs(opts, cstate, inp):
     for i in range(4):
         if not math.isfinite(inp[IN_ZS + i]):
             st |= ST_NONFINITE
-    for i in range(cstate.shape[0]):
+    for i in range(CS_START):            # the run's start is checked by the reference
         if not math.isfinite(cstate[i]):
             st |= ST_NONFINITE
     return st
@@ -151,7 +152,8 @@ def reference_and_model(params, opts, cstate, inp, out, lt):
     out[SIG_MARGIN] = min(m1, m2, m3)
     out[SIG_COND] = cond
     zero = (0.0, 0.0, 0.0)
-    st_r, qd, qd_dot, qd_ddot = reference_t(traj_tuple(params, OFF_TRAJ), opts[OPT_TRAJ],
+    st_r, qd, qd_dot, qd_ddot = reference_t(traj_tuple(params, OFF_TRAJ),
+                                            start_tuple(cstate, CS_START), opts[OPT_TRAJ],
                                             inp[IN_T], (zero, zero, zero))
     for i in range(3):
         out[SIG_QD + i] = qd[i]

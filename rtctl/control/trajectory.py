@@ -1,8 +1,10 @@
 """Desired trajectories: circle, test points on the circle, hold; the lead-in that joins them.
 
 All quantities SI: pose ``[y, z, beta]`` [m, m, rad], time [s]. ``traj`` is the TRAJ_* vector
-of :mod:`rtctl.model.layout`, ``kind`` one of the TRAJ_KIND_* values; ``T0 = traj[TRAJ_T0]``,
-``P0 = traj[TRAJ_P0:TRAJ_P0 + 3]``, ``tt = t - T0``.
+of :mod:`rtctl.model.layout` (parameters, read only), ``kind`` one of the TRAJ_KIND_* values;
+``start`` the START_* vector of the run (set at activation, kept in the controller state):
+``P0 = start[START_P0:START_P0 + 3]``, ``T0 = start[START_T0]``, ``LEAD = start[START_LEAD]``;
+``tt = t - T0``.
 
 Targets (``X(t)``, beta = TRAJ_BETA for circle and points)::
 
@@ -16,7 +18,7 @@ Targets (``X(t)``, beta = TRAJ_BETA for circle and points)::
     sines:   a sum of sines per axis in a smooth window around (centre, beta), at rest at
              both ends (:mod:`rtctl.control.sines`; the identification's excitation).
 
-Lead-in (LEAD = TRAJ_LEAD_T > 0): for 0 <= tt < LEAD the output is ``(1 - h) P0 + h X(t)``
+Lead-in (LEAD > 0): for 0 <= tt < LEAD the output is ``(1 - h) P0 + h X(t)``
 with ``h = s(tt / LEAD)`` and the exact derivatives
 ``qd_dot = h' (X - P0) + h X'``, ``qd_ddot = h'' (X - P0) + 2 h' X' + h X''``; h, h' and h''
 are 0, 0, 0 at the start and 1, 0, 0 at the end, so position, velocity and acceleration are
@@ -34,6 +36,7 @@ whether the target is within them and :func:`plan_lead_in` logs a warning when i
 from __future__ import annotations
 
 import dataclasses
+from collections import namedtuple
 
 import numpy as np
 import structlog
@@ -42,9 +45,10 @@ from rtctl.model import kinematics
 from rtctl.model._jit import kernel
 from rtctl.control.sines import sines_target
 from rtctl.model.layout import (
-    MODEL_SIZE, ST_BAD_INPUT, ST_NONFINITE, ST_OK, TRAJ_BETA, TRAJ_CENTER, TRAJ_DWELL_T,
-    TRAJ_FREQ, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD, TRAJ_KIND_POINTS, TRAJ_LEAD_T, TRAJ_MOVE_T,
-    TRAJ_NPOINTS, TRAJ_P0, TRAJ_PHASE, TRAJ_RADIUS, TRAJ_SIZE, TRAJ_T0, status_names,
+    MODEL_SIZE, START_LEAD, START_P0, START_SIZE, START_T0, ST_BAD_INPUT, ST_NONFINITE, ST_OK,
+    TRAJ_BETA, TRAJ_CENTER, TRAJ_DWELL_T, TRAJ_FREQ, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD,
+    TRAJ_KIND_POINTS, TRAJ_MOVE_T, TRAJ_NPOINTS, TRAJ_PHASE, TRAJ_RADIUS, TRAJ_SIZE,
+    status_names,
 )
 from rtctl.model.layout import TRAJ_KIND_SINES, TRAJ_SINES_RAMP, TRAJ_SINES_T
 
@@ -71,14 +75,26 @@ def quintic(u):
 def traj_tuple(traj, o):
     """The TRAJ_* vector ``traj[o:o + TRAJ_SIZE]`` as a tuple (``tr`` of :func:`reference_t`)."""
     return (traj[o], traj[o + 1], traj[o + 2], traj[o + 3], traj[o + 4], traj[o + 5],
-            traj[o + 6], traj[o + 7], traj[o + 8], traj[o + 9], traj[o + 10], traj[o + 11],
-            traj[o + 12], traj[o + 13],
+            traj[o + 6], traj[o + 7], traj[o + 8], traj[o + 9],
             # the sines' slots (TRAJ_SINES_T .. TRAJ_SIZE - 1)
-            traj[o + 14], traj[o + 15], traj[o + 16], traj[o + 17], traj[o + 18], traj[o + 19],
-            traj[o + 20], traj[o + 21], traj[o + 22], traj[o + 23], traj[o + 24], traj[o + 25],
-            traj[o + 26], traj[o + 27], traj[o + 28], traj[o + 29], traj[o + 30], traj[o + 31],
-            traj[o + 32], traj[o + 33], traj[o + 34], traj[o + 35], traj[o + 36], traj[o + 37],
-            traj[o + 38], traj[o + 39], traj[o + 40], traj[o + 41], traj[o + 42])
+            traj[o + 10], traj[o + 11], traj[o + 12], traj[o + 13], traj[o + 14], traj[o + 15],
+            traj[o + 16], traj[o + 17], traj[o + 18], traj[o + 19], traj[o + 20], traj[o + 21],
+            traj[o + 22], traj[o + 23], traj[o + 24], traj[o + 25], traj[o + 26], traj[o + 27],
+            traj[o + 28], traj[o + 29], traj[o + 30], traj[o + 31], traj[o + 32], traj[o + 33],
+            traj[o + 34], traj[o + 35], traj[o + 36], traj[o + 37], traj[o + 38])
+
+
+assert TRAJ_SIZE == 39
+
+#: the run's start: ``p0`` (3-tuple) [m, m, rad], ``t0`` [s], ``lead`` [s] (START_* slots)
+Start = namedtuple("Start", "p0 t0 lead")
+
+
+@kernel(inline="always")
+def start_tuple(v, o):
+    """The :data:`Start` of the START_* vector ``v[o:o + START_SIZE]``."""
+    return Start((v[o + START_P0], v[o + START_P0 + 1], v[o + START_P0 + 2]), v[o + START_T0],
+                 v[o + START_LEAD])
 
 
 @kernel
@@ -94,7 +110,7 @@ def _on_circle(tr, theta, w, wd):
 
 
 @kernel
-def _target(tr, kind, tt, prev):
+def _target(tr, p0, kind, tt, prev):
     """The target X(T0 + tt), tt >= 0, without lead-in: ``(status, q, qd, qdd)``; ``prev``
     (the three 3-tuples) is returned when the parameters are refused before any output."""
     if kind == TRAJ_KIND_CIRCLE:
@@ -125,7 +141,6 @@ def _target(tr, kind, tt, prev):
             return ST_BAD_INPUT, prev[0], prev[1], prev[2]
         q, qd, qdd = sines_target(tr, tt, quintic(tt / ramp), quintic((dur - tt) / ramp), ramp)
         return ST_OK, q, qd, qdd
-    p0 = (tr[TRAJ_P0], tr[TRAJ_P0 + 1], tr[TRAJ_P0 + 2])
     zero = (0.0, 0.0, 0.0)
     return (ST_OK if kind == TRAJ_KIND_HOLD else ST_BAD_INPUT), p0, zero, zero
 
@@ -138,48 +153,53 @@ def _blend(h, h1, h2, p, x, xd, xdd):
 
 
 @kernel
-def reference_t(tr, kind, t, prev):
-    """:func:`reference` on the tuple ``tr`` of :func:`traj_tuple`: ``(status, qd, qd_dot,
-    qd_ddot)`` (3-tuples). ``prev`` = the output's values before the call (see _target)."""
+def reference_t(tr, start, kind, t, prev):
+    """:func:`reference` on the tuple ``tr`` of :func:`traj_tuple` and the :data:`Start`
+    ``start``: ``(status, qd, qd_dot, qd_ddot)`` (3-tuples). ``prev`` = the output's values
+    before the call (see _target)."""
     st = ST_OK
     for v in tr:
         if not np.isfinite(v):
             st = ST_NONFINITE
-    if not np.isfinite(t):
+    p = start.p0
+    lead = start.lead
+    if not (np.isfinite(p[0]) and np.isfinite(p[1]) and np.isfinite(p[2])
+            and np.isfinite(start.t0) and np.isfinite(lead) and np.isfinite(t)):
         st = ST_NONFINITE
-    lead = tr[TRAJ_LEAD_T]
-    tt = t - tr[TRAJ_T0]
+    tt = t - start.t0
     if st == ST_OK and not lead >= 0.0:
         st = ST_BAD_INPUT
     if st == ST_OK and tt >= 0.0:
-        st, q, qd, qdd = _target(tr, kind, tt, prev)
+        st, q, qd, qdd = _target(tr, p, kind, tt, prev)
         if st == ST_OK and tt < lead:
             h, h1, h2 = quintic(tt / lead)
             h1 /= lead
             h2 /= lead * lead
-            y = _blend(h, h1, h2, tr[TRAJ_P0], q[0], qd[0], qdd[0])
-            z = _blend(h, h1, h2, tr[TRAJ_P0 + 1], q[1], qd[1], qdd[1])
-            b = _blend(h, h1, h2, tr[TRAJ_P0 + 2], q[2], qd[2], qdd[2])
+            y = _blend(h, h1, h2, p[0], q[0], qd[0], qdd[0])
+            z = _blend(h, h1, h2, p[1], q[1], qd[1], qdd[1])
+            b = _blend(h, h1, h2, p[2], q[2], qd[2], qdd[2])
             q, qd, qdd = (y[0], z[0], b[0]), (y[1], z[1], b[1]), (y[2], z[2], b[2])
         for i in range(3):
             if not (np.isfinite(q[i]) and np.isfinite(qd[i]) and np.isfinite(qdd[i])):
                 st = ST_NONFINITE
         if st == ST_OK:
             return ST_OK, q, qd, qdd
-    p = (tr[TRAJ_P0], tr[TRAJ_P0 + 1], tr[TRAJ_P0 + 2])   # before T0, or on any fault: P0 at rest
+    # before T0, or on any fault: P0 at rest
     zero = (0.0, 0.0, 0.0)
     return (st, (p[0] if np.isfinite(p[0]) else 0.0, p[1] if np.isfinite(p[1]) else 0.0,
                  p[2] if np.isfinite(p[2]) else 0.0), zero, zero)
 
 
 @kernel
-def reference(traj, kind, t, out_qd, out_qd_dot, out_qd_ddot):
+def reference(traj, start, kind, t, out_qd, out_qd_dot, out_qd_ddot):
     """Desired pose, velocity and acceleration at controller time ``t``.
 
     Parameters
     ----------
     traj : (TRAJ_SIZE,) float64
         Trajectory parameters (TRAJ_* of rtctl.model.layout).
+    start : (START_SIZE,) float64
+        The run's start (START_*): start pose P0, start time T0, lead-in duration.
     kind : int
         TRAJ_KIND_CIRCLE, TRAJ_KIND_POINTS or TRAJ_KIND_HOLD.
     t : float
@@ -197,7 +217,7 @@ def reference(traj, kind, t, out_qd, out_qd_dot, out_qd_ddot):
     """
     prev = ((out_qd[0], out_qd[1], out_qd[2]), (out_qd_dot[0], out_qd_dot[1], out_qd_dot[2]),
             (out_qd_ddot[0], out_qd_ddot[1], out_qd_ddot[2]))
-    st, q, qd, qdd = reference_t(traj_tuple(traj, 0), kind, t, prev)
+    st, q, qd, qdd = reference_t(traj_tuple(traj, 0), start_tuple(start, 0), kind, t, prev)
     out_qd[0], out_qd[1], out_qd[2] = q
     out_qd_dot[0], out_qd_dot[1], out_qd_dot[2] = qd
     out_qd_ddot[0], out_qd_ddot[1], out_qd_ddot[2] = qdd
@@ -236,14 +256,15 @@ def tangent_angle(qd_dot, qd_ddot, alpha_prev):
 
 
 @kernel
-def _slider_rates_grid(model, traj, kind, t_grid, J, Jd, q, qd, qdd, out_speed, out_accel):
+def _slider_rates_grid(model, traj, start, kind, t_grid, J, Jd, q, qd, qdd, out_speed,
+                       out_accel):
     """Largest |slider speed| (J qd) and |slider acceleration| (J qdd + Jd qd) over t_grid."""
     st = ST_OK
     for i in range(4):
         out_speed[i] = 0.0
         out_accel[i] = 0.0
     for t in t_grid:
-        st |= reference(traj, kind, t, q, qd, qdd)
+        st |= reference(traj, start, kind, t, q, qd, qdd)
         st |= kinematics.jacobian(model, q, J)
         st |= kinematics.jacobian_dot(model, q, qd, Jd)
         for i in range(4):
@@ -270,7 +291,19 @@ def _check_traj(traj, kind):
     return traj, int(kind)
 
 
-def slider_rates_along(model, traj, kind, t_grid):
+def start_vector(p0, t0: float = 0.0, lead: float = 0.0) -> np.ndarray:
+    """The START_* vector (START_SIZE,) of a run from ``p0`` (3,) at ``t0`` [s] with a lead-in
+    of ``lead`` [s]; ValueError for a non-finite value or a negative lead-in."""
+    start = np.zeros(START_SIZE)
+    start[START_P0:START_P0 + 3] = p0
+    start[START_T0] = t0
+    start[START_LEAD] = lead
+    if not np.all(np.isfinite(start)) or lead < 0.0:
+        raise ValueError(f"start = {start.tolist()}: p0, t0 and lead must be finite, lead >= 0")
+    return start
+
+
+def slider_rates_along(model, traj, start, kind, t_grid):
     """Peak slider speeds and accelerations along the reference, sampled on ``t_grid``.
 
     Parameters
@@ -278,7 +311,9 @@ def slider_rates_along(model, traj, kind, t_grid):
     model : (MODEL_SIZE,) float64
         MODEL_* vector.
     traj : (TRAJ_SIZE,) float64
-        Trajectory parameters (lead-in included as configured in ``traj``).
+        Trajectory parameters.
+    start : (START_SIZE,) float64
+        The run's start (:func:`start_vector`; the lead-in is ``start[START_LEAD]``).
     kind : int
         TRAJ_KIND_*.
     t_grid : array_like (m,)
@@ -300,11 +335,14 @@ def slider_rates_along(model, traj, kind, t_grid):
     if model.shape != (MODEL_SIZE,):
         raise ValueError(f"model: shape {model.shape}, expected ({MODEL_SIZE},)")
     traj, kind = _check_traj(traj, kind)
+    start = np.ascontiguousarray(start, dtype=np.float64)
+    if start.shape != (START_SIZE,) or not np.all(np.isfinite(start)):
+        raise ValueError(f"start = {start.tolist()}: expected ({START_SIZE},) finite values")
     t_grid = np.ascontiguousarray(t_grid, dtype=np.float64).ravel()
     if t_grid.size == 0 or not np.all(np.isfinite(t_grid)):
         raise ValueError("t_grid: must be a non-empty array of finite times [s]")
     speed, accel = np.zeros(4), np.zeros(4)
-    st = _slider_rates_grid(model, traj, kind, t_grid, np.zeros((4, 3)), np.zeros((4, 3)),
+    st = _slider_rates_grid(model, traj, start, kind, t_grid, np.zeros((4, 3)), np.zeros((4, 3)),
                             np.zeros(3), np.zeros(3), np.zeros(3), speed, accel)
     if st != ST_OK:
         raise ValueError(f"traj: the reference on t in [{t_grid.min()}, {t_grid.max()}] s "
@@ -359,7 +397,7 @@ def plan_lead_in_report(model, traj, kind, p0, t0, max_slider_speed, max_slider_
         Bad arguments, a blended pose outside the workspace, or no duration up to
         ``max_duration`` keeping the rates within the bounds (the message names the limit).
     """
-    base = np.array(traj, dtype=np.float64)               # a copy; P0, T0, LEAD_T are set here
+    base = np.asarray(traj, dtype=np.float64)
     if base.shape != (TRAJ_SIZE,):
         raise ValueError(f"traj: shape {base.shape}, expected ({TRAJ_SIZE},)")
     p0 = np.asarray(p0, dtype=np.float64)
@@ -371,19 +409,16 @@ def plan_lead_in_report(model, traj, kind, p0, t0, max_slider_speed, max_slider_
             raise ValueError(f"{name}: {value}; allowed: finite" + ("" if name == "t0" else ", > 0"))
     if not max_duration >= min_duration:
         raise ValueError(f"max_duration: {max_duration}; allowed: >= min_duration = {min_duration}")
-    base[TRAJ_P0:TRAJ_P0 + 3] = p0
-    base[TRAJ_T0] = t0
-    base[TRAJ_LEAD_T] = 0.0
     base, kind = _check_traj(base, kind)
     period = _target_period(base, kind)
-    tgt_v, tgt_a = slider_rates_along(model, base, kind, _grid(t0, period, sample_dt))
+    tgt_v, tgt_a = slider_rates_along(model, base, start_vector(p0, t0), kind,
+                                      _grid(t0, period, sample_dt))
     v_bound = np.where(tgt_v > max_slider_speed, tgt_v * (1 + headroom), max_slider_speed)
     a_bound = np.where(tgt_a > max_slider_accel, tgt_a * (1 + headroom), max_slider_accel)
 
     def rates(duration):
-        trial = base.copy()
-        trial[TRAJ_LEAD_T] = duration
-        return slider_rates_along(model, trial, kind, _grid(t0, duration, sample_dt))
+        return slider_rates_along(model, base, start_vector(p0, t0, duration), kind,
+                                  _grid(t0, duration, sample_dt))
 
     def ok(duration):
         v, a = rates(duration)
@@ -416,7 +451,7 @@ def plan_lead_in(model, traj, kind, p0, t0, max_slider_speed, max_slider_accel, 
     model : (MODEL_SIZE,) float64
         MODEL_* vector of the controller's model.
     traj : (TRAJ_SIZE,) float64
-        Trajectory parameters (TRAJ_P0, TRAJ_T0 and TRAJ_LEAD_T are ignored).
+        Trajectory parameters (TRAJ_LEAD_MIN is not read: ``min_duration`` is).
     kind : int
         TRAJ_KIND_*.
     p0 : (3,) float64

@@ -39,7 +39,7 @@ import numpy as np
 from rtctl.model._jit import kernel
 from rtctl.model.kinematics import _vec, check_model, check_pose
 from rtctl.model.legs import geometry, leg_rates, legs
-from rtctl.model.linalg3 import store9
+from rtctl.model.linalg3 import store_rows
 from rtctl.model.layout import (
     MODEL_G, MODEL_IP, MODEL_LEG_ROT, MODEL_MB1, MODEL_MB2, MODEL_MB3, MODEL_MB4, MODEL_ML1,
     MODEL_ML2, MODEL_ML3, MODEL_MP, MODEL_MR1, MODEL_MR2, MODEL_MR3, MODEL_MR4, MODEL_RP3,
@@ -151,12 +151,12 @@ def coriolis9(a, b, c, d, qd0, qd2):
 
 @kernel
 def _write_M(m11, m12, m22, m23, m33, out_M):
-    store9(mass_matrix9(m11, m12, m22, m23, m33), out_M)
+    store_rows(mass_matrix9(m11, m12, m22, m23, m33), out_M)
 
 
 @kernel
 def _write_C(a, b, c, d, qd, out_C):
-    store9(coriolis9(a, b, c, d, qd[0], qd[2]), out_C)
+    store_rows(coriolis9(a, b, c, d, qd[0], qd[2]), out_C)
 
 
 @kernel

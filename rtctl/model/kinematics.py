@@ -32,21 +32,13 @@ from rtctl.model.layout import (
 from rtctl.model.legs import (
     geometry, jacobian_dot_t, jacobian_t, leg_rates, legs, slider_positions,
 )
-from rtctl.model.linalg3 import sym3_extreme_eigs
+from rtctl.model.linalg3 import store_rows, sym3_extreme_eigs
 
 #: minimum scratch length [float64] for :func:`forward_kinematics` and :func:`workspace_margins`
 FK_WS_MIN = 64
 
 
 # ----------------------------------------------------------------------------- IK, J, Jdot
-@kernel
-def _store43(t, out):
-    """Write the row-major 12-tuple ``t`` into the (4, 3) array ``out``."""
-    for i in range(4):
-        for j in range(3):
-            out[i, j] = t[3 * i + j]
-
-
 @kernel
 def inverse_kinematics(model, pose, out_zs):
     """Slider positions of a pose ('+' branch).
@@ -87,7 +79,7 @@ def jacobian(model, pose, out_J):
     lt = legs(geometry(model), pose[0], pose[2])
     if lt.status & ST_NONFINITE:
         return lt.status
-    _store43(jacobian_t(lt), out_J)
+    store_rows(jacobian_t(lt), out_J)
     return lt.status
 
 
@@ -110,7 +102,7 @@ def jacobian_dot(model, pose, qd, out_Jd):
     lt = legs(geo, pose[0], pose[2])
     if lt.status & ST_NONFINITE or not (math.isfinite(qd[0]) and math.isfinite(qd[2])):
         return lt.status | ST_NONFINITE
-    _store43(jacobian_dot_t(leg_rates(geo, lt), qd[0], qd[2]), out_Jd)
+    store_rows(jacobian_dot_t(leg_rates(geo, lt), qd[0], qd[2]), out_Jd)
     return lt.status
 
 

@@ -16,7 +16,8 @@ Arrays
 ``params`` (PARAM_SIZE,)  the fused core's one parameter vector = model | gains | limits | traj |
            drive, at offsets OFF_MODEL, OFF_GAINS, OFF_LIMITS, OFF_TRAJ, OFF_DRIVE.
 ``opts``   (OPT_SIZE,) int64  choices (controller, law form, sigma form, ...).
-``cstate`` (CS_SIZE,)     controller state (integrals, estimates, filters, warm starts).
+``cstate`` (CS_SIZE,)     controller state (integrals, estimates, filters, warm starts) and
+           the run's start (CS_START: start pose, start time, lead-in; set at activation).
 ``inp``    (IN_SIZE,)     one cycle's input: four measured slider positions, t, dt.
 ``out``    (OUT_SIZE,)    one cycle's output: four slider forces, then telemetry signals.
 ``ws``     (WS_SIZE,)     scratch, carved by the kernels; never read across calls.
@@ -141,16 +142,23 @@ TRAJ_BETA = 5      # constant beta reference [rad]
 TRAJ_NPOINTS = 6   # test points on the circle (12 in the experiment)
 TRAJ_MOVE_T = 7    # time to move between neighbouring test points [s]
 TRAJ_DWELL_T = 8   # dwell at each test point [s]
-TRAJ_LEAD_T = 9    # lead-in duration [s]; 0 = no lead-in (the paper's raw start)
-TRAJ_P0 = 10       # lead-in start pose (y, z, beta), set at activation from the measured pose
-TRAJ_T0 = 13       # time at which the trajectory (and the lead-in) starts [s]
+TRAJ_LEAD_MIN = 9  # shortest lead-in [s] (trajectory.lead_in.min_duration); 0 = no lead-in
+                   # (the paper's raw start). The planned one is run state: START_LEAD.
 TRAJ_SINES_N = 3   # sines per axis of the kind sines (count, not a slot)
-TRAJ_SINES_T = 14      # sines: length of the window [s] (at rest at the centre after it)
-TRAJ_SINES_RAMP = 15   # sines: quintic ramp of the window at each end [s]
-TRAJ_SINES_AMP = 16    # sines: amplitudes, axis-major (y, z, beta) x TRAJ_SINES_N [m, m, rad]
-TRAJ_SINES_FREQ = 25   # sines: frequencies, same order [Hz]
-TRAJ_SINES_PHASE = 34  # sines: phases, same order [rad]
-TRAJ_SIZE = 43
+TRAJ_SINES_T = 10      # sines: length of the window [s] (at rest at the centre after it)
+TRAJ_SINES_RAMP = 11   # sines: quintic ramp of the window at each end [s]
+TRAJ_SINES_AMP = 12    # sines: amplitudes, axis-major (y, z, beta) x TRAJ_SINES_N [m, m, rad]
+TRAJ_SINES_FREQ = 21   # sines: frequencies, same order [Hz]
+TRAJ_SINES_PHASE = 30  # sines: phases, same order [rad]
+TRAJ_SIZE = 39
+
+# ----------------------------------------------------------------------------- start of a run
+# Run state, not parameters: set when the trajectory is started (Core.activate), kept in the
+# controller state at CS_START; the parameter arrays stay read-only.
+START_P0 = 0       # lead-in start pose (y, z, beta): the measured pose at activation
+START_T0 = 3       # time at which the trajectory (and the lead-in) starts [s]
+START_LEAD = 4     # planned lead-in duration [s]; 0 = no lead-in
+START_SIZE = 5
 
 # ----------------------------------------------------------------------------- drive train (controller)
 DRV_VISC = 0       # viscous friction per slider to compensate [N s/m] (4)
@@ -164,7 +172,7 @@ DRV_SIZE = 21
 # trajectory kinds (opts[OPT_TRAJ])
 TRAJ_KIND_CIRCLE = 0
 TRAJ_KIND_POINTS = 1
-TRAJ_KIND_HOLD = 2   # hold the pose TRAJ_P0 (used for start-up, tests and the gain check)
+TRAJ_KIND_HOLD = 2   # hold the start pose START_P0 (used for start-up, tests and the gain check)
 TRAJ_KIND_SINES = 3  # sum of sines per axis in a smooth window (identification excitation)
 
 # ----------------------------------------------------------------------------- one parameter vector
@@ -225,7 +233,8 @@ CS_INIT = 15      # 0 before the first cycle, 1 after
 CS_ALPHA = 16     # last valid tangent angle (kept while the reference is at rest)
 CS_QHAT = 17      # tracker position estimate (3); its velocity estimate is CS_QDOT
 CS_AHAT = 20      # tracker acceleration estimate (3)
-CS_SIZE = 23
+CS_START = 23     # the run's start (START_SIZE): START_P0, START_T0, START_LEAD at this offset
+CS_SIZE = CS_START + START_SIZE
 
 # ----------------------------------------------------------------------------- one cycle's input
 IN_ZS = 0         # measured slider positions z1..z4 [m] (4)

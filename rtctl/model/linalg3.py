@@ -62,11 +62,13 @@ def store3(t, out):
 
 
 @kernel
-def store9(t, out):
-    """Write the row-major 9-tuple ``t`` into the (3, 3) array ``out``."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = t[3 * i + j]
+def store_rows(t, out):
+    """Write the row-major tuple ``t`` into the 2-D array ``out`` (e.g. a 9-tuple into (3, 3),
+    a 12-tuple into (4, 3))."""
+    n = out.shape[1]
+    for i in range(out.shape[0]):
+        for j in range(n):
+            out[i, j] = t[n * i + j]
 
 
 # ----------------------------------------------------------------------------- products

@@ -7,6 +7,8 @@ twin evaluates the formulas of the specification vectorised over time.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy import linalg, optimize
 
@@ -150,10 +152,11 @@ def _circle_points(traj, theta, dtheta, ddtheta):
     return q, qd, qdd
 
 
-def target_twin(traj, kind, t):
-    """The target trajectory (no lead-in, no hold before T0) at times t (n,)."""
+def target_twin(run, kind, t):
+    """The target trajectory (no lead-in, no hold before T0) at times t (n,) of a :class:`Run`."""
+    traj, start = run
     t = np.asarray(t, float)
-    tt = t - traj[L.TRAJ_T0]
+    tt = t - start[L.START_T0]
     if kind == L.TRAJ_KIND_CIRCLE:
         w = 2 * np.pi * traj[L.TRAJ_FREQ]
         return _circle_points(traj, w * tt + traj[L.TRAJ_PHASE], np.full_like(tt, w),
@@ -166,16 +169,17 @@ def target_twin(traj, kind, t):
         step = 2 * np.pi / n
         return _circle_points(traj, traj[L.TRAJ_PHASE] + step * (k + s), step * ds / move,
                               step * dds / move**2)
-    p0 = traj[L.TRAJ_P0:L.TRAJ_P0 + 3]
+    p0 = start[L.START_P0:L.START_P0 + 3]
     return np.tile(p0, (t.size, 1)), np.zeros((t.size, 3)), np.zeros((t.size, 3))
 
 
-def reference_twin(traj, kind, t):
+def reference_twin(run, kind, t):
     """Desired pose, velocity, acceleration (each (n, 3)) at times t (n,), with the lead-in."""
     t = np.atleast_1d(np.asarray(t, float))
-    p0 = traj[L.TRAJ_P0:L.TRAJ_P0 + 3]
-    t0, lead = traj[L.TRAJ_T0], traj[L.TRAJ_LEAD_T]
-    x, xd, xdd = target_twin(traj, kind, t)
+    start = run.start
+    p0 = start[L.START_P0:L.START_P0 + 3]
+    t0, lead = start[L.START_T0], start[L.START_LEAD]
+    x, xd, xdd = target_twin(run, kind, t)
     if lead > 0:
         h, h1, h2 = quintic((t - t0) / lead)
         h1, h2 = h1 / lead, h2 / lead**2
@@ -193,8 +197,27 @@ def reference_twin(traj, kind, t):
     return q, qd, qdd
 
 
-def make_traj(**kw) -> np.ndarray:
-    """A TRAJ vector with the paper's defaults (R = 0.05 m, 1 Hz, 12 points), overridable."""
+class Run(NamedTuple):
+    """A trajectory's parameters (TRAJ_SIZE,) and a run's start (START_SIZE,)."""
+
+    traj: np.ndarray
+    start: np.ndarray
+
+
+def with_start(run: Run, **kw) -> Run:
+    """A copy of ``run`` with start keys (``p0``, ``t0``, ``lead_t``) replaced."""
+    start = run.start.copy()
+    names = {"p0": (L.START_P0, 3), "t0": (L.START_T0, 1), "lead_t": (L.START_LEAD, 1)}
+    for key, value in kw.items():
+        off, size = names[key]
+        start[off:off + size] = value
+    return Run(run.traj.copy(), start)
+
+
+def make_traj(**kw) -> Run:
+    """A TRAJ vector with the paper's defaults (R = 0.05 m, 1 Hz, 12 points), overridable,
+    and a start (``p0``, ``t0``, ``lead_t``; zeros by default)."""
+    starts = {k: kw.pop(k) for k in ("p0", "t0", "lead_t") if k in kw}
     traj = np.zeros(L.TRAJ_SIZE)
     traj[L.TRAJ_RADIUS] = 0.05
     traj[L.TRAJ_FREQ] = 1.0
@@ -204,9 +227,8 @@ def make_traj(**kw) -> np.ndarray:
     names = {"center": (L.TRAJ_CENTER, 2), "radius": (L.TRAJ_RADIUS, 1),
              "freq": (L.TRAJ_FREQ, 1), "phase": (L.TRAJ_PHASE, 1), "beta": (L.TRAJ_BETA, 1),
              "npoints": (L.TRAJ_NPOINTS, 1), "move_t": (L.TRAJ_MOVE_T, 1),
-             "dwell_t": (L.TRAJ_DWELL_T, 1), "lead_t": (L.TRAJ_LEAD_T, 1),
-             "p0": (L.TRAJ_P0, 3), "t0": (L.TRAJ_T0, 1)}
+             "dwell_t": (L.TRAJ_DWELL_T, 1)}
     for key, value in kw.items():
         off, size = names[key]
         traj[off:off + size] = value
-    return traj
+    return with_start(Run(traj, np.zeros(L.START_SIZE)), **starts)

@@ -84,10 +84,10 @@ def reference_states(cfg, seg: Segment, p0, sample_hz: float):
     t = np.arange(0.0, seg.duration, 1.0 / sample_hz)
     q, qd, qdd = (np.zeros((t.size, 3)) for _ in range(3))
     kind = int(core.opts[L.OPT_TRAJ])
-    traj = core.traj.copy()
+    traj, start = core.traj.copy(), core.start.copy()
     st = 0
     for k, tk in enumerate(t):
-        st |= reference(traj, kind, float(tk), q[k], qd[k], qdd[k])
+        st |= reference(traj, start, kind, float(tk), q[k], qd[k], qdd[k])
     if st:
         raise ValueError(f"segment {seg}: reference status {L.status_names(st)}")
     return t, q, qd, qdd
