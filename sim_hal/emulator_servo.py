@@ -32,7 +32,7 @@ import numpy as np
 from rtctl.model._jit import kernel
 from rtctl.model.drive_train import lag_factor
 from rtctl.model.layout import PL_AMP_BW, PL_FSAT, PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
-from sim_hal.plant import PLANT_WS_MIN, plant_measure, plant_step, saturated
+from sim_hal.plant import PLANT_WS_MIN, lagged, plant_measure, plant_step, saturated
 
 __all__ = ["servo_cycles", "servo_measure", "servo_params", "SERVO_WS_MIN", "N_MOTORS", "KILLED",
            "OPEN", "CLOSED"]
@@ -220,9 +220,9 @@ def servo_cycles(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle
             for i in range(4):
                 # the amplifiers still follow their commands (a killed one's is 0): an enable
                 # after a kill starts from no torque, as on the machine
-                fc = saturated(out_forces[i], plant[PL_FSAT + i])
-                pstate[PS_FAMP + i] = fc + (pstate[PS_FAMP + i] - fc) * lag_factor(
-                    plant[PL_AMP_BW + i], steps * period)
+                pstate[PS_FAMP + i] = lagged(saturated(out_forces[i], plant[PL_FSAT + i]),
+                                             pstate[PS_FAMP + i],
+                                             lag_factor(plant[PL_AMP_BW + i], steps * period))
         for i in range(4):
             ws[PLANT_WS_MIN + i] = mst[MS_COUNTS, sliders[i]]
         servo_measure(sp, model, plant, sliders, pstate, rng, mst, ws, out_zs)

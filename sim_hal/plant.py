@@ -264,13 +264,18 @@ def _lag0(bw):
     return 0.0 if math.isinf(bw) else 1.0
 
 
+@kernel
+def lagged(fc, f0, e):
+    """An amplifier's output ``F_sat + (F_amp(0) - F_sat) e`` for the decay factor ``e`` of
+    :func:`rtctl.model.drive_train.lag_factor` (exactly ``F_sat`` where ``e = 0``)."""
+    return fc if e == 0.0 else fc + (f0 - fc) * e
+
+
 @kernel(inline="always")
 def _lagged4(fc, f0, e):
-    """``F_sat + (F_amp(0) - F_sat) e`` per slider (exactly ``F_sat`` where ``e = 0``)."""
-    return (fc[0] if e[0] == 0.0 else fc[0] + (f0[0] - fc[0]) * e[0],
-            fc[1] if e[1] == 0.0 else fc[1] + (f0[1] - fc[1]) * e[1],
-            fc[2] if e[2] == 0.0 else fc[2] + (f0[2] - fc[2]) * e[2],
-            fc[3] if e[3] == 0.0 else fc[3] + (f0[3] - fc[3]) * e[3])
+    """:func:`lagged` per slider."""
+    return (lagged(fc[0], f0[0], e[0]), lagged(fc[1], f0[1], e[1]), lagged(fc[2], f0[2], e[2]),
+            lagged(fc[3], f0[3], e[3]))
 
 
 @kernel(inline="always")

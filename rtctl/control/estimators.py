@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from rtctl.model._jit import kernel
+from rtctl.model.drive_train import lag_factor
 from rtctl.model.layout import ST_BAD_INPUT, ST_OK
 
 __all__ = ["backward_difference", "dirty_derivative", "lowpass_coefficient", "tracker_axis",
@@ -30,8 +31,9 @@ __all__ = ["backward_difference", "dirty_derivative", "lowpass_coefficient", "tr
 # ----------------------------------------------------------------------------- differences
 @kernel
 def lowpass_coefficient(cutoff_hz, dt):
-    """``a = exp(-2 pi f_c dt)`` of :func:`dirty_derivative` (``cutoff_hz`` [Hz], ``dt`` [s])."""
-    return math.exp(-2.0 * math.pi * cutoff_hz * dt)
+    """``a = exp(-2 pi f_c dt)`` of :func:`dirty_derivative` (``cutoff_hz`` [Hz], ``dt`` [s]):
+    the decay of a first-order lag over ``dt``, :func:`rtctl.model.drive_train.lag_factor`."""
+    return lag_factor(cutoff_hz, dt)
 
 
 @kernel
