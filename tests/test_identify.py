@@ -18,7 +18,7 @@ from rtctl.config.loader import load_config, load_default
 from rtctl.model.dynamics import dynamics_terms_checked
 from rtctl.analysis.identification import regressor as R
 from rtctl.analysis.identification.fit import fit, full_parameters
-from rtctl.analysis.identification.procedure import nominal_from_config
+from rtctl.bringup.identify import nominal_from_config
 from rtctl.analysis.identification.signals import Samples
 from rtctl.model.kinematics import jacobian_checked
 
@@ -236,7 +236,7 @@ def _assert_recovered(r, cfg, z_max: float):
 @pytest.fixture(scope="module")
 def short_p(tmp_path_factory):
     """One short identification of plant P on the sim backend, shared by the tests below."""
-    from rtctl.analysis.identification.procedure import identify
+    from rtctl.bringup.identify import identify
     out = tmp_path_factory.mktemp("identify") / "identified.yaml"
     over = [*PLANT, *SHORT, f"identify.output={out}"]
     cfg = load_default(over)
@@ -266,7 +266,7 @@ def test_short_identification_writes_a_valid_overlay(short_p):
 def test_a_failed_check_writes_no_overlay(short_p, tmp_path):
     """The same samples concluded with a condition limit they cannot meet."""
     import copy
-    from rtctl.analysis.identification.procedure import conclude
+    from rtctl.bringup.identify import conclude
     result, _, over, _ = short_p
     fail = tmp_path / "never.yaml"
     cfg = load_default([*over, f"identify.output={fail}", "identify.checks.max_condition=1.0"])
@@ -315,7 +315,7 @@ def test_umac_segment_through_the_lockstep_emulator():
     killed by the host's stop."""
     from rtctl.analysis.identification import excitation as X
     from rtctl.analysis.identification.fit import measured_regressor
-    from rtctl.analysis.identification.procedure import run_segments
+    from rtctl.bringup.identify import run_segments
     from sim_hal.emulator import Emulator
     umac = ROOT / "config" / "umac.yaml"
     cfg = load_config(umac, TINY)
@@ -342,7 +342,7 @@ def test_umac_segment_through_the_lockstep_emulator():
 
 @pytest.mark.slow
 def test_umac_identification_through_the_lockstep_emulator(tmp_path):
-    from rtctl.analysis.identification.procedure import identify
+    from rtctl.bringup.identify import identify
     from sim_hal.emulator_process import start_emulator_process
     umac = ROOT / "config" / "umac.yaml"
     cfg = load_config(umac)
@@ -366,7 +366,7 @@ def test_umac_identification_through_the_lockstep_emulator(tmp_path):
 @pytest.mark.slow
 def test_default_procedure_recovers_plant_p(tmp_path):
     """The whole default procedure (4 excitation runs of 6 s, 12 designs, 2 validation runs)."""
-    from rtctl.analysis.identification.procedure import identify
+    from rtctl.bringup.identify import identify
     cfg = load_default([*PLANT, "identify.record_dir=null",
                         f"identify.output={tmp_path / 'id.yaml'}"])
     pdt = cfg.plant.drive_train

@@ -47,17 +47,14 @@ MAY_USE = {
 
 #: (importer, imported): reason. The violations that are left.
 ALLOWED = {
-    ("rtctl.analysis.identification.procedure", "rtctl.runtime.runner"):
-        "identify runs its excitation on a backend through the runner: a runtime procedure",
-    ("rtctl.analysis.tuning.search", "rtctl.runtime.logs"):
-        "the tuning workers silence the log with the runtime's configure_logging",
 }
 
 
 def _layer(mod: str) -> str:
     parts = mod.split(".")
     if parts[0] == "rtctl":
-        return parts[1] if len(parts) > 1 else "rtctl"
+        # a folder of rtctl/ is a layer; a module beside them (rtctl/logs.py) is the base
+        return parts[1] if len(parts) > 1 and (ROOT / "rtctl" / parts[1]).is_dir() else "rtctl"
     return parts[0]
 
 

@@ -37,8 +37,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Identify, print the table; 0 when the fit passes its checks."""
-    from rtctl.analysis.identification.procedure import IdentifyError, identify
-    from rtctl.runtime.logs import get_logger
+    from rtctl.bringup.identify import IdentifyError, identify
+    from rtctl.logs import get_logger
 
     overrides = list(args.overrides or [])
     if args.output is not None:

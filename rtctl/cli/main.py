@@ -65,7 +65,7 @@ def build_parser(verbs: dict[str, ModuleType] | None = None) -> argparse.Argumen
 
 def _configure_logging(args: argparse.Namespace, cache: bool) -> None:
     try:
-        from rtctl.runtime.logs import configure_logging
+        from rtctl.logs import configure_logging
     except ImportError:  # logging falls back to structlog's defaults
         return
     configure_logging(json=args.log_json, level=args.log_level, cache=cache)

@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m rtctl.cli.soak``: the same command without the ``rtctl`` front end."""
-    from rtctl.runtime.logs import configure_logging
+    from rtctl.logs import configure_logging
     p = argparse.ArgumentParser(prog="rtctl soak", description=__doc__.split("\n\n")[0])
     _arguments(p)
     p.add_argument("--log-json", action="store_true", help="log one JSON object per line")

@@ -54,7 +54,7 @@ from hal.interface import HAL_FAULT_MASK, HalError, hal_status_names
 from rtctl.model import layout as L
 from rtctl.config.schema import CORRUPT_STATE_NAMES
 from rtctl.control.hold import hold_forces
-from rtctl.runtime.logs import get_logger
+from rtctl.logs import get_logger
 from rtctl.runtime.loop import Loop, LoopStats, SignalStop, StopRequested
 from rtctl.runtime.realtime import RtApplied, RtSettings, apply_realtime
 from rtctl.runtime.supervisor import Fault, Supervisor

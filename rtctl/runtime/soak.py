@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from rtctl.runtime.logs import get_logger
+from rtctl.logs import get_logger
 
 __all__ = ["SOAK_PRESET", "SoakReport", "soak", "soak_config", "report_from_record",
            "report_json"]

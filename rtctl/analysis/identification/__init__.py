@@ -9,7 +9,7 @@
 * :mod:`.signals`: the recorded runs turned into filtered pose, velocity, acceleration and
   task-space force samples.
 * :mod:`.fit`: weighted least squares, standard errors, validation, checks and the overlay.
-* :mod:`.procedure`: the whole procedure on a backend through :func:`rtctl.runtime.runner.run`.
 
-``docs/identification.md`` has the method and the figures.
+The whole procedure on a backend (through :func:`rtctl.runtime.runner.run`) is a bring-up
+step, :mod:`rtctl.bringup.identify`. ``docs/identification.md`` has the method and the figures.
 """

@@ -161,7 +161,7 @@ _WORKER_SETUP: Setup | None = None
 def _init_worker(setup: Setup) -> None:
     global _WORKER_SETUP
     _WORKER_SETUP = setup
-    from rtctl.runtime.logs import configure_logging   # the lead-in warning of every run: not here
+    from rtctl.logs import configure_logging   # the lead-in warning of every run: not here
     configure_logging(level="error", force=True)
 
 
