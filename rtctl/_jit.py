@@ -85,3 +85,22 @@ def kernel(fn=None, **overrides):
     if fn is None:
         return lambda f: numba.njit(**flags)(f)
     return numba.njit(**flags)(fn)
+
+
+def compiled_entry(dispatcher, args: tuple):
+    """The compiled entry point of ``dispatcher`` for exactly the types of ``args``, or None
+    when no compiled overload has them (or numba is disabled).
+
+    Calling it skips the dispatcher's matching of the arguments' types (about 0.3 us a call
+    on the development VM, as much as a small kernel's work). It checks nothing: call it only
+    with arguments of those very types, in practice the same arrays (compare by identity).
+    """
+    overloads = getattr(dispatcher, "overloads", None)
+    if not overloads:
+        return None
+    try:
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    except (TypeError, ValueError):
+        return None
+    cres = overloads.get(sig)
+    return None if cres is None else cres.entry_point

@@ -33,6 +33,7 @@ from hal.umac import protocol as proto
 from hal.umac.cycle_codec import CycleLine, CycleReply
 from hal.umac.scaling import (SC_M_PER_COUNT, SC_OFFSET, metres_from_counts,
                               percent_from_force)
+from rtctl._jit import compiled_entry
 from rtctl.layout import ST_NONFINITE
 
 __all__ = ["CyclePath", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
@@ -46,6 +47,7 @@ STATUS_FAULT_BITS = {1 << 6: "integrated fatal following error", 1 << 5: "I2T am
 FAULT_MASK = sum(STATUS_FAULT_BITS)
 HEARTBEAT_WRAP = 1_000_000
 SERVO_COUNTER_WRAP = 1 << 24
+_HB_MOD = HEARTBEAT_WRAP - 1
 _ACTIVE, _INACTIVE, _ERROR = HalState.ACTIVE, HalState.INACTIVE, HalState.ERROR
 _OK = proto.ReplyKind.OK
 
@@ -68,9 +70,12 @@ class CyclePath:
         # the percent outputs the next exchange carries ARE the line's inputs (a view)
         self._pct = self._line_write.inputs[1:5]
         self._values = self._reply.values
-        self._zview = self._reply.values[1:5]
         self._status = self._reply.words[6:self.n_reply]
-        self._zs = np.zeros(4)          # the last reading that parsed (kept across a bad one)
+        # the last reading that parsed (kept across a bad one): the reply's own copy
+        self._zs = self._reply.kept[1:5]
+        self._reply.bind(self.transport._array)     # the receive buffer, parsed in place
+        self._forces_bound = None       # the caller's force array, once seen (see write)
+        self._put_forces = percent_from_force
         self._counts = np.zeros(4)
         self._servo_s = 0.0             # the card's servo period [s] (from I10 at configure)
         self._ticks = -1                # servo cycles since the activation's first reply
@@ -87,7 +92,7 @@ class CyclePath:
                                    float(self.scale[SC_OFFSET + i]))
 
     def _next_heartbeat(self) -> int:
-        self._hb = self._hb % (HEARTBEAT_WRAP - 1) + 1
+        self._hb = self._hb % _HB_MOD + 1
         return self._hb
 
     def _fail(self, status: int, reason: str) -> int:
@@ -112,8 +117,8 @@ class CyclePath:
             line = self._line_write
         else:
             line = self._line_read
-        line.inputs[0] = self._next_heartbeat()
-        got = self.transport.exchange_cycle(line.encode(), self._reply, self.parser,
+        self._hb = hb = self._hb % _HB_MOD + 1          # _next_heartbeat(), inline
+        got = self.transport.exchange_cycle(line.encode(hb), self._reply, self.parser,
                                             t_send + self._deadline_ns)
         if isinstance(got, int):
             if got:
@@ -132,9 +137,8 @@ class CyclePath:
         return status
 
     def _accept(self) -> int:
-        """The reply the kernel parsed in place (every value finite, the word flags set):
-        the positions taken, then the checks of :meth:`_check`; a ``HAL_*`` status."""
-        self._zs[:] = self._zview
+        """The reply the kernel parsed in place (every value finite, the positions in
+        ``_zs``, the word flags set): the checks of :meth:`_check`; a ``HAL_*`` status."""
         v = self._values
         return self._check(int(v.item(0)), v.item(5))
 
@@ -236,12 +240,25 @@ class CyclePath:
         except Exception as exc:  # never raise inside the cycle
             return self._fail(HAL_PROTOCOL, f"read failed: {exc!r}")
 
+    def _bind_forces(self, forces) -> int:
+        """``percent_from_force`` of a force array not seen before; the loop passes the same
+        array every cycle, so its next writes call the compiled entry (no type dispatch)."""
+        st = percent_from_force(self.scale, forces, self._pct)
+        entry = (compiled_entry(percent_from_force, (self.scale, forces, self._pct))
+                 if type(forces) is np.ndarray else None)
+        if entry is not None:
+            self._forces_bound, self._put_forces = forces, entry
+        return st
+
     def write(self, t_ns: int, forces: np.ndarray) -> int:
         """Hold the four slider forces [N] for the next exchange. Never raises."""
         try:
             if self.state != _ACTIVE:
                 return HAL_NOT_ACTIVE | (self.error_status if self.state == _ERROR else 0)
-            st = percent_from_force(self.scale, forces, self._pct)
+            if forces is self._forces_bound:
+                st = self._put_forces(self.scale, forces, self._pct)
+            else:
+                st = self._bind_forces(forces)
             if st & ST_NONFINITE:
                 self._pct[:] = 0.0
                 return self._fail(HAL_BAD_VALUE, f"non-finite force command {list(forces)!r}")

@@ -36,7 +36,7 @@ import re
 import numpy as np
 
 from hal.umac import protocol as proto
-from rtctl._jit import kernel
+from rtctl._jit import compiled_entry, kernel
 
 __all__ = ["CycleLine", "CycleReply", "encode_line", "decode_reply"]
 
@@ -72,9 +72,10 @@ def _put_uint(q, out, pos):
 
 
 @kernel
-def encode_line(out, table):
+def encode_line(out, table, first):
     """Pack the cycle line into ``out[:cap]`` (a GETRESPONSE request: header, then the line);
-    the template's literal text sits in ``out[cap:]``.
+    the template's literal text sits in ``out[cap:]``. ``first`` (unless NaN) is the first
+    field's value, stored in ``table[0, 0]`` first (the cycle's heartbeat).
 
     ``table`` (5, nf + 1) float64, per field: the value, the factor it is multiplied by first,
     the decimals (``INT_FIELD`` for ``%d``), and the (start, end) of the literal text before
@@ -83,6 +84,8 @@ def encode_line(out, table):
     (the caller formats the line with ``%``).
     """
     nf = table.shape[1] - 1
+    if nf > 0 and first == first:
+        table[0, 0] = first
     cap = np.int64(table[0, nf])
     pos = 8
     for f in range(nf + 1):
@@ -202,12 +205,15 @@ class CycleLine:
         whole = memoryview(self.request)
         self._views = tuple(whole[:k] for k in range(cap + 1))
         self.n_general = 0
-        self.encode()                   # compile (or load) the kernel now, not in the cycle
+        # compile (or load) the kernel now, not in the cycle; then call it without the dispatch
+        encode_line(self._out, self._table, math.nan)
+        self._encode = compiled_entry(encode_line, (self._out, self._table, 0.0)) or encode_line
 
-    def encode(self):
-        """The request for the current ``inputs`` (a memoryview into the preallocated buffer,
-        valid until the next call; bytes from the general path)."""
-        n = encode_line(self._out, self._table)
+    def encode(self, first: float = math.nan):
+        """The request for the current ``inputs``, the first field set to ``first`` unless
+        that is NaN (a memoryview into the preallocated buffer, valid until the next call;
+        bytes from the general path)."""
+        n = self._encode(self._out, self._table, first)
         if n < 0:
             self.n_general += 1
             return self.general()
@@ -228,7 +234,7 @@ class CycleLine:
 
 # ----------------------------------------------------------------------------- decode
 # CycleReply table rows
-_KIND, _VALUE, _MUL, _ADD, _FAULT, _NEED = range(6)
+_KIND, _VALUE, _MUL, _ADD, _FAULT, _NEED, _KEPT = range(7)
 _DECIMAL, _HEX, _AFFINE = 0.0, 1.0, 2.0
 
 
@@ -240,8 +246,9 @@ def decode_reply(buf, n, table, words):
     goes to ``table[_VALUE, i]``, or ``value * table[_MUL, i] + table[_ADD, i]`` for
     ``_AFFINE``; a hexadecimal word (``_HEX``) to ``words[i]``, and its bit ``i`` of the result
     is set when ``word & table[_FAULT, i]`` is non-zero or ``word & table[_NEED, i]`` misses a
-    bit of it. Returns those flags (>= 0), or a negative code when the reply is not one the
-    fast path takes (-1: not a whole plain reply, -2: wrong line count, -3: a decimal outside
+    bit of it. A reply that parses is also copied to ``table[_KEPT]`` (the values of the last
+    reply taken whole). Returns those flags (>= 0), or a negative code when the reply is not
+    one the fast path takes (-1: not a whole plain reply, -2: wrong line count, -3: a decimal outside
     the fast path, -4: a hexadecimal word outside it).
     """
     if n < 1 or n > _MAX_CHUNK or buf[n - 1] != 6:
@@ -348,6 +355,8 @@ def decode_reply(buf, n, table, words):
         i = j + 1
     if line != nl:
         return -2
+    for i in range(nl):
+        table[_KEPT, i] = table[_VALUE, i]
     return flags
 
 
@@ -361,8 +370,10 @@ class CycleReply:
     Attributes
     ----------
     values : ndarray float64 (n,)
-        The decimal lines, mapped (at their line index; views of it can be the backend's
-        buffers).
+        The decimal lines, mapped (at their line index), as far as the last parse got.
+    kept : ndarray float64 (n,)
+        ``values`` of the last reply taken whole by :meth:`decode` or :meth:`from_lines`
+        (views of it can be the backend's buffers: a reply that does not parse leaves it).
     words : ndarray int64 (n,)
         The hexadecimal lines (at their line index).
     flags : int
@@ -374,17 +385,26 @@ class CycleReply:
             raise ValueError(f"kinds = {kinds!r}: must be 1..62 of 'f' and 'x'")
         self.kinds_text = kinds
         self.n = len(kinds)
-        self._table = np.zeros((6, self.n))
+        self._table = np.zeros((7, self.n))
         self._table[_KIND] = [_HEX if k == "x" else _DECIMAL for k in kinds]
         self.values = self._table[_VALUE]
+        self.kept = self._table[_KEPT]
         self.words = np.zeros(self.n, dtype=np.int64)
         self.n_general = 0
         self.flags = 0
+        self._bound = None
+        self._fast = decode_reply
         # compile (or load) the kernel now, for read-only bytes and for a receive buffer
         text = proto.format_text_reply(["0"] * self.n)
         for probe in (np.frombuffer(text, dtype=np.uint8),
                       np.frombuffer(bytearray(text), dtype=np.uint8)):
             self.decode(probe, probe.shape[0])
+
+    def bind(self, buf: np.ndarray) -> None:
+        """Parse ``buf`` (the link's receive buffer, a writable uint8 array) without the
+        kernel's type dispatch: :meth:`decode` of that very array calls the compiled entry."""
+        entry = compiled_entry(decode_reply, (buf, 0, self._table, self.words))
+        self._bound, self._fast = (buf, entry) if entry is not None else (None, decode_reply)
 
     def set_affine(self, line: int, mul: float, add: float) -> None:
         """Decimal ``line`` is stored as ``value * mul + add``."""
@@ -407,7 +427,10 @@ class CycleReply:
     def decode(self, buf: np.ndarray, n: int) -> int:
         """Parse ``buf[:n]`` (uint8 array) in place: the word flags (>= 0), or -1 when the
         general path must take the reply (nothing is then guaranteed about the arrays)."""
-        r = decode_reply(buf, n, self._table, self.words)
+        if buf is self._bound:
+            r = self._fast(buf, n, self._table, self.words)
+        else:
+            r = decode_reply(buf, n, self._table, self.words)
         if r < 0:
             return -1
         self.flags = r
@@ -442,5 +465,6 @@ class CycleReply:
                 t[_VALUE, i] = float(text) * float(t[_MUL, i]) + float(t[_ADD, i])
             else:
                 t[_VALUE, i] = float(text)
+        t[_KEPT] = t[_VALUE]
         self.flags = flags
         return flags

@@ -83,17 +83,18 @@ class CycleLink:
     def round_trip(self, data, deadline_ns: int) -> int:
         """The I/O of :meth:`exchange_cycle`: the stale-byte check, one ``send`` of ``data``,
         one receive into the buffer (``_array`` / ``_view``); the bytes received, or 0 after a
-        failure (then latched). Nothing is parsed: the reply may still be incomplete."""
+        failure (then latched). Nothing is parsed: the reply may still be incomplete.
+
+        The usual case runs straight through: two clock reads (the wall clock before the send,
+        for the stale-byte check; the link's clock after it, the round trip's start and the
+        receive timeout's), the send, one receive with the kernel's receive time. A partial
+        send, an expired receive timeout or a receive timeout to move take
+        :meth:`_recv_stamped`'s loop.
+        """
         sock = self.sock
-        if self.latched or sock is None:
-            if not self.latched:
-                self.latch(HAL_IO_ERROR, "not connected")
-            return 0
-        stamped = self._stamped
-        if not stamped and self._before_send():
-            return 0
+        if self.latched or sock is None or not self._stamped:
+            return self._round_trip_unstamped(data, deadline_ns)
         t_wall = _wall_ns()
-        self._t_sent = self.clock()
         try:
             sent = sock.send(data, _DONTWAIT)
         except BlockingIOError:
@@ -101,16 +102,53 @@ class CycleLink:
         except OSError as exc:
             self.latch(HAL_IO_ERROR, f"send failed: {exc}")
             return 0
-        if sent != len(data) and self.send(data[sent:], deadline_ns):
-            return 0
-        if not stamped:
-            return self._recv(deadline_ns)
-        n, t_rx = self._recv_stamped(deadline_ns)
-        if n and t_rx < t_wall:
+        self._t_sent = t = self.clock()
+        if sent != len(data):
+            if self.send(data[sent:], deadline_ns):
+                return 0
+            t = self.clock()
+        steps = (deadline_ns - t) // RCVTIMEO_STEP_NS
+        if steps != self._rcv_steps or steps <= 0:
+            n, t_rx = self._recv_stamped(deadline_ns)
+        else:
+            try:
+                n, anc, _, _ = sock.recvmsg_into(self._bufs, _ANC_SIZE)
+            except BlockingIOError:       # the receive timeout expired: check the deadline
+                n, t_rx = self._recv_stamped(deadline_ns)
+            except OSError as exc:
+                self.latch(HAL_IO_ERROR, f"receive failed: {exc}")
+                return 0
+            else:
+                if not n:
+                    self.latch(HAL_IO_ERROR, "connection closed by the card")
+                    return 0
+                if not anc:
+                    self._stamped = False
+                    return n              # no time given: accepted this once (module docstring)
+                sec, nsec = _TIMESPEC(anc[0][2])
+                t_rx = sec * 1_000_000_000 + nsec
+        if t_rx < t_wall and n:
             self.latch(HAL_PROTOCOL, f"{n} stale byte(s) before the cycle's reply (received "
                        f"{(t_wall - t_rx) * 1e-3:.0f} us before the request was sent)")
             return 0
         return n
+
+    def _round_trip_unstamped(self, data, deadline_ns: int) -> int:
+        """:meth:`round_trip` where the kernel gives no receive time (the ``FIONREAD`` check
+        before the send, as in :meth:`Transport.exchange`), or on a latched or closed link."""
+        if self._before_send():
+            return 0
+        self._t_sent = self.clock()
+        try:
+            sent = self.sock.send(data, _DONTWAIT)
+        except BlockingIOError:
+            sent = 0
+        except OSError as exc:
+            self.latch(HAL_IO_ERROR, f"send failed: {exc}")
+            return 0
+        if sent != len(data) and self.send(data[sent:], deadline_ns):
+            return 0
+        return self._recv(deadline_ns)
 
     def _recv_stamped(self, deadline_ns: int) -> tuple[int, int]:
         """:meth:`_recv` with the kernel's receive time [ns, CLOCK_REALTIME] of the last
