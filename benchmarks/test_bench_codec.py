@@ -26,6 +26,8 @@ from report import BUDGETS, RESULTS, assert_budget, figures_from, sample_calls
 
 backend_mod = pytest.importorskip("hal.umac.backend", reason="hal.umac.backend not available")
 proto = pytest.importorskip("hal.umac.protocol", reason="hal.umac.protocol not available")
+card_side = pytest.importorskip("hal.umac.card_side", reason="hal.umac.card_side not available")
+from hal.umac.cycle import _HB_MOD  # noqa: E402
 from hal.umac.scaling import (counts_from_metres, force_from_percent,  # noqa: E402
                               percent_from_force)
 
@@ -67,7 +69,7 @@ class CycleCodec:
             lines += ["0"]                          # P101, the PLC's kill latch
             if hw.n_reply == 10:
                 lines += [_STATUS_OK] * 4
-            self.replies.append(proto.format_text_reply(lines))
+            self.replies.append(card_side.format_text_reply(lines))
         self.n = n
 
     def encode(self, forces) -> bytes:
@@ -106,7 +108,7 @@ def test_codec_cycle(bench, cfg, period_s, closed_loop):
                            budget="codec_cycle", read_status=bool(codec.hw.n_reply == 10))
 
     # identities: the card reads back the forces, the host reads back the positions
-    card = proto.RequestParser()
+    card = card_side.RequestParser()
     pct, back = np.zeros(4), np.zeros(4)
     checked = 0
     for k in range(0, codec.n, 211):
@@ -150,12 +152,15 @@ class KernelCycleCodec:
     """The same cycle on the backend's own compiled path (:mod:`hal.umac.cycle`).
 
     Encode: the forces converted straight into the line's inputs (``percent_from_force`` into
-    ``hw._pct``, a view of ``hw._line_write.inputs``, as ``write`` does), the heartbeat, the
-    request packed into its buffer (``hw._line_write.encode()``, as ``read`` does). Decode: the
-    reply bytes (a ``uint8`` array, as the transport's receive buffer is) parsed into
-    ``hw._reply`` (counts mapped to metres in the same pass, the status words checked against
-    the fault bits and the amplifier-enabled bit), then ``hw._accept()``: the positions taken
-    and every check the backend makes of a cycle reply (servo counter, P101, status words).
+    ``hw._pct``, a view of ``hw._line_write.inputs``, as ``write`` does: through the compiled
+    entry bound to the caller's force array, which the loop passes every cycle), the
+    heartbeat, the request packed into its buffer (``hw._line_write.encode(hb)``, as ``read``
+    does). Decode: the reply bytes, in a receive buffer the reply is bound to (as the
+    transport's is), parsed into ``hw._reply`` (counts mapped to metres in the same pass, the
+    status words checked against the fault bits and the amplifier-enabled bit), then
+    ``hw._accept()``: every check the backend makes of a cycle reply (servo counter, P101,
+    status words). ``load(k)`` (outside the timed region) puts cycle k's forces in the force
+    array and its reply in the buffer, as the loop and the socket do.
     """
 
     def __init__(self, hw, codec: CycleCodec) -> None:
@@ -165,22 +170,32 @@ class KernelCycleCodec:
         self.zs = hw._zs
         self.forces, self.n = codec.forces, codec.n
         self.replies = [np.frombuffer(r, dtype=np.uint8) for r in codec.replies]
+        self.fw = np.zeros(4)                      # the loop's force array
+        self.buf = np.zeros(4096, dtype=np.uint8)  # the link's receive buffer
+        self.reply.bind(self.buf)
+        hw._bind_forces(self.fw)
 
-    def encode(self, forces):
+    def load(self, k: int) -> int:
+        self.fw[:] = self.forces[k]
+        r = self.replies[k]
+        self.buf[:r.shape[0]] = r
+        return r.shape[0]
+
+    def encode(self):
         hw = self.hw
-        percent_from_force(hw.scale, forces, self.pct)
-        self.line.inputs[0] = hw._next_heartbeat()
-        return self.line.encode()
+        hw._put_forces(hw.scale, self.fw, self.pct)
+        hw._hb = hb = hw._hb % _HB_MOD + 1
+        return self.line.encode(hb)
 
-    def decode(self, buf, n) -> int:
-        flags = self.reply.decode(buf, n)
+    def decode(self, n) -> int:
+        flags = self.reply.decode(self.buf, n)
         if flags:
             raise AssertionError(f"the bench's reply left the fast path or flagged ({flags})")
         return self.hw._accept()
 
-    def exchange(self, forces, buf, n) -> int:
-        self.encode(forces)
-        return self.decode(buf, n)
+    def exchange(self, n) -> int:
+        self.encode()
+        return self.decode(n)
 
 
 def test_codec_cycle_kernels(cfg, period_s, closed_loop):
@@ -191,19 +206,19 @@ def test_codec_cycle_kernels(cfg, period_s, closed_loop):
     # the same bytes as the Python codec's request, and the same positions decoded
     for k in range(0, codec.n, 97):
         hb = codec.hw._hb
-        request = bytes(fast.encode(codec.forces[k]))
+        n = fast.load(k)
+        request = bytes(fast.encode())
         codec.hw._hb = hb                              # the same heartbeat for both
         assert request == codec.encode(codec.forces[k])
         codec.parser.reset()
-        fast.decode(fast.replies[k], fast.replies[k].shape[0])
+        fast.decode(n)
         z_fast = fast.zs.copy()
         np.testing.assert_array_equal(z_fast, _decoded_zs(codec, k))
     state = {"k": -1}
 
     def setup_fast():
         k = state["k"] = (state["k"] + 1) % codec.n
-        buf = fast.replies[k]
-        return (codec.forces[k], buf, buf.shape[0]), {}
+        return (fast.load(k),), {}
 
     def setup_py():
         k = state["k"] = (state["k"] + 1) % codec.n
@@ -213,9 +228,9 @@ def test_codec_cycle_kernels(cfg, period_s, closed_loop):
         old.append(sample_calls(codec.exchange, setup_py, CODEC_KERNEL_ROUNDS))
         new.append(sample_calls(fast.exchange, setup_fast, CODEC_KERNEL_ROUNDS))
     fn, fo = figures_from(np.concatenate(new)), figures_from(np.concatenate(old))
-    enc = figures_from(sample_calls(fast.encode, lambda: ((codec.forces[7],), {}), 3000))
-    buf = fast.replies[7]
-    dec = figures_from(sample_calls(fast.decode, lambda: ((buf, buf.shape[0]), {}), 3000))
+    n7 = fast.load(7)
+    enc = figures_from(sample_calls(fast.encode, lambda: ((), {}), 3000))
+    dec = figures_from(sample_calls(fast.decode, lambda: ((n7,), {}), 3000))
     med, p99 = BUDGETS["codec_cycle_kernels"]
     entry = RESULTS.add_bench("codec_cycle_kernels", fn, period_s=period_s, median_frac=med,
                               p99_frac=p99, encode=enc.as_dict(), decode=dec.as_dict())
@@ -303,7 +318,7 @@ def test_emulator_round_trip(bench, cfg, period_s, unpinned):
                                emulator_start_s=start_s)
         link = hw.transport.stats() if hasattr(hw.transport, "stats") else {}
         line = proto.getresponse_request(hw._fmt_read % 1)
-        reply_len = len(proto.format_text_reply(["0"] * hw.n_reply))
+        reply_len = len(card_side.format_text_reply(["0"] * hw.n_reply))
         hw.deactivate()
         hw.close()
     finally:

@@ -74,6 +74,7 @@ import numpy as np
 import structlog
 
 import hal.umac
+from hal.umac import card_side
 from hal.umac import protocol as proto
 from sim_hal.emulator_card import Card, Port
 from sim_hal.emulator_wiring import WIRING_KINDS, apply_wiring, parse_wiring
@@ -129,7 +130,7 @@ def parse_fault(spec: str) -> Fault:
 class _Client:
     def __init__(self, sock: socket.socket, name: str, byteorder: str) -> None:
         self.sock, self.port = sock, Port(name)
-        self.parser = proto.RequestParser(byteorder=byteorder)
+        self.parser = card_side.RequestParser(byteorder=byteorder)
         self.pending = bytearray()           # reply text beyond the first chunk
 
 
@@ -414,7 +415,7 @@ class Emulator:
             time.sleep(0.001)
 
     # ------------------------------------------------------------------ requests
-    def _handle(self, req: proto.Request, c: _Client) -> bytes | None:
+    def _handle(self, req: card_side.Request, c: _Client) -> bytes | None:
         self.requests += 1
         if self._timed:
             self._apply_due()
@@ -491,16 +492,16 @@ class Emulator:
         words = line.split(None, 2)
         verb = words[1].upper() if len(words) > 1 else ""
         if verb == "STATE":
-            return proto.format_text_reply([json.dumps(self.state(), separators=(",", ":"))])
+            return card_side.format_text_reply([json.dumps(self.state(), separators=(",", ":"))])
         if verb == "INJECT" and len(words) == 3:
             try:
                 self.apply_fault(parse_fault(words[2]), keep=c)
             except ValueError:
-                return proto.format_error_reply(3)
-            return proto.format_text_reply([])
+                return card_side.format_error_reply(3)
+            return card_side.format_text_reply([])
         if verb == "CLEAR":
             self.clear_faults()
-            return proto.format_text_reply([])
+            return card_side.format_text_reply([])
         if verb == "RESET" or verb == "ADVANCE":
             args = words[2].split() if len(words) == 3 else []
             try:
@@ -514,14 +515,14 @@ class Emulator:
                       and args[2].upper() == "JITTER" and args[4].upper() == "SEED"):
                     self.reset(float(args[1]) * 1e-6, float(args[3]) * 1e-6, int(args[5]))
                 else:
-                    return proto.format_error_reply(3)
+                    return card_side.format_error_reply(3)
             except ValueError:
-                return proto.format_error_reply(3)
-            return proto.format_text_reply([])
+                return card_side.format_error_reply(3)
+            return card_side.format_text_reply([])
         if verb == "SHUTDOWN":
             threading.Timer(0.05, self.stop).start()
-            return proto.format_text_reply([])
-        return proto.format_error_reply(3)
+            return card_side.format_text_reply([])
+        return card_side.format_error_reply(3)
 
     # ------------------------------------------------------------------ faults and state
     def apply_fault(self, fault: Fault, keep: _Client | None = None) -> None:

@@ -18,6 +18,7 @@ import re
 import numpy as np
 import pytest
 
+from hal.umac import card_side
 from hal.umac import protocol as proto
 
 #: 2000 cycles and 1500 replies in the default run (half of them mutated: ~75 per mutation
@@ -99,7 +100,7 @@ def test_one_step_reply_parse_equals_the_bytewise_parse_and_the_previous_code(ma
     fast, slow = proto.ReplyParser(max_line=max_line), proto.ReplyParser(max_line=max_line)
     n_plain = 0
     for k in range(N_REPLIES):
-        data = proto.format_text_reply(_card_reply(rng))
+        data = card_side.format_text_reply(_card_reply(rng))
         if k % 2:
             data = _mutate(rng, data)
         fast.reset()

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from hal.interface import HAL_OK, HAL_PROTOCOL
+from hal.umac import card_side
 from hal.umac import protocol as P
 from hal.umac.cycle_codec import CycleLine, CycleReply
 from hal.umac.scaling import SC_M_PER_COUNT, SC_OFFSET, metres_from_counts
@@ -117,7 +118,7 @@ def test_reply_equals_float_bit_for_bit():
         lines = texts[k:k + n_lines]
         if len(lines) < n_lines:
             break
-        data = P.format_text_reply(lines)
+        data = card_side.format_text_reply(lines)
         buf = np.frombuffer(data, dtype=np.uint8)
         want = np.array([float(t) for t in lines])
         if reply.decode(buf, len(data)) == 0:
@@ -130,7 +131,7 @@ def test_reply_equals_float_bit_for_bit():
     card = [f"{x:.5f}".rstrip("0").rstrip(".") for x in rng.normal(0, 1e6, 4000)]
     card += [str(int(v)) for v in rng.integers(0, 2**24, 4000)]
     for k in range(0, len(card), n_lines):
-        data = P.format_text_reply(card[k:k + n_lines])
+        data = card_side.format_text_reply(card[k:k + n_lines])
         assert reply.decode(np.frombuffer(data, np.uint8), len(data)) == 0, card[k:k + n_lines]
         np.testing.assert_array_equal(_bits(reply.values),
                                       _bits([float(t) for t in card[k:k + n_lines]]))
@@ -150,7 +151,7 @@ def test_affine_map_and_masks_equal_the_backend_arithmetic():
         counts = [f"{c:.5f}".rstrip("0").rstrip(".") for c in rng.normal(0, 1e6, 4)]
         words = [int(w) for w in rng.integers(0, 1 << 48, 4)]
         lines = [str(int(rng.integers(0, 2**24)))] + counts + [f"{w:012X}" for w in words]
-        data = P.format_text_reply(lines)
+        data = card_side.format_text_reply(lines)
         flags = reply.decode(np.frombuffer(data, np.uint8), len(data))
         metres_from_counts(scale, np.array([float(c) for c in counts]), zs)
         np.testing.assert_array_equal(_bits(reply.values[1:5]), _bits(zs))
@@ -184,7 +185,7 @@ def test_replies_outside_the_fast_path_are_declined(data):
 def test_words_outside_the_fast_path_are_declined_and_read_by_int():
     reply = CycleReply("fx")
     for word in ("0x1F", " 1F", "1F ", "", "G0", "1" * 14, "-1", "1_0"):
-        data = P.format_text_reply(["1", word])
+        data = card_side.format_text_reply(["1", word])
         assert reply.decode(np.frombuffer(data, np.uint8), len(data)) == -1, word
         try:
             expect = int(word, 16)
@@ -221,7 +222,7 @@ def _both(server_handler, line="M0 #1P", kinds="ff"):
 
 
 def test_exchange_cycle_parses_a_plain_reply_in_place():
-    got, values, general = _both(lambda req, conn: [(0, P.format_text_reply(["7", "-12.5"]))])
+    got, values, general = _both(lambda req, conn: [(0, card_side.format_text_reply(["7", "-12.5"]))])
     assert got == HAL_OK and values.tolist() == [7.0, -12.5]
     assert [r.lines for r in general] == [("7", "-12.5")]
 
@@ -229,10 +230,10 @@ def test_exchange_cycle_parses_a_plain_reply_in_place():
 @pytest.mark.parametrize("answer", [
     [(0, b"7\r-1"), (0.01, b"2.5\r\x06")],           # split across two receives
     [(0, b"7\r\x07ERR003\r")],                        # an error
-    [(0, P.format_text_reply(["7", "-12.5", "3"]))],  # a line too many (the backend judges)
-    [(0, P.format_text_reply(["7", "x"]))],           # not a number (the backend judges)
+    [(0, card_side.format_text_reply(["7", "-12.5", "3"]))],  # a line too many (the backend judges)
+    [(0, card_side.format_text_reply(["7", "x"]))],           # not a number (the backend judges)
     [(0, b"12\x00\x81\r\x06")],                       # garbage
-    [(0, P.format_text_reply(["1"]) * 2)],            # two replies coalesced
+    [(0, card_side.format_text_reply(["1"]) * 2)],            # two replies coalesced
 ])
 def test_exchange_cycle_returns_what_exchange_returns_otherwise(answer):
     got, values, general = _both(lambda req, conn: answer)
@@ -250,7 +251,7 @@ def _duplicate_then_silent():
         seen.append(req)
         if len(seen) > 1:
             return []
-        reply = P.format_text_reply(["1", "2"])
+        reply = card_side.format_text_reply(["1", "2"])
         return [(0, reply), (0.02, reply)]
     return handler
 
@@ -283,7 +284,7 @@ def test_stale_bytes_with_the_reply_behind_them_are_a_protocol_error():
     """The duplicate and this request's reply in one receive (the receive time is the
     reply's): two replies where one is due, a protocol error all the same."""
     def twice(req, conn):
-        reply = P.format_text_reply(["1", "2"])
+        reply = card_side.format_text_reply(["1", "2"])
         return [(0, reply), (0.02, reply)]
     srv = ScriptServer(twice)
     try:

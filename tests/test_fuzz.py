@@ -30,6 +30,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hal.umac import card_side
 from hal.umac import protocol as proto
 from tests.faults import time_limit
 
@@ -144,7 +145,7 @@ def _well_formed_replies(rng):
         lines = [_printable(rng, 30) for _ in range(int(rng.integers(0, 7)))]
         err = int(rng.choice([0, 0, 0, 1, 3, 12, 19]))
         replies.append(("text", proto.VR_PMAC_GETRESPONSE, lines, err))
-        data += proto.format_text_reply(lines, error_code=err, error_ack=error_ack)
+        data += card_side.format_text_reply(lines, error_code=err, error_ack=error_ack)
     return replies, error_ack, data
 
 
@@ -185,7 +186,7 @@ def test_long_reply_continues_with_getbuffer_and_keeps_every_line():
     arrive in any number of TCP segments."""
     rng = np.random.default_rng(7)
     lines = [str(int(v)) for v in rng.integers(-10**9, 10**9, size=proto.MAX_LINES)]
-    data = proto.format_text_reply(lines)
+    data = card_side.format_text_reply(lines)
     assert len(data) > 3 * proto.MAX_CHUNK
     for trial in range(20):
         p = proto.ReplyParser()
@@ -207,7 +208,7 @@ def test_reply_with_too_many_lines_is_garbage_not_growth():
     lines = ["1"] * (proto.MAX_LINES + 50)
     p = proto.ReplyParser()
     p.expect(proto.VR_PMAC_GETRESPONSE)
-    out = p.feed(proto.format_text_reply(lines))
+    out = p.feed(card_side.format_text_reply(lines))
     assert [r.kind for r in out] == [proto.ReplyKind.GARBAGE]
     assert len(out[0].lines) == proto.MAX_LINES and p.pending == 0
 
@@ -236,7 +237,7 @@ def test_request_parser_survives_arbitrary_streams():
         for j in range(BATCH):
             rng = np.random.default_rng([seed, j])
             data = _mutated(rng, tokens, 12)
-            rp = proto.RequestParser(byteorder="big" if rng.integers(2) else "little")
+            rp = card_side.RequestParser(byteorder="big" if rng.integers(2) else "little")
             with time_limit(HANG_S):
                 for piece in _pieces(data, _cuts(rng, len(data))):
                     for req in rp.feed(piece):
@@ -283,7 +284,7 @@ def test_well_formed_requests_survive_any_split():
         for j in range(BATCH):
             rng = np.random.default_rng([seed, j])
             order, built, data = _well_formed_requests(rng)
-            rp = proto.RequestParser(byteorder=order)
+            rp = card_side.RequestParser(byteorder=order)
             got = []
             for piece in _pieces(data, _cuts(rng, len(data), max_cuts)):
                 got += rp.feed(piece)
@@ -303,7 +304,7 @@ def test_parsers_memory_stays_bounded_over_a_long_random_stream():
     stream = rng.integers(0, 256, size=2 * 1024 * 1024, dtype=np.uint8).tobytes()
     printable = (rng.integers(0x20, 0x7F, size=len(stream), dtype=np.uint8)).tobytes()
     p = proto.ReplyParser()
-    rp = proto.RequestParser()
+    rp = card_side.RequestParser()
     tracemalloc.start()
     try:
         with time_limit(60.0):

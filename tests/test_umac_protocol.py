@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
+from hal.umac import card_side
 from hal.umac import protocol as P
 
 K = P.ReplyKind
@@ -131,7 +132,7 @@ _line = hs.text(alphabet=hs.characters(min_codepoint=0x20, max_codepoint=0x7E), 
 @given(lines=hs.lists(_line, max_size=8), err=hs.sampled_from([0, 1, 3, 19]),
        cuts=hs.lists(hs.integers(0, 400), max_size=6))
 def test_formatted_replies_parse_back_in_any_split(lines, err, cuts):
-    data = P.format_text_reply(lines, error_code=err)
+    data = card_side.format_text_reply(lines, error_code=err)
     pieces, last = [], 0
     for c in sorted(set(min(c, len(data)) for c in cuts)):
         pieces.append(data[last:c])
@@ -172,7 +173,7 @@ def test_bytes_nobody_asked_for_are_garbage():
 
 def test_long_reply_continues_with_getbuffer():
     lines = [f"{i:09d}" for i in range(300)]               # 3000 bytes with CRs
-    data = P.format_text_reply(lines)
+    data = card_side.format_text_reply(lines)
     parser = P.ReplyParser()
     parser.expect(P.VR_PMAC_GETRESPONSE)
     out = parser.feed(data[:P.MAX_CHUNK])
@@ -190,7 +191,7 @@ def test_long_reply_continues_with_getbuffer():
 
 def test_readready_may_be_asked_while_a_long_reply_waits():
     lines = [f"{i:06d}" for i in range(250)]
-    data = P.format_text_reply(lines)
+    data = card_side.format_text_reply(lines)
     parser = P.ReplyParser()
     parser.expect(P.VR_PMAC_GETRESPONSE)
     assert parser.feed(data[:P.MAX_CHUNK])[0].kind == K.MORE
@@ -263,8 +264,8 @@ def _check_requests(reqs):
 
 def test_request_parser_whole_and_byte_by_byte():
     data = b"".join(_requests())
-    _check_requests(P.RequestParser(byteorder="little").feed(data))
-    parser = P.RequestParser(byteorder="little")
+    _check_requests(card_side.RequestParser(byteorder="little").feed(data))
+    parser = card_side.RequestParser(byteorder="little")
     _check_requests([r for i in range(len(data)) for r in parser.feed(data[i:i + 1])])
 
 
@@ -272,7 +273,7 @@ def test_request_parser_random_splits():
     data = b"".join(_requests())
     rng = np.random.default_rng(11)
     for _ in range(100):
-        parser = P.RequestParser(byteorder="little")
+        parser = card_side.RequestParser(byteorder="little")
         pos, reqs = 0, []
         while pos < len(data):
             step = int(rng.integers(1, 40))
@@ -283,12 +284,12 @@ def test_request_parser_random_splits():
 
 def test_request_parser_byteorder_decides_wvalue():
     req = P.ctrl_response_request(0x0B, byteorder="big")
-    assert P.RequestParser(byteorder="big").feed(req)[0].wvalue == 0x0B
-    assert P.RequestParser(byteorder="little").feed(req)[0].wvalue == 0x0B00
+    assert card_side.RequestParser(byteorder="big").feed(req)[0].wvalue == 0x0B
+    assert card_side.RequestParser(byteorder="little").feed(req)[0].wvalue == 0x0B00
 
 
 def test_request_parser_rejects_garbage_and_recovers():
-    parser = P.RequestParser()
+    parser = card_side.RequestParser()
     out = parser.feed(b"\x11\x22garbage!" + P.flush_request())
     assert len(out) == 1 and "RequestType" in out[0].error
     assert parser.feed(P.flush_request())[0].request == P.VR_PMAC_FLUSH
@@ -297,7 +298,7 @@ def test_request_parser_rejects_garbage_and_recovers():
 
 
 def test_request_parser_buffer_is_bounded():
-    parser = P.RequestParser(max_buffer=1000)
+    parser = card_side.RequestParser(max_buffer=1000)
     header = P.build_header(0x40, 0xBF, 0, 0, 1400)       # a frame larger than the bound
     assert parser.feed(header + b"x" * 900) == [] and len(parser._buf) == 908
     out = parser.feed(b"x" * 200)

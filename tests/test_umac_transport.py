@@ -10,6 +10,7 @@ import time
 import pytest
 
 from hal.interface import HAL_IO_ERROR, HAL_OK, HAL_PROTOCOL, HAL_TIMEOUT, HalError
+from hal.umac import card_side
 from hal.umac import protocol as P
 from hal.umac.transport import Transport
 
@@ -23,7 +24,7 @@ class ScriptServer:
 
     def __init__(self, handler=None):
         self.handler = handler or self.echo
-        self.requests: list[P.Request] = []
+        self.requests: list[card_side.Request] = []
         self.conns: list[socket.socket] = []
         self.srv = socket.socket()
         self.srv.bind(("127.0.0.1", 0))
@@ -40,7 +41,7 @@ class ScriptServer:
         if req.request == P.VR_PMAC_GETBUFFER:
             data, conn["pending"] = conn["pending"][:req.wlength], conn["pending"][req.wlength:]
             return [(0, data or b"\x00")]
-        return [(0, P.format_text_reply(req.payload.decode().split()))]
+        return [(0, card_side.format_text_reply(req.payload.decode().split()))]
 
     def _accept(self):
         while True:
@@ -53,7 +54,7 @@ class ScriptServer:
             threading.Thread(target=self._serve, args=(sock,), daemon=True).start()
 
     def _serve(self, sock):
-        parser, conn = P.RequestParser(), {"pending": b""}
+        parser, conn = card_side.RequestParser(), {"pending": b""}
         try:
             while data := sock.recv(4096):
                 for req in parser.feed(data):
@@ -125,7 +126,7 @@ def test_exchange_returns_the_reply_and_sets_nodelay(server):
 
 def test_reply_dribbling_in_byte_by_byte_is_one_reply():
     def slow(req, conn):
-        data = P.format_text_reply(["1.947", "602413"])
+        data = card_side.format_text_reply(["1.947", "602413"])
         return [(0.002, data[i:i + 1]) for i in range(len(data))]
     srv = ScriptServer(slow)
     try:
@@ -160,7 +161,7 @@ def test_reset_drains_a_late_reply_then_works():
 
     def late(req, conn):
         if req.payload == b"LATE":
-            return [(release, P.format_text_reply(["late", "reply"]))]
+            return [(release, card_side.format_text_reply(["late", "reply"]))]
         return ScriptServer.echo(req, conn)
     srv = ScriptServer(late)
     try:
@@ -170,7 +171,7 @@ def test_reset_drains_a_late_reply_then_works():
         release.set()
         assert select.select([tr.sock], [], [], 60.0)[0]           # the late reply is here
         assert tr.reset(parser, timeout_s=30.0) == HAL_OK and tr.latched == HAL_OK
-        assert tr.n_drained == len(P.format_text_reply(["late", "reply"]))
+        assert tr.n_drained == len(card_side.format_text_reply(["late", "reply"]))
         assert srv.requests[-2].request == P.VR_PMAC_FLUSH and srv.requests[-1].payload == b""
         assert tr.exchange(_cmd("fresh"), parser, _deadline())[0].lines == ("fresh",)
     finally:
@@ -178,7 +179,7 @@ def test_reset_drains_a_late_reply_then_works():
 
 
 def test_coalesced_extra_reply_is_a_protocol_error():
-    srv = ScriptServer(lambda req, conn: [(0, P.format_text_reply(["1"]) * 2)])
+    srv = ScriptServer(lambda req, conn: [(0, card_side.format_text_reply(["1"]) * 2)])
     try:
         tr = _link(srv)
         assert tr.exchange(_cmd("X"), P.ReplyParser(), _deadline()) == HAL_PROTOCOL
@@ -191,7 +192,7 @@ def test_stale_bytes_before_a_request_are_a_protocol_error():
     again = threading.Event()
 
     def twice(req, conn):
-        reply = P.format_text_reply(["1"])
+        reply = card_side.format_text_reply(["1"])
         return [(0, reply), (again, reply)]          # the copy only after the first exchange
     srv = ScriptServer(twice)
     try:
@@ -218,7 +219,7 @@ def test_garbage_is_a_protocol_error():
 
 def test_long_reply_is_fetched_with_getbuffer():
     lines = [f"{i:07d}" for i in range(400)]
-    data = P.format_text_reply(lines)
+    data = card_side.format_text_reply(lines)
 
     def long(req, conn):
         if req.request == P.VR_PMAC_GETRESPONSE:

@@ -395,7 +395,7 @@ class CycleReply:
         self._bound = None
         self._fast = decode_reply
         # compile (or load) the kernel now, for read-only bytes and for a receive buffer
-        text = proto.format_text_reply(["0"] * self.n)
+        text = b"0\r" * self.n + bytes((proto.ACK,))      # n lines "0", then ACK
         for probe in (np.frombuffer(text, dtype=np.uint8),
                       np.frombuffer(bytearray(text), dtype=np.uint8)):
             self.decode(probe, probe.shape[0])
