@@ -197,18 +197,25 @@ def _versions() -> dict:
 
 
 def _git_commit(root: Path) -> str | None:
-    """The checked-out commit (read from .git, no git process)."""
+    """The checked-out commit (read from .git, no git process; a worktree's ``.git`` file
+    names its own directory, whose ``commondir`` holds the refs)."""
     try:
-        head = (root / ".git" / "HEAD").read_text().strip()
+        git = root / ".git"
+        common = git
+        if git.is_file():
+            git = Path(git.read_text().split("gitdir:", 1)[1].strip())
+            common = git / "commondir"
+            common = (git / common.read_text().strip()).resolve() if common.exists() else git
+        head = (git / "HEAD").read_text().strip()
         if head.startswith("ref:"):
-            ref = root / ".git" / head.split(None, 1)[1]
-            if ref.exists():
-                return ref.read_text().strip()
-            packed = (root / ".git" / "packed-refs").read_text().splitlines()
             name = head.split(None, 1)[1]
+            for d in (git, common):
+                if (d / name).exists():
+                    return (d / name).read_text().strip()
+            packed = (common / "packed-refs").read_text().splitlines()
             return next((ln.split()[0] for ln in packed if ln.endswith(" " + name)), None)
         return head
-    except OSError:
+    except (OSError, IndexError):
         return None
 
 

@@ -115,7 +115,10 @@ def _codec_ref(rec: dict) -> str:
     b, r = _bench(rec, "codec_cycle_python_same_run"), _ratio(rec, "codec_kernels_over_python")
     if b is None or r is None:
         return ""
-    return f"Python codec {_us(b['median_ns'])}: {r:.2f}x"
+    k = _bench(rec, "codec_cycle_kernels") or {}
+    parts = "" if "encode" not in k or "decode" not in k else (
+        f"encode {_us(k['encode']['median_ns'])} + decode {_us(k['decode']['median_ns'])}; ")
+    return f"{parts}Python codec {_us(b['median_ns'])}: {r:.2f}x"
 
 
 def _echo_ref(rec: dict) -> str:
@@ -125,11 +128,17 @@ def _echo_ref(rec: dict) -> str:
     return f"bare TCP echo {_us(b['median_ns'])}: {r:.1f}x"
 
 
-def _client_ref(rec: dict) -> str:
-    b, r = _bench(rec, "minimal_client_exchange"), _ratio(rec, "transport_over_minimal_client")
-    if b is None or r is None:
-        return ""
-    return f"minimal blocking client {_us(b['median_ns'])}: {r:.2f}x (<= 1.0x)"
+def _client_ref(key: str | None, ceiling: str = "") -> Callable[[dict], str]:
+    """The minimal blocking client of the same run, and the ratio ``key`` of
+    ``transport_over_minimal_client`` (its value when None)."""
+    def ref(rec: dict) -> str:
+        b = _bench(rec, "minimal_client_exchange")
+        r = rec.get("ratios", {}).get("transport_over_minimal_client", {})
+        value = r.get("value" if key is None else key)
+        if b is None or value is None:
+            return ""
+        return f"minimal blocking client {_us(b['median_ns'])}: {float(value):.2f}x{ceiling}"
+    return ref
 
 
 def _lateness(where: str, label: str) -> Callable[[dict], Row | None]:
@@ -174,8 +183,13 @@ ROWS: list[Callable[[dict], Row | None]] = [
     _simple("codec_cycle_kernels", "UMAC codec, encode + decode of one cycle (kernels)",
             _codec_ref),
     _simple("codec_cycle", "UMAC codec, encode + decode of one cycle (Python)"),
-    _simple("transport_exchange", "transport exchange (loopback, emulator)", _client_ref,
+    _simple("transport_round_trip", "transport round trip, its I/O (stale-byte check, send, "
+            "receive; loopback, emulator)", _client_ref(None, " (<= 1.0x)"),
             "transport_over_minimal_client"),
+    _simple("transport_exchange_cycle", "transport cycle exchange (round trip + in-place "
+            "decode, the backend's path)", _client_ref("with_decode_ratio")),
+    _simple("transport_exchange", "transport general exchange (FIONREAD check, general "
+            "parser)", _client_ref("general_path_ratio")),
     _simple("emulator_round_trip", "backend round trip (loopback, emulator)", _echo_ref),
     _lateness("wake", "loop lateness at wake-up (before the spin)"),
     _lateness("start", "loop lateness at the cycle's start"),
