@@ -182,6 +182,34 @@ def test_replies_outside_the_fast_path_are_declined(data):
     assert reply.decode(np.frombuffer(data, np.uint8), len(data)) == -1
 
 
+def test_kept_is_the_last_whole_reply_and_a_bound_buffer_parses_the_same():
+    reply = CycleReply("fff")
+    buf = np.zeros(256, dtype=np.uint8)          # a receive buffer, bound as the link's is
+    reply.bind(buf)
+    other = CycleReply("fff")
+
+    def put(data: bytes) -> int:
+        buf[:len(data)] = np.frombuffer(data, np.uint8)
+        return len(data)
+    n = put(card_side.format_text_reply(["1", "2.5", "-3"]))
+    assert reply.decode(buf, n) == 0 and other.decode(buf.copy(), n) == 0
+    assert reply.kept.tolist() == [1.0, 2.5, -3.0] == other.kept.tolist()
+    for bad in (b"4\r5\r\x07ERR003\r", b"4\r5\rx\r\x06", b"4\r5\r6\r7\r\x06"):
+        assert reply.decode(buf, put(bad)) == -1
+        assert reply.kept.tolist() == [1.0, 2.5, -3.0], bad    # the last whole reply stays
+    n = put(card_side.format_text_reply(["7", "8", "9"]))
+    assert reply.decode(buf, n) == 0 and reply.kept.tolist() == [7.0, 8.0, 9.0]
+    assert reply.from_lines(["1", "1e3", "2"]) == 0 and reply.kept.tolist() == [1.0, 1e3, 2.0]
+
+
+def test_line_sets_its_first_field_in_the_kernel():
+    line = CycleLine("P100=%d M1=%.2f")
+    line.inputs[1] = 1.255
+    assert bytes(line.encode(41)) == P.getresponse_request("P100=41 M1=1.25")
+    assert line.inputs[0] == 41.0
+    assert bytes(line.encode()) == P.getresponse_request("P100=41 M1=1.25")   # NaN: kept
+
+
 def test_words_outside_the_fast_path_are_declined_and_read_by_int():
     reply = CycleReply("fx")
     for word in ("0x1F", " 1F", "1F ", "", "G0", "1" * 14, "-1", "1_0"):

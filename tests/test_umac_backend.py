@@ -233,6 +233,11 @@ def test_write_holds_and_the_next_read_sends(emu, make_hw):
     assert hw.read(0, zs) & HAL_FAULT_MASK == 0
     emu.advance(1)                               # lockstep: a servo cycle applies the output
     assert abs(emu.state()["forces_n"][0] - forces[0]) <= 1.0
+    forces *= 0.5                       # the same array, new values: as the loop writes
+    assert hw.write(0, forces) == 0
+    assert hw.read(0, zs) & HAL_FAULT_MASK == 0
+    emu.advance(1)
+    assert abs(emu.state()["forces_n"][0] - forces[0]) <= 1.0
     assert hw.write(0, np.array([np.nan, 0.0, 0.0, 0.0])) & HAL_BAD_VALUE
     assert hw.state == HalState.ERROR
     with hw:
