@@ -156,6 +156,30 @@ def _lateness(where: str, label: str) -> Callable[[dict], Row | None]:
     return build
 
 
+def _stream(prefix: str, label: str) -> Callable[[dict], Row | None]:
+    """The loop's cycle work with the live UDP stream on, against the same runs without it
+    (alternating pairs in one session)."""
+    def build(rec: dict) -> Row | None:
+        on, off = (_bench(rec, f"{prefix}_stream_{k}_work") for k in ("on", "off"))
+        r = rec.get("ratios", {}).get(f"{prefix}_stream_on_over_off_work_median")
+        if on is None or off is None or r is None:
+            return None
+        ref = f"stream off {_us(off['median_ns'])}: work ratio {float(r['value']):.2f}"
+        if "ceiling" in r:
+            ref += f" (<= {r['ceiling']:g})"
+        wall = _ratio(rec, f"{prefix}_stream_on_over_off_wall_per_cycle")
+        if wall is not None:
+            ref += f", wall per cycle {wall:.2f}x"
+        late = rec.get("figures", {}).get(f"{prefix}_stream_lateness_excess")
+        if late is not None:
+            ref += (f"; lateness on minus off: median {late['median_ns'] / 1e3:+.2f} us, "
+                    f"p90 {late['p90_ns'] / 1e3:+.1f} us")
+        ok = "recorded" if "ok" not in r else ("met" if r["ok"] else "**missed**")
+        return (label, _us(on["median_ns"]), _us(on["p99_ns"]), _us(on.get("max_ns")), "", ref,
+                ok)
+    return build
+
+
 def _startup(rec: dict) -> Row | None:
     f = rec.get("figures", {}).get("startup")
     if f is None or "warm_median_s" not in f:
@@ -193,6 +217,9 @@ ROWS: list[Callable[[dict], Row | None]] = [
     _simple("emulator_round_trip", "backend round trip (loopback, emulator)", _echo_ref),
     _lateness("wake", "loop lateness at wake-up (before the spin)"),
     _lateness("start", "loop lateness at the cycle's start"),
+    _stream("loop_realtime", "cycle work with the live stream on (`--stream`, 50 Hz, "
+            "real time)"),
+    _stream("loop_fast", "cycle work with the live stream on (fast mode)"),
     _startup,
 ]
 

@@ -30,9 +30,13 @@ def _record() -> dict:
             "codec_cycle_kernels": bench(4200.0, 9000.0, 5000.0, True),
             "codec_cycle_python_same_run": bench(21000.0, 50000.0),
             "codec_cycle": bench(21000.0, 50000.0, 10000.0, False),
+            "loop_fast_stream_on_work": bench(9300.0, 31000.0),
+            "loop_fast_stream_off_work": bench(9200.0, 30000.0),
         },
         "ratios": {"product_over_bare_cycle_sim": {"value": 1.3, "ceiling": 2.0, "ok": True},
-                   "codec_kernels_over_python": {"value": 0.2}},
+                   "codec_kernels_over_python": {"value": 0.2},
+                   "loop_fast_stream_on_over_off_work_median": {"value": 1.01, "ceiling": 1.2,
+                                                                "ok": True}},
         "figures": {},
     }
 
@@ -43,7 +47,9 @@ def test_tables_carry_the_record_figures_and_only_the_benches_it_has():
     assert readme.startswith("<!-- bench-table:readme -->") and text.count("<!-- /bench-table -->") == 2
     assert "run 2026-12-16T12:00:00Z, commit 0123456789" in readme
     rows = [line for line in readme.splitlines() if line.startswith("| ") and "bench |" not in line]
-    assert len(rows) == 3                              # the product cycle, both codec rows
+    assert len(rows) == 4                      # the product cycle, both codec rows, the stream
+    stream = next(r for r in rows if "live stream" in r)
+    assert "9.30 us" in stream and "stream off 9.20 us: work ratio 1.01 (<= 1.2)" in stream
     product = next(r for r in rows if "product's cycle over the sim" in r)
     cells = [c.strip() for c in product.split("|")[1:-1]]
     assert cells[1:5] == ["9.10 us", "30.5 us", "410 us", "<= 10.0 us"]
