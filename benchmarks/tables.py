@@ -118,7 +118,9 @@ def _codec_ref(rec: dict) -> str:
     k = _bench(rec, "codec_cycle_kernels") or {}
     parts = "" if "encode" not in k or "decode" not in k else (
         f"encode {_us(k['encode']['median_ns'])} + decode {_us(k['decode']['median_ns'])}; ")
-    return f"{parts}Python codec {_us(b['median_ns'])}: {r:.2f}x"
+    ceiling = (rec.get("ratios", {}).get("codec_kernels_over_python") or {}).get("ceiling")
+    limit = "" if ceiling is None else f" (<= {ceiling:g}x)"
+    return f"{parts}Python codec {_us(b['median_ns'])}: {r:.2f}x{limit}"
 
 
 def _echo_ref(rec: dict) -> str:
@@ -205,7 +207,7 @@ ROWS: list[Callable[[dict], Row | None]] = [
     _fast_run,
     _simple("product_cycle_umac", "the product's cycle over the emulator link, fast mode"),
     _simple("codec_cycle_kernels", "UMAC codec, encode + decode of one cycle (kernels)",
-            _codec_ref),
+            _codec_ref, "codec_kernels_over_python"),
     _simple("codec_cycle", "UMAC codec, encode + decode of one cycle (Python)"),
     _simple("transport_round_trip", "transport round trip, its I/O (stale-byte check, send, "
             "receive; loopback, emulator)", _client_ref(None, " (<= 1.0x)"),

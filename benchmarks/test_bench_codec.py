@@ -146,6 +146,9 @@ def test_codec_cycle(bench, cfg, period_s, closed_loop):
 # ----------------------------------------------------------------------------- kernels
 CODEC_KERNEL_ROUNDS = 2000     # per block; blocks alternate with the Python codec's
 CODEC_KERNEL_BLOCKS = 3
+# kernels over the Python codec, same run: at most the ratio of their targets (5 us / 10 us),
+# the part of the budget that does not move with the machine's load
+CODEC_KERNEL_RATIO_MAX = 0.5
 
 
 class KernelCycleCodec:
@@ -199,8 +202,9 @@ class KernelCycleCodec:
 
 
 def test_codec_cycle_kernels(cfg, period_s, closed_loop):
-    """Encode + decode of one cycle with the kernels: <= 5 us median; ratio to the Python
-    codec (``CycleCodec`` above) measured in alternating blocks of the same run."""
+    """Encode + decode of one cycle with the kernels: <= 5 us median, and at most
+    ``CODEC_KERNEL_RATIO_MAX`` of the Python codec (``CycleCodec`` above) measured in
+    alternating blocks of the same run."""
     codec = CycleCodec(_backend(cfg, period_s), closed_loop)
     fast = KernelCycleCodec(codec.hw, codec)
     # the same bytes as the Python codec's request, and the same positions decoded
@@ -235,8 +239,12 @@ def test_codec_cycle_kernels(cfg, period_s, closed_loop):
     entry = RESULTS.add_bench("codec_cycle_kernels", fn, period_s=period_s, median_frac=med,
                               p99_frac=p99, encode=enc.as_dict(), decode=dec.as_dict())
     RESULTS.add_bench("codec_cycle_python_same_run", fo, period_s=period_s)
-    RESULTS.add_ratio("codec_kernels_over_python", fn.median / fo.median)
+    ratio = fn.median / fo.median
+    RESULTS.add_ratio("codec_kernels_over_python", ratio, ceiling=CODEC_KERNEL_RATIO_MAX)
     assert fast.line.n_general == 0 and fast.reply.n_general == 0
+    assert ratio <= CODEC_KERNEL_RATIO_MAX, (
+        f"kernels {fn.median / 1e3:.3f} us, Python codec {fo.median / 1e3:.3f} us in the same "
+        f"run (median): ratio {ratio:.2f} > {CODEC_KERNEL_RATIO_MAX}")
     assert_budget("codec encode + decode (kernels)", entry,
                   f"encode {enc.median / 1e3:.3f} us, decode {dec.median / 1e3:.3f} us; the "
                   f"Python codec in the same run {fo.median / 1e3:.3f} us (ratio "
