@@ -115,7 +115,12 @@ def _codec_ref(rec: dict) -> str:
     b, r = _bench(rec, "codec_cycle_python_same_run"), _ratio(rec, "codec_kernels_over_python")
     if b is None or r is None:
         return ""
-    return f"Python codec {_us(b['median_ns'])}: {r:.2f}x"
+    k = _bench(rec, "codec_cycle_kernels") or {}
+    parts = "" if "encode" not in k or "decode" not in k else (
+        f"encode {_us(k['encode']['median_ns'])} + decode {_us(k['decode']['median_ns'])}; ")
+    ceiling = (rec.get("ratios", {}).get("codec_kernels_over_python") or {}).get("ceiling")
+    limit = "" if ceiling is None else f" (<= {ceiling:g}x)"
+    return f"{parts}Python codec {_us(b['median_ns'])}: {r:.2f}x{limit}"
 
 
 def _echo_ref(rec: dict) -> str:
@@ -125,11 +130,17 @@ def _echo_ref(rec: dict) -> str:
     return f"bare TCP echo {_us(b['median_ns'])}: {r:.1f}x"
 
 
-def _client_ref(rec: dict) -> str:
-    b, r = _bench(rec, "minimal_client_exchange"), _ratio(rec, "transport_over_minimal_client")
-    if b is None or r is None:
-        return ""
-    return f"minimal blocking client {_us(b['median_ns'])}: {r:.2f}x (<= 1.0x)"
+def _client_ref(key: str | None, ceiling: str = "") -> Callable[[dict], str]:
+    """The minimal blocking client of the same run, and the ratio ``key`` of
+    ``transport_over_minimal_client`` (its value when None)."""
+    def ref(rec: dict) -> str:
+        b = _bench(rec, "minimal_client_exchange")
+        r = rec.get("ratios", {}).get("transport_over_minimal_client", {})
+        value = r.get("value" if key is None else key)
+        if b is None or value is None:
+            return ""
+        return f"minimal blocking client {_us(b['median_ns'])}: {float(value):.2f}x{ceiling}"
+    return ref
 
 
 def _lateness(where: str, label: str) -> Callable[[dict], Row | None]:
@@ -144,6 +155,30 @@ def _lateness(where: str, label: str) -> Callable[[dict], Row | None]:
         ok = "recorded" if "ok" not in ratio else ("met" if ratio["ok"] else "**missed**")
         return (label, _us(real["median_ns"]), _us(real["p99_ns"]), _us(real.get("max_ns")),
                 "", ref, ok)
+    return build
+
+
+def _stream(prefix: str, label: str) -> Callable[[dict], Row | None]:
+    """The loop's cycle work with the live UDP stream on, against the same runs without it
+    (alternating pairs in one session)."""
+    def build(rec: dict) -> Row | None:
+        on, off = (_bench(rec, f"{prefix}_stream_{k}_work") for k in ("on", "off"))
+        r = rec.get("ratios", {}).get(f"{prefix}_stream_on_over_off_work_median")
+        if on is None or off is None or r is None:
+            return None
+        ref = f"stream off {_us(off['median_ns'])}: work ratio {float(r['value']):.2f}"
+        if "ceiling" in r:
+            ref += f" (<= {r['ceiling']:g})"
+        wall = _ratio(rec, f"{prefix}_stream_on_over_off_wall_per_cycle")
+        if wall is not None:
+            ref += f", wall per cycle {wall:.2f}x"
+        late = rec.get("figures", {}).get(f"{prefix}_stream_lateness_excess")
+        if late is not None:
+            ref += (f"; lateness on minus off: median {late['median_ns'] / 1e3:+.2f} us, "
+                    f"p90 {late['p90_ns'] / 1e3:+.1f} us")
+        ok = "recorded" if "ok" not in r else ("met" if r["ok"] else "**missed**")
+        return (label, _us(on["median_ns"]), _us(on["p99_ns"]), _us(on.get("max_ns")), "", ref,
+                ok)
     return build
 
 
@@ -172,13 +207,21 @@ ROWS: list[Callable[[dict], Row | None]] = [
     _fast_run,
     _simple("product_cycle_umac", "the product's cycle over the emulator link, fast mode"),
     _simple("codec_cycle_kernels", "UMAC codec, encode + decode of one cycle (kernels)",
-            _codec_ref),
+            _codec_ref, "codec_kernels_over_python"),
     _simple("codec_cycle", "UMAC codec, encode + decode of one cycle (Python)"),
-    _simple("transport_exchange", "transport exchange (loopback, emulator)", _client_ref,
+    _simple("transport_round_trip", "transport round trip, its I/O (stale-byte check, send, "
+            "receive; loopback, emulator)", _client_ref(None, " (<= 1.0x)"),
             "transport_over_minimal_client"),
+    _simple("transport_exchange_cycle", "transport cycle exchange (round trip + in-place "
+            "decode, the backend's path)", _client_ref("with_decode_ratio")),
+    _simple("transport_exchange", "transport general exchange (FIONREAD check, general "
+            "parser)", _client_ref("general_path_ratio")),
     _simple("emulator_round_trip", "backend round trip (loopback, emulator)", _echo_ref),
     _lateness("wake", "loop lateness at wake-up (before the spin)"),
     _lateness("start", "loop lateness at the cycle's start"),
+    _stream("loop_realtime", "cycle work with the live stream on (`--stream`, 50 Hz, "
+            "real time)"),
+    _stream("loop_fast", "cycle work with the live stream on (fast mode)"),
     _startup,
 ]
 

@@ -57,6 +57,7 @@ import numpy as np
 import structlog
 
 import hal.umac
+from hal.umac import card_side
 from hal.umac import protocol as proto
 from sim_hal.emulator_card import Card, Port
 from sim_hal.emulator_control import FAULT_KINDS, Fault, control_reply, parse_fault
@@ -72,7 +73,7 @@ DEFAULT_PLC_FILE = Path(hal.umac.__file__).resolve().parent / "heartbeat.plc"
 class _Client:
     def __init__(self, sock: socket.socket, name: str, byteorder: str) -> None:
         self.sock, self.port = sock, Port(name)
-        self.parser = proto.RequestParser(byteorder=byteorder)
+        self.parser = card_side.RequestParser(byteorder=byteorder)
         self.pending = bytearray()           # reply text beyond the first chunk
 
 
@@ -360,7 +361,7 @@ class Emulator:
             time.sleep(0.001)
 
     # ------------------------------------------------------------------ requests
-    def _handle(self, req: proto.Request, c: _Client) -> bytes | None:
+    def _handle(self, req: card_side.Request, c: _Client) -> bytes | None:
         self.requests += 1
         if self._timed:
             self._apply_due()

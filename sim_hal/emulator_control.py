@@ -34,7 +34,7 @@ import json
 import threading
 from dataclasses import dataclass
 
-from hal.umac import protocol as proto
+from hal.umac import card_side
 from sim_hal.emulator_wiring import WIRING_KINDS, parse_wiring
 
 __all__ = ["FAULT_KINDS", "Fault", "parse_fault", "control_reply"]
@@ -86,16 +86,16 @@ def control_reply(emu, line: str, c) -> bytes:
     words = line.split(None, 2)
     verb = words[1].upper() if len(words) > 1 else ""
     if verb == "STATE":
-        return proto.format_text_reply([json.dumps(emu.state(), separators=(",", ":"))])
+        return card_side.format_text_reply([json.dumps(emu.state(), separators=(",", ":"))])
     if verb == "INJECT" and len(words) == 3:
         try:
             emu.apply_fault(parse_fault(words[2]), keep=c)
         except ValueError:
-            return proto.format_error_reply(3)
-        return proto.format_text_reply([])
+            return card_side.format_error_reply(3)
+        return card_side.format_text_reply([])
     if verb == "CLEAR":
         emu.clear_faults()
-        return proto.format_text_reply([])
+        return card_side.format_text_reply([])
     if verb == "RESET" or verb == "ADVANCE":
         args = words[2].split() if len(words) == 3 else []
         try:
@@ -109,11 +109,11 @@ def control_reply(emu, line: str, c) -> bytes:
                   and args[2].upper() == "JITTER" and args[4].upper() == "SEED"):
                 emu.reset(float(args[1]) * 1e-6, float(args[3]) * 1e-6, int(args[5]))
             else:
-                return proto.format_error_reply(3)
+                return card_side.format_error_reply(3)
         except ValueError:
-            return proto.format_error_reply(3)
-        return proto.format_text_reply([])
+            return card_side.format_error_reply(3)
+        return card_side.format_text_reply([])
     if verb == "SHUTDOWN":
         threading.Timer(0.05, emu.stop).start()
-        return proto.format_text_reply([])
-    return proto.format_error_reply(3)
+        return card_side.format_text_reply([])
+    return card_side.format_error_reply(3)
