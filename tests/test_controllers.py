@@ -17,6 +17,7 @@ from rtctl.config.build import CHOICE_CODES, build_core_arrays
 from rtctl.config.loader import load_default
 from rtctl.config.schema import SCHEMA
 from rtctl.control import laws
+from rtctl.control.sliding import gains_of
 from rtctl.model import controllers as T
 from rtctl.model import layout as L
 
@@ -53,7 +54,7 @@ def test_each_entry_names_real_gains_slots_and_kernel_arguments():
 
 def _inputs(rng):
     cfg = load_default()
-    g = laws.gain_tuple(np.asarray(build_core_arrays(cfg).params), L.OFF_GAINS)
+    g = gains_of(np.asarray(build_core_arrays(cfg).params), L.OFF_GAINS)
     v = {n: tuple(rng.normal(scale=0.05, size=3)) for n in
          ("rho", "tau_hat", "qd", "qd_dot", "qd_ddot", "q", "qdot")}
     m = rng.normal(size=(3, 3))
