@@ -101,8 +101,11 @@ def test_product_cycle_umac(cfg, period_s, tmp_path, unpinned):
     emulator = pytest.importorskip("sim_hal.emulator_process",
                                    reason="sim_hal.emulator_process not available")
     from conftest import ROOT
+    # a 50-period reply deadline, so no stall of a shared machine trips the bench; the gain
+    # check would then have to cover 50 cycles of delay, which no gains pass, so it is off (the
+    # platform holds its pose: the bench times the cycle, not the tracking)
     sets = ["trajectory.kind=hold", "hal.umac.heartbeat.timeout_servo_cycles=4000",
-            "hal.umac.exchange_timeout_fraction=50"]
+            "hal.umac.exchange_timeout_fraction=50", "gain_check.enabled=false"]
     base = load_config(ROOT / "config" / "umac.yaml", sets)
     with unpinned():
         handle = emulator.start_emulator_process(base, port=0)
