@@ -72,6 +72,26 @@ def test_warm_up_compiles_once_and_the_loop_adds_nothing(warm_core, arrays):
     np.testing.assert_array_equal(core.cstate[L.CS_QFK:L.CS_QFK + 3], core.out[L.SIG_Q:L.SIG_Q + 3])
 
 
+def test_a_warm_step_calls_the_compiled_entry_and_gives_the_dispatchers_result(arrays):
+    """After warm-up the Core calls control_step's compiled entry for its own arrays (no
+    type dispatch per cycle); the outputs and the state are the dispatcher's, bit for bit."""
+    if not hasattr(control_step, "signatures"):
+        pytest.skip("NUMBA_DISABLE_JIT: nothing is compiled")
+    core = Core(arrays)
+    core.warm_up()
+    assert core._entry is not None
+    core.activate(HOME, 0.0)
+    twin_cs, twin_out = core.cstate.copy(), core.out.copy()
+    zs = ik_twin(core.model, HOME)
+    for k in range(50):
+        st = core.step(zs + 1e-6 * k, k * core.dt, core.dt)
+        twin_in = core.inp.copy()
+        st_twin = control_step(core.params, core.opts, twin_cs, twin_in, core.ws, twin_out)
+        assert st == st_twin
+        np.testing.assert_array_equal(core.out, twin_out)
+        np.testing.assert_array_equal(core.cstate, twin_cs)
+
+
 @pytest.mark.parametrize("law", [L.LAW_PRINTED, L.LAW_REACHING])
 def test_cycle_matches_a_twin_of_its_stages(arrays, law):
     """Measured sliders of a known motion -> FK, dirty derivative, model, law, allocation."""

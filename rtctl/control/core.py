@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rtctl.model import layout as L
-from rtctl.model._jit import kernel
+from rtctl.model._jit import compiled_entry, kernel
 from rtctl.control.allocation import ALLOC_WS_SIZE
 from rtctl.control.estimators import (  # noqa: F401  (re-exported: the estimators' wrappers)
     track_checked, tracker_gains, tracker_gains_checked, tracker_step,
@@ -220,6 +220,7 @@ class Core:
         self.out = np.zeros(OUT_SIZE)
         self.lead_time = 0.0
         self.warm_up_s = None
+        self._entry = None      # control_step's compiled entry for these arrays (warm_up)
         self.reset(pose_guess)
 
     @classmethod
@@ -267,6 +268,11 @@ class Core:
         t0 = time.perf_counter()
         self.step(zs, 0.0, self.dt)
         self.warm_up_s = time.perf_counter() - t0
+        # Every later step passes these very arrays (the Core's own, never rebound), so it
+        # calls the compiled entry point: no matching of six array types per call (~0.3 us;
+        # the read-only parameters would take the dispatcher's slower path).
+        self._entry = compiled_entry(control_step, (self.params, self.opts, self.cstate,
+                                                    self.inp, self.ws, self.out))
         self.reset(guess)
         return self.warm_up_s
 
@@ -279,6 +285,9 @@ class Core:
         inp[0:4] = zs
         inp[IN_T] = t
         inp[IN_DT] = dt
+        entry = self._entry
+        if entry is not None:
+            return entry(self.params, self.opts, self.cstate, inp, self.ws, self.out)
         return control_step(self.params, self.opts, self.cstate, inp, self.ws, self.out)
 
     def activate(self, p0, t0: float = 0.0) -> float:
