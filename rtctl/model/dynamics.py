@@ -37,7 +37,7 @@ from collections import namedtuple
 import numpy as np
 
 from rtctl.model._jit import kernel
-from rtctl.model.kinematics import _vec, check_model, check_pose
+from rtctl.model.kinematics import _vec, call_checked, check_model, check_pose
 from rtctl.model.legs import geometry, leg_rates, legs
 from rtctl.model.linalg3 import store_rows
 from rtctl.model.layout import (
@@ -269,29 +269,17 @@ def potential_energy(model, pose):
 # ----------------------------------------------------------------------------- Python wrappers
 def mass_matrix_checked(model, pose) -> np.ndarray:
     """M (3, 3) at ``pose``; raises ValueError on a bad model or a pose outside the workspace."""
-    m = check_model(model)
-    q = check_pose(m, pose)
-    out = np.empty((3, 3))
-    mass_matrix(m, q, out)
-    return out
+    return call_checked(mass_matrix, model, pose, (3, 3))
 
 
 def coriolis_matrix_checked(model, pose, qd) -> np.ndarray:
     """C (3, 3) at ``pose`` and velocity ``qd`` (3,); raises ValueError on bad inputs."""
-    m = check_model(model)
-    q = check_pose(m, pose)
-    out = np.empty((3, 3))
-    coriolis_matrix(m, q, _vec("qd", qd, 3), out)
-    return out
+    return call_checked(coriolis_matrix, model, pose, (3, 3), ("qd", qd))
 
 
 def gravity_vector_checked(model, pose) -> np.ndarray:
     """G (3,) at ``pose``; raises ValueError on bad inputs."""
-    m = check_model(model)
-    q = check_pose(m, pose)
-    out = np.empty(3)
-    gravity_vector(m, q, out)
-    return out
+    return call_checked(gravity_vector, model, pose, 3)
 
 
 def dynamics_terms_checked(model, pose, qd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -243,32 +243,30 @@ def fk_weights(exclude: int = 0) -> np.ndarray:
     return w
 
 
-def inverse_kinematics_checked(model, pose) -> np.ndarray:
-    """Slider positions ``zs`` (4,) [m] of ``pose`` (3,); ValueError outside the workspace."""
+def call_checked(kern, model, pose, shape, *vectors) -> np.ndarray:
+    """``kern(model, pose, *vectors, out)`` on a checked model and pose, ``out`` a new array of
+    ``shape``: the body of the checked wrappers of the pose kernels. ``vectors`` are
+    ``(name, value)`` pairs of 3-vectors (checked and named in errors)."""
     m = check_model(model)
     q = check_pose(m, pose)
-    out = np.empty(4)
-    inverse_kinematics(m, q, out)
+    out = np.empty(shape)
+    kern(m, q, *(_vec(name, v, 3) for name, v in vectors), out)
     return out
+
+
+def inverse_kinematics_checked(model, pose) -> np.ndarray:
+    """Slider positions ``zs`` (4,) [m] of ``pose`` (3,); ValueError outside the workspace."""
+    return call_checked(inverse_kinematics, model, pose, 4)
 
 
 def jacobian_checked(model, pose) -> np.ndarray:
     """Jacobian J (4, 3) at ``pose``; raises ValueError outside the workspace."""
-    m = check_model(model)
-    q = check_pose(m, pose)
-    out = np.empty((4, 3))
-    jacobian(m, q, out)
-    return out
+    return call_checked(jacobian, model, pose, (4, 3))
 
 
 def jacobian_dot_checked(model, pose, qd) -> np.ndarray:
     """dJ/dt (4, 3) at ``pose`` along ``qd`` (3,); raises ValueError outside the workspace."""
-    m = check_model(model)
-    q = check_pose(m, pose)
-    v = _vec("qd", qd, 3)
-    out = np.empty((4, 3))
-    jacobian_dot(m, q, v, out)
-    return out
+    return call_checked(jacobian_dot, model, pose, (4, 3), ("qd", qd))
 
 
 def workspace_margins_checked(model, pose, margin_min: float = 0.0,
