@@ -130,12 +130,13 @@ def _echo_ref(rec: dict) -> str:
     return f"bare TCP echo {_us(b['median_ns'])}: {r:.1f}x"
 
 
-def _client_ref(key: str | None, ceiling: str = "") -> Callable[[dict], str]:
-    """The minimal blocking client of the same run, and the ratio ``key`` of
-    ``transport_over_minimal_client`` (its value when None)."""
+def _client_ref(key: str | None, ceiling: str = "",
+                ratio: str = "transport_over_minimal_client") -> Callable[[dict], str]:
+    """The minimal blocking client of the same run, and the ratio ``key`` of ``ratio``
+    (its value when None)."""
     def ref(rec: dict) -> str:
         b = _bench(rec, "minimal_client_exchange")
-        r = rec.get("ratios", {}).get("transport_over_minimal_client", {})
+        r = rec.get("ratios", {}).get(ratio, {})
         value = r.get("value" if key is None else key)
         if b is None or value is None:
             return ""
@@ -209,11 +210,15 @@ ROWS: list[Callable[[dict], Row | None]] = [
     _simple("codec_cycle_kernels", "UMAC codec, encode + decode of one cycle (kernels)",
             _codec_ref, "codec_kernels_over_python"),
     _simple("codec_cycle", "UMAC codec, encode + decode of one cycle (Python)"),
-    _simple("transport_round_trip", "transport round trip, its I/O (stale-byte check, send, "
-            "receive; loopback, emulator)", _client_ref(None, " (<= 1.0x)"),
-            "transport_over_minimal_client"),
-    _simple("transport_exchange_cycle", "transport cycle exchange (round trip + in-place "
-            "decode, the backend's path)", _client_ref("with_decode_ratio")),
+    _simple("transport_round_trip", "transport round trip, its I/O, polled (send + poll for "
+            "the reply in one compiled call, `receive_spin_us`; loopback, emulator)",
+            _client_ref(None, " (<= 1.0x)"), "transport_over_minimal_client"),
+    _simple("transport_round_trip_blocking", "transport round trip, its I/O, blocking (the "
+            "default: send, `recv_into` under the deadline)",
+            _client_ref(None, " (<= 1.05x)", "transport_blocking_over_minimal_client"),
+            "transport_blocking_over_minimal_client"),
+    _simple("transport_exchange_cycle", "transport cycle exchange, polled (round trip + "
+            "in-place decode, the backend's path)", _client_ref("with_decode_ratio")),
     _simple("transport_exchange", "transport general exchange (FIONREAD check, general "
             "parser)", _client_ref("general_path_ratio")),
     _simple("emulator_round_trip", "backend round trip (loopback, emulator)", _echo_ref),

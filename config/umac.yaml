@@ -63,6 +63,10 @@ hal:
     # The link accepts up to ceil(2.0) = 2 cycles of delay: the gains above pass the gain check
     # for delays 1 and 2 (raise it only with gains that pass every delay up to its ceiling)
     exchange_timeout_fraction: 2.0
+    # poll for the cycle's reply without blocking for up to this long before blocking (a busy
+    # core; worth it only with the loop on a core of its own and a card that answers within the
+    # window: rtctl probe measures its reply time); 0 = block at once
+    receive_spin_us: 0.0
     read_status: true          # read '#n?' of the four motors every cycle (amp enabled / faults)
     max_line_chars: 255        # VERIFY: longest command line the card accepts (>= 255 assumed)
     wvalue_byteorder: big      # VERIFY: byte order of wValue/wIndex (only CTRL_RESPONSE uses it)

@@ -12,8 +12,7 @@ the servo loop up (in compiled code, without the GIL: :mod:`sim_hal.emulator_ser
 its command line. The PLCs (the heartbeat watchdog) scan at ``hal.umac.emulator.tick_hz``:
 right after a reply when a scan is due, in the gap before the next request, and on the tick
 thread when no client has scanned for a tick (the host is silent); in lockstep, after every
-request instead (below). Sockets use
-``TCP_NODELAY``.
+request instead (below). Sockets use ``TCP_NODELAY``.
 
 Use it as a separate process (``rtctl emulate``, or
 :func:`sim_hal.emulator_process.start_emulator_process`), or in the same process
@@ -33,14 +32,13 @@ cycle line (a line that begins by assigning ``hal.umac.heartbeat.variable``, as 
 per-cycle line does) first advances it by exactly ``p`` microseconds, and ``EMU ADVANCE n``
 advances it by ``n`` servo cycles (a silent host), with a PLC scan every ``tick_hz`` period
 of virtual time. Besides, the PLCs scan once after every request (its reply sent, before the
-next request of that connection is read), and never on the wall clock's tick: the card's
-background PLCs scan many times between two host commands, and one scan stands for them, so
-the host's alive check of the PLC (a changed scan counter) passes at its second poll, and the
-watchdog sees every cycle line. The card's response to a run, the scan counter and the
-number of the host's polls included, then depends only on the lines it receives, not on how
-the host, the link or the machine's scheduler timed them: what the tests need. (A wall-clock
-tick in lockstep made the number of scans, and so of the host's polls, depend on the
-machine's load.) ``EMU RESET`` alone returns to the wall clock.
+next request of that connection is read), and never on the wall clock's tick: one scan
+stands for the many the card's background PLCs make between two host commands, so the host's
+alive check of the PLC (a changed scan counter) passes at its second poll, and the watchdog
+sees every cycle line. The card's response to a run (scan counter and number of host polls
+included) then depends only on the lines it receives, not on how the host, the link or the
+machine's scheduler timed them (a wall-clock tick in lockstep made it depend on the load).
+``EMU RESET`` alone returns to the wall clock.
 """
 
 from __future__ import annotations
@@ -75,6 +73,7 @@ class _Client:
         self.sock, self.port = sock, Port(name)
         self.parser = card_side.RequestParser(byteorder=byteorder)
         self.pending = bytearray()           # reply text beyond the first chunk
+        self.last = b""                      # the last command line's reply (the lag fault)
 
 
 class Emulator:
@@ -126,6 +125,7 @@ class Emulator:
         self._timed = [f for f in specs if f.kind not in WIRING_KINDS]
         self._lock = threading.Lock()
         self._next = {"err": 0, "garbage": 0, "count_mismatch": 0}
+        self._lag = False                    # the lag fault: every reply one line behind
         self._stall_until = 0.0
         self._clients: set[_Client] = set()
         self._stop = threading.Event()
@@ -184,6 +184,7 @@ class Emulator:
         with self._lock:
             self._next = dict.fromkeys(self._next, 0)
             self._timed = []
+        self._lag = False
         self._stall_until = 0.0
         old = self.card
         with old.lock:
@@ -427,7 +428,10 @@ class Emulator:
         if err and self.error_ack:
             reply += b"\x06"
         garbage = self._take("garbage") if live else 0
-        return b"\xff" * garbage + reply
+        reply = b"\xff" * garbage + reply
+        if live:       # the lag fault: the card a reply behind sends the one due before
+            reply, c.last = (c.last, reply) if self._lag else (reply, reply)
+        return reply
 
     @staticmethod
     def _chunk(reply: bytes, c: _Client) -> bytes:
@@ -455,6 +459,8 @@ class Emulator:
         elif k in self._next:
             with self._lock:
                 self._next[k] = int(a[0])
+        elif k == "lag":
+            self._lag = True
         elif k == "amp_fault":
             self.card.set_amp_fault(int(a[0]))
         elif k == "encoder_jump":
@@ -466,6 +472,7 @@ class Emulator:
         with self._lock:
             self._next = dict.fromkeys(self._next, 0)
             self._timed = []
+        self._lag = False
         self._stall_until = 0.0
         self.n_served = 0
         self.card.clear_faults()

@@ -14,6 +14,8 @@ or tick after its time::
     amp_fault:motor           the motor's amplifier faults: killed, fault bit set
     encoder_jump:motor[:cnt]  the motor's position jumps by cnt counts (default 1000)
     count_mismatch[:delta]    the next reply has delta data lines more (default -1: fewer)
+    lag                       from the next command line on, every reply is the one due to the
+                              line before (the card a reply behind) until EMU CLEAR
 
 Wiring injections (sign:motor, swap:a,b, scale:motor:factor, offset:motor:metres: the machine
 differs from the host's hal.umac.motors) are applied at power-on: :mod:`sim_hal.emulator_wiring`.
@@ -42,7 +44,7 @@ __all__ = ["FAULT_KINDS", "Fault", "parse_fault", "control_reply"]
 FAULT_KINDS = {  # kind: (min args, max args, defaults)
     "drop": (0, 0, ()), "stall": (0, 1, (float("inf"),)), "garbage": (0, 1, (3,)),
     "err": (0, 1, (3,)), "amp_fault": (1, 1, ()), "encoder_jump": (1, 2, (None, 1000.0)),
-    "count_mismatch": (0, 1, (-1,)),
+    "count_mismatch": (0, 1, (-1,)), "lag": (0, 0, ()),
 }
 
 

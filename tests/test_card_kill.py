@@ -154,9 +154,10 @@ def test_a_reply_with_the_plc_latch_set_trips_naming_the_heartbeat_plc():
     cfg = load_default()
     hw = UmacHardware.from_config(cfg, build_core_arrays(cfg).model, 0.01)
     hw.state, hw._servo, hw._servo_active = HalState.ACTIVE, 100, True
-    ok = ["101", "0", "0", "0", "0", "0"] + ["880000000000"] * 4
+    hw._hb = 17                               # the heartbeat the line wrote, read back
+    ok = ["101", "0", "0", "0", "0", "0", "17"] + ["880000000000"] * 4
     assert hw._parse(ok) & HAL_FAULT_MASK == 0
-    tripped = ["102", "0", "0", "0", "0", "1"] + ok[6:]
+    tripped = ["102", "0", "0", "0", "0", "1", "17"] + ok[7:]
     assert hw._parse(tripped) == HAL_AMP_FAULT and hw.state == HalState.ERROR
     assert "heartbeat PLC killed the motors" in hw.error and "P101 = 1" in hw.error
 

@@ -10,17 +10,17 @@
   one the general path parses, and :meth:`CycleReply.from_lines` then gives the same arrays.
 * The link: :meth:`Transport.exchange_cycle` against a scripted card on loopback returns
   HAL_OK with the values for a plain reply, and exactly what :meth:`Transport.exchange`
-  returns for anything else (split, error, garbage, stale bytes).
+  returns for anything else (split, error, garbage, two replies in one receive). A stale
+  reply alone in a receive is the backend's to refuse, on its content (the heartbeat echo:
+  ``tests/test_umac_stale_reply.py``).
 """
 
 from __future__ import annotations
 
-import select
-
 import numpy as np
 import pytest
 
-from hal.interface import HAL_OK, HAL_PROTOCOL
+from hal.interface import HAL_IO_ERROR, HAL_OK, HAL_TIMEOUT
 from hal.umac import card_side
 from hal.umac import protocol as P
 from hal.umac.cycle_codec import CycleLine, CycleReply
@@ -228,18 +228,26 @@ def test_words_outside_the_fast_path_are_declined_and_read_by_int():
 
 
 # ----------------------------------------------------------------------------- the link
-def _both(server_handler, line="M0 #1P", kinds="ff"):
-    """(exchange_cycle result, reply values or None, exchange result) on two fresh links."""
+SPINS = pytest.mark.parametrize("spin_us", [0.0, 2000.0], ids=["block", "poll"])
+
+
+def _both(server_handler, line="M0 #1P", kinds="ff", spin_us=0.0):
+    """(exchange_cycle result, reply values or None, exchange result) on two fresh links.
+    With ``spin_us`` the cycle's link polls for the reply first (:mod:`hal.umac.link_io`),
+    the request a :class:`CycleLine` view with its array, as the backend sends it."""
     results = []
     for cycle in (True, False):
         srv = ScriptServer(server_handler)
         try:
-            tr = _link(srv)
+            tr = _link(srv, receive_spin_us=spin_us if cycle else 0.0)
             parser = P.ReplyParser()
             reply = CycleReply(kinds)
             request = P.getresponse_request(line)
             if cycle:
-                got = tr.exchange_cycle(request, reply, parser, _deadline())
+                cl = CycleLine(line)
+                view = cl.encode()
+                assert bytes(view) == request
+                got = tr.exchange_cycle(view, reply, parser, _deadline(), cl.array)
                 results += [got, reply.values.copy() if got == HAL_OK else None]
             else:
                 results.append(tr.exchange(request, parser, _deadline()))
@@ -249,8 +257,10 @@ def _both(server_handler, line="M0 #1P", kinds="ff"):
     return results
 
 
-def test_exchange_cycle_parses_a_plain_reply_in_place():
-    got, values, general = _both(lambda req, conn: [(0, card_side.format_text_reply(["7", "-12.5"]))])
+@SPINS
+def test_exchange_cycle_parses_a_plain_reply_in_place(spin_us):
+    got, values, general = _both(lambda req, conn: [(0, card_side.format_text_reply(["7", "-12.5"]))],
+                                 spin_us=spin_us)
     assert got == HAL_OK and values.tolist() == [7.0, -12.5]
     assert [r.lines for r in general] == [("7", "-12.5")]
 
@@ -263,85 +273,37 @@ def test_exchange_cycle_parses_a_plain_reply_in_place():
     [(0, b"12\x00\x81\r\x06")],                       # garbage
     [(0, card_side.format_text_reply(["1"]) * 2)],            # two replies coalesced
 ])
-def test_exchange_cycle_returns_what_exchange_returns_otherwise(answer):
-    got, values, general = _both(lambda req, conn: answer)
+@SPINS
+def test_exchange_cycle_returns_what_exchange_returns_otherwise(answer, spin_us):
+    got, values, general = _both(lambda req, conn: answer, spin_us=spin_us)
     assert values is None and got == general
 
 
-def _duplicate_then_silent():
-    """A card that answers the first "A B" line twice (the second 20 ms later) and the next
-    one not at all: the next receive holds nothing but the stale duplicate."""
-    seen = []
-
-    def handler(req, conn):
-        if req.request != P.VR_PMAC_GETRESPONSE or req.payload != b"A B":
-            return ScriptServer.echo(req, conn)
-        seen.append(req)
-        if len(seen) > 1:
-            return []
-        reply = card_side.format_text_reply(["1", "2"])
-        return [(0, reply), (0.02, reply)]
-    return handler
-
-
-def test_exchange_cycle_refuses_stale_bytes():
-    """Bytes that came before the request are stale: latched, nothing parsed. The check is the
-    kernel's receive time (no system call of its own), so this request has gone out; nothing
-    after it does."""
-    srv = ScriptServer(_duplicate_then_silent())
+def test_a_reply_later_than_the_poll_window_is_taken_by_the_blocking_receive():
+    """Window 1 ms, reply after 0.5 s: the poll ends without it (counted), the exchange blocks
+    under its deadline (10 s) and parses the reply as usual."""
+    srv = ScriptServer(lambda req, conn: [(0.5, card_side.format_text_reply(["7", "-12.5"]))])
     try:
-        tr = _link(srv)
-        assert tr._stamped, "the kernel gives no receive time here: the FIONREAD path is used"
-        parser, reply = P.ReplyParser(), CycleReply("ff")
-        request = P.getresponse_request("A B")
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
-        assert tr.n_exchanges == 1 and tr.rtt_ns[0] > 0 and tr._stamped   # still checked by time
-        assert select.select([tr.sock], [], [], 2.0)[0]        # the duplicate is waiting
-        n = len(srv.requests)
-        reply.values[:] = -1.0
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
-        assert "stale" in tr.latch_reason and tr.n_exchanges == 1, tr.latch_reason
-        assert reply.values.tolist() == [-1.0, -1.0]            # nothing parsed
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
-        assert len(srv.requests) <= n + 1
+        tr = _link(srv, receive_spin_us=1000.0)
+        cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
+        assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(),
+                                 cl.array) == HAL_OK
+        assert reply.values.tolist() == [7.0, -12.5] and tr.n_spin_misses == 1
+        assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(0.05),
+                                 cl.array) == HAL_TIMEOUT                  # 0.5 s > 50 ms
+        assert tr.n_spin_misses == 2 and "deadline" in tr.latch_reason
     finally:
         srv.close()
 
 
-def test_stale_bytes_with_the_reply_behind_them_are_a_protocol_error():
-    """The duplicate and this request's reply in one receive (the receive time is the
-    reply's): two replies where one is due, a protocol error all the same."""
-    def twice(req, conn):
-        reply = card_side.format_text_reply(["1", "2"])
-        return [(0, reply), (0.02, reply)]
-    srv = ScriptServer(twice)
+def test_a_link_the_card_closed_fails_on_the_polled_exchange():
+    srv = ScriptServer(lambda req, conn: [])
     try:
-        tr = _link(srv)
-        parser, reply = P.ReplyParser(), CycleReply("ff")
-        request = P.getresponse_request("A B")
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
-        assert select.select([tr.sock], [], [], 2.0)[0]
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
-        assert "stale" in tr.latch_reason or "unexpected byte" in tr.latch_reason, \
-            tr.latch_reason
-        assert tr.n_exchanges == 1
-    finally:
-        srv.close()
-
-
-def test_exchange_cycle_without_receive_times_checks_before_the_send():
-    """Where the kernel gives no receive time, the FIONREAD check runs before the send, as
-    in :meth:`Transport.exchange`: the request is not sent."""
-    srv = ScriptServer(_duplicate_then_silent())
-    try:
-        tr = _link(srv)
-        tr._stamped = False
-        parser, reply = P.ReplyParser(), CycleReply("ff")
-        request = P.getresponse_request("A B")
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_OK
-        assert select.select([tr.sock], [], [], 2.0)[0]
-        n = len(srv.requests)
-        assert tr.exchange_cycle(request, reply, parser, _deadline()) == HAL_PROTOCOL
-        assert "stale" in tr.latch_reason and len(srv.requests) == n
+        tr = _link(srv, receive_spin_us=1000.0)
+        srv.drop()
+        cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
+        got = tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(), cl.array)
+        assert got == HAL_IO_ERROR and tr.latched == HAL_IO_ERROR, tr.latch_reason
+        assert "closed" in tr.latch_reason or "failed" in tr.latch_reason, tr.latch_reason
     finally:
         srv.close()

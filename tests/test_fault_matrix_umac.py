@@ -142,6 +142,25 @@ def test_link_fault_injected_by_the_card_trips_and_stops(tmp_path, card, spec, n
     assert_cause_logged(out, cause)
 
 
+def test_a_card_a_reply_behind_trips_on_the_heartbeat_echo_and_says_the_stop_is_unconfirmed(
+        tmp_path, card):
+    """``lag``: from the injection on, every reply is the one due to the line before, each of
+    the right shape. The first cycle reply after it reads back the previous heartbeat: a stale
+    reply, tripped in that cycle. The card still executes every line, so it gets the zero and
+    the kill; but it still answers a reply behind, so the stop's read-back of the amplifiers
+    gets the kill's (empty) reply: the stop is unconfirmed, exit code 3, and says why."""
+    out, hook = umac_run(tmp_path, card.port, inject=lambda n: card.inject("lag"))
+    assert hook.fired_n == AT
+    assert_safe_stop(out, source="hal", names=["protocol"],
+                     detected_at=int(out.record["cycle"][AT]))
+    assert out.error is None and out.record.complete
+    assert out.result.exit_code == 3 and not out.result.stop_confirmed
+    assert "amplifiers not read back" in out.result.stop_unconfirmed_reason, out.result
+    assert_ran_with_force(out, AT)
+    assert_card_stopped(card)
+    assert_cause_logged(out, "stale reply")
+
+
 #: 50 Hz through the relay (its threads share the controller's process), no gravity (no sag
 #: at the lower rate); the reply deadline is 20 periods (0.4 s), a slow reply is held 1.5 s
 RELAYED_HZ = 50

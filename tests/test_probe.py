@@ -89,7 +89,7 @@ def test_the_probe_sends_the_backends_cycle_line(card):
     hb = hw._hb
     assert cycle_line(hw) == hw._fmt_read % (hb + 1)
     assert cycle_line(hw, (0, 0, 0, 0)) == hw._fmt_write % (hb + 2, 0, 0, 0, 0)
-    assert "M1101=0 M1201=0 M1301=0 M1401=0 M0 #1P#2P#3P#4P P101 #1?" in cycle_line(hw, [0] * 4)
+    assert "M1101=0 M1201=0 M1301=0 M1401=0 M0 #1P#2P#3P#4P P101 P100 #1?" in cycle_line(hw, [0] * 4)
 
 
 @pytest.mark.parametrize("latency_ms, rate_hz", [(60.0, 10.0), (600.0, 2.5)])

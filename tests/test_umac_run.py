@@ -107,8 +107,11 @@ def runs(tmp_path_factory):
         state = card.state()
         card.reset(lockstep_s=dt)
         again = card.state()
-        repeat = run(load_config(UMAC_YAML, [*LOCKSTEP, port]), hal="umac", duration=DURATION_S,
-                     mode="fast", record_path=tmp / "repeat.npz", signals=False, status=False)
+        # the repeat polls for each reply (hal.umac.link_io) where the first run blocked: in
+        # lockstep the card's answers do not depend on when they are read, so neither does it
+        repeat = run(load_config(UMAC_YAML, [*LOCKSTEP, port, "hal.umac.receive_spin_us=2000"]),
+                     hal="umac", duration=DURATION_S, mode="fast",
+                     record_path=tmp / "repeat.npz", signals=False, status=False)
     finally:
         card.stop()
     assert done.returncode == 0, (f"rtctl run --hal umac: exit {done.returncode}\n"
@@ -156,7 +159,8 @@ def test_umac_tracks_the_circle_like_sim(runs, record_property):
 
 def test_reset_returns_the_card_to_its_power_on_state(runs):
     """After a whole run (the platform moved, the servo clock ran, the amplifiers were used),
-    ``EMU RESET`` gives the card it had at power-on, and a repeat of the run is the run."""
+    ``EMU RESET`` gives the card it had at power-on, and a repeat of the run is the run (bit
+    for bit, though the repeat polls for its replies and the first run blocked)."""
     pose0 = list(load_config(UMAC_YAML).plant.initial_pose)
     keys = ("servo_cycle", "pose", "counts", "outputs_pct", "amp_enabled", "heartbeat_cycle",
             "killed_by_heartbeat", "plc_kill_cycle")

@@ -51,15 +51,18 @@ SERVO_S = _I10 / 8388608.0 * 1e-3
 
 
 # ----------------------------------------------------------------------------- the date
+HB = 9                       # the heartbeat the line wrote, which each reply reads back
+
+
 def _reply(servo: int) -> list[str]:
-    return [str(servo), "0", "0", "0", "0", "0"] + ["880000000000"] * 4
+    return [str(servo), "0", "0", "0", "0", "0", str(HB)] + ["880000000000"] * 4
 
 
 def test_the_date_unwraps_the_counter_keeps_it_on_a_stale_reply_and_trips_on_a_jump():
     cfg = load_default(BASE)
     hw = UmacHardware.from_config(cfg, build_core_arrays(cfg).model, PERIOD_S)
     hw.state, hw._servo_active, hw._servo_s = HalState.ACTIVE, True, SERVO_S
-    hw._servo, hw._ticks = SERVO_COUNTER_WRAP - 5, -1
+    hw._servo, hw._ticks, hw._hb = SERVO_COUNTER_WRAP - 5, -1, HB
     assert hw._parse(_reply(SERVO_COUNTER_WRAP - 1)) == HAL_OK
     assert hw.sample_time_s[0] == 0.0                       # the activation's first reply
     assert hw._parse(_reply(3)) == HAL_OK                   # across the wrap: 4 cycles on

@@ -14,11 +14,13 @@ the amplifiers on with the output that holds the start pose::
 
 One cycle is ONE GETRESPONSE line, writes first so that a failing read cannot cancel them::
 
-    P100=<n> M1101=<d1> M1201=<d2> M1301=<d3> M1401=<d4> M0 #1P#2P#3P#4P P101 #1?#2?#3?#4?
+    P100=<n> M1101=<d1> M1201=<d2> M1301=<d3> M1401=<d4> M0 #1P#2P#3P#4P P101 P100 #1?#2?#3?#4?
 
 (the outputs in DAC units on the filter-result registers: a register write cannot re-enable
 an amplifier the card killed, where ``#nO`` would), answered by ``servo counter, 4 positions
-[counts], P101, 4 status words`` (10 lines, 6 without ``read_status``) and ACK.
+[counts], P101, P100, 4 status words`` (11 lines, 7 without ``read_status``) and ACK. The
+heartbeat read back is the stale check of the cycle: a reply that does not echo the value this
+request wrote is not this request's (a late reply, a card one reply behind) and trips.
 ``read(t_ns, out_zs)`` sends that line with the outputs of the last ``write`` (of the enable
 before the first) and waits for its reply (bounded by ``exchange_timeout_fraction`` of the
 period); ``write(t_ns, forces)`` only converts and holds the forces (``HAL_CLIPPED`` when a
@@ -26,7 +28,7 @@ force was clipped to the output range). So the forces computed from a reading go
 next exchange, ``measurement_delay_cycles = 1``; a reply accepted up to f periods late is
 ``max_delay_cycles = ceil(f)``. Every reading is dated by the servo counter of its reply
 (``sample_time_s``, :mod:`hal.umac.cycle`). In INACTIVE the line has no outputs
-(``P100=<n> M0 #1P... P101 ...``). The per-cycle path (line and reply packed and parsed in
+(``P100=<n> M0 #1P... P101 P100 ...``). The per-cycle path (line and reply packed and parsed in
 place by compiled kernels, the checks of every reply) is :class:`hal.umac.cycle.CyclePath`;
 the start-up queries and checks of ``configure`` are :class:`hal.umac.startup.StartupChecks`.
 
@@ -36,7 +38,8 @@ trips instead, ``HAL_TIMEOUT`` "host stalled"), and the first reply after a kill
 named fault: ``P101`` set (the heartbeat PLC), a servo-counter jump larger than the heartbeat
 timeout, or an amplifier off or faulted (each named per motor).
 
-Every cycle the reply count, the servo counter and the status words are checked. A wrong count,
+Every cycle the reply count, the heartbeat echo, the servo counter and the status words are
+checked. A wrong count,
 garbage, an ``ERRnnn``, a missed deadline or a lost link is returned as a ``HAL_*`` status
 and latched: the backend moves to ERROR, fires a kill at once (best effort, without waiting),
 and sends no other traffic; writes are never resent. ``deactivate()`` resynchronises (drain,
@@ -60,8 +63,8 @@ import structlog
 
 from hal.interface import HAL_OK, Hardware, HalError, HalState
 from hal.umac import protocol as proto
-from hal.umac.cycle import (FAULT_MASK, HEARTBEAT_WRAP, SERVO_COUNTER_WRAP, STATUS_AMP_ENABLED,
-                            STATUS_FAULT_BITS, STATUS_OPEN_LOOP, CyclePath)
+from hal.umac.cycle import (FAULT_MASK, HEARTBEAT_WRAP, R_WORDS, SERVO_COUNTER_WRAP,
+                            STATUS_AMP_ENABLED, STATUS_FAULT_BITS, STATUS_OPEN_LOOP, CyclePath)
 from hal.umac.scaling import SC_PCT_LIMIT, SC_PCT_PER_N, build_scale, percent_from_force
 from hal.umac.startup import StartupChecks
 from hal.umac.transport import Transport
@@ -163,7 +166,8 @@ class UmacHardware(CyclePath, StartupChecks, Hardware):
             f" I4={card['i4']}" if card["i4"] is not None else "")
         self.transport = Transport(umac["host"], umac["port"],
                                    connect_timeout_s=umac["connect_timeout_s"], clock=clock,
-                                   sync_command=self._setup_line)
+                                   sync_command=self._setup_line,
+                                   receive_spin_us=umac["receive_spin_us"])
         self.parser = proto.ReplyParser(error_ack=umac["error_reply_ends_with_ack"])
         self.scale = build_scale(umac)
         self._deadline_ns = max(1, int(umac["exchange_timeout_fraction"] * period_s * 1e9))
@@ -226,11 +230,15 @@ class UmacHardware(CyclePath, StartupChecks, Hardware):
         m = self.numbers
         hb = self.u["heartbeat"]["variable"].upper()
         tripped = self.u["heartbeat"]["tripped_variable"].upper()
+        # the reads in the order of the reply indices of hal.umac.cycle (R_*): the servo
+        # counter, the positions, the PLC's kill latch, the heartbeat just written read back
+        # (this reply is this request's: the content-based stale check), the status words
         reads = (self.u["card"]["servo_counter"].upper() + " " + "".join(f"#{n}P" for n in m)
-                 + f" {tripped}")
-        if self.u["read_status"]:
+                 + f" {tripped} {hb}")
+        self.read_status = bool(self.u["read_status"])
+        if self.read_status:
             reads += " " + "".join(f"#{n}?" for n in m)
-        self.n_reply = 6 + (4 if self.u["read_status"] else 0)
+        self.n_reply = R_WORDS + (4 if self.read_status else 0)
         # the outputs go to M-variables on the filter-result registers (DAC units), never as
         # '#nO': writing a register cannot re-enable an amplifier that the card killed
         outs = [str(v).upper() for v in self.u["output"]["variables"]]

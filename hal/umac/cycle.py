@@ -19,6 +19,14 @@ from the first reply of the activation (t = 0 there). ``read`` writes that date 
 ``sample_time_s[0]`` (:mod:`hal.interface`). A reply whose counter did not move is
 ``HAL_STALE`` and keeps the date; a jump larger than the heartbeat timeout is a card kill
 (a trip), so every date the loop uses comes from an advance the card's watchdog allows.
+
+Stale replies: the line writes the heartbeat and reads it back (``R_ECHO``), so every reply
+names the request it answers. A reply whose echo is not the value this request wrote (a reply
+that came late, after its own deadline; a card one reply behind; bytes that were waiting
+before the request) is ``HAL_PROTOCOL``: the backend latches ERROR and kills. The check
+is on the content, so it costs no system call (the transport's cycle path makes two, a send and
+a receive, as the plainest client does) and it catches what a check of the socket before the
+send cannot: a stale reply that arrives after the request went out.
 """
 
 from __future__ import annotations
@@ -37,7 +45,15 @@ from rtctl.model._jit import compiled_entry
 from rtctl.model.layout import ST_NONFINITE
 
 __all__ = ["CyclePath", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
-           "FAULT_MASK", "HEARTBEAT_WRAP", "SERVO_COUNTER_WRAP"]
+           "FAULT_MASK", "HEARTBEAT_WRAP", "SERVO_COUNTER_WRAP", "R_SERVO", "R_POSITIONS",
+           "R_TRIPPED", "R_ECHO", "R_WORDS"]
+
+# the cycle reply's lines (hal.umac.backend builds the reads in this order)
+R_SERVO = 0                    # the servo counter M0
+R_POSITIONS = slice(1, 5)      # #1P..#4P [counts]
+R_TRIPPED = 5                  # the heartbeat PLC's kill latch (P101)
+R_ECHO = 6                     # the heartbeat this request wrote, read back (P100)
+R_WORDS = 7                    # first of the four status words #n? (with read_status)
 
 # `#n?` = word 1 (bits 47..24 here) and word 2 (bits 23..0)
 STATUS_AMP_ENABLED = 1 << (24 + 19)
@@ -64,15 +80,15 @@ class CyclePath:
         """The cycle's preallocated line, reply and buffers (after ``_build_lines``)."""
         self._line_write = CycleLine(self._fmt_write)
         self._line_read = CycleLine(self._fmt_read)
-        self._reply = CycleReply("f" * 6 + "x" * (self.n_reply - 6))
-        for i in range(6, self.n_reply):
+        self._reply = CycleReply("f" * R_WORDS + "x" * (self.n_reply - R_WORDS))
+        for i in range(R_WORDS, self.n_reply):
             self._reply.set_masks(i, FAULT_MASK, STATUS_AMP_ENABLED)
         # the percent outputs the next exchange carries ARE the line's inputs (a view)
         self._pct = self._line_write.inputs[1:5]
         self._values = self._reply.values
-        self._status = self._reply.words[6:self.n_reply]
+        self._status = self._reply.words[R_WORDS:self.n_reply]
         # the last reading that parsed (kept across a bad one): the reply's own copy
-        self._zs = self._reply.kept[1:5]
+        self._zs = self._reply.kept[R_POSITIONS]
         self._reply.bind(self.transport._array)     # the receive buffer, parsed in place
         self._forces_bound = None       # the caller's force array, once seen (see write)
         self._put_forces = percent_from_force
@@ -88,7 +104,7 @@ class CyclePath:
         current ``scale`` and ``_dac_per_pct`` (at start and after the card's Ixx69 is read)."""
         self._line_write.scale[1:5] = self._dac_per_pct
         for i in range(4):
-            self._reply.set_affine(1 + i, float(self.scale[SC_M_PER_COUNT + i]),
+            self._reply.set_affine(R_POSITIONS.start + i, float(self.scale[SC_M_PER_COUNT + i]),
                                    float(self.scale[SC_OFFSET + i]))
 
     def _next_heartbeat(self) -> int:
@@ -119,7 +135,7 @@ class CyclePath:
             line = self._line_read
         self._hb = hb = self._hb % _HB_MOD + 1          # _next_heartbeat(), inline
         got = self.transport.exchange_cycle(line.encode(hb), self._reply, self.parser,
-                                            t_send + self._deadline_ns)
+                                            t_send + self._deadline_ns, line.array)
         if isinstance(got, int):
             if got:
                 return self._fail(got, self.transport.latch_reason)
@@ -140,7 +156,7 @@ class CyclePath:
         """The reply the kernel parsed in place (every value finite, the positions in
         ``_zs``, the word flags set): the checks of :meth:`_check`; a ``HAL_*`` status."""
         v = self._values
-        return self._check(int(v.item(0)), v.item(5))
+        return self._check(int(v.item(R_SERVO)), v.item(R_TRIPPED), v.item(R_ECHO))
 
     def _parse(self, lines) -> int:
         """The general path: the reply's text lines parsed with ``float`` / ``int``, then the
@@ -149,10 +165,11 @@ class CyclePath:
         if len(lines) != self.n_reply:
             return self._fail(HAL_PROTOCOL, f"{len(lines)} reply lines, expected {self.n_reply}")
         try:
-            servo = int(float(lines[0]))
-            counts = (float(lines[1]), float(lines[2]), float(lines[3]), float(lines[4]))
-            tripped = float(lines[5])
-            words = [int(text, 16) for text in lines[6:]]
+            servo = int(float(lines[R_SERVO]))
+            counts = tuple(float(text) for text in lines[R_POSITIONS])
+            tripped = float(lines[R_TRIPPED])
+            echo = float(lines[R_ECHO])
+            words = [int(text, 16) for text in lines[R_WORDS:]]
             if any(not 0 <= w < 1 << 63 for w in words):
                 raise ValueError("status word out of range")
         except (ValueError, OverflowError):
@@ -169,12 +186,16 @@ class CyclePath:
             if w & FAULT_MASK or not w & STATUS_AMP_ENABLED:
                 flags |= 1 << (6 + i)
         self._reply.flags = flags
-        return self._check(servo, tripped)
+        return self._check(servo, tripped, echo)
 
-    def _check(self, servo: int, tripped: float) -> int:
-        """The checks of every cycle reply (either path): the servo counter (stale, a jump
-        past the heartbeat timeout), the PLC's kill latch, the amplifier status words; dates
-        the reading (module docstring). A ``HAL_*`` status."""
+    def _check(self, servo: int, tripped: float, echo: float) -> int:
+        """The checks of every cycle reply (either path): the heartbeat echo (a stale reply),
+        the servo counter (stale, a jump past the heartbeat timeout), the PLC's kill latch, the
+        amplifier status words; dates the reading (module docstring). A ``HAL_*`` status."""
+        if echo != self._hb:
+            return self._fail(HAL_PROTOCOL, f"stale reply: it reads back heartbeat {echo:g} where "
+                              f"this request wrote {self._hb} (a late reply, or the card a reply "
+                              "behind)")
         active = self.state == _ACTIVE
         status = HAL_OK
         if servo == self._servo:
@@ -200,7 +221,7 @@ class CyclePath:
         if active and tripped != 0.0:
             return self._fail(HAL_AMP_FAULT, f"card kill: the heartbeat PLC killed the motors "
                               f"({self.u['heartbeat']['tripped_variable']} = {tripped:g})")
-        if self.n_reply == 10 and self._reply.flags:
+        if self.read_status and self._reply.flags:
             faults = 0
             for w in self._status:
                 faults |= int(w) & FAULT_MASK

@@ -166,6 +166,8 @@ class CycleLine:
         backend's own buffer).
     scale : ndarray (nf,)
         The factors (writable: set from the card's settings at configure time).
+    array : ndarray uint8
+        The request buffer: every memoryview :meth:`encode` returns is its start.
     """
 
     def __init__(self, fmt: str, scale=None) -> None:
@@ -201,7 +203,7 @@ class CycleLine:
         self.request = bytearray(cap + len(lit))
         self.request[0:6] = bytes((proto.VR_DOWNLOAD, proto.VR_PMAC_GETRESPONSE, 0, 0, 0, 0))
         self.request[cap:] = lit
-        self._out = np.frombuffer(self.request, dtype=np.uint8)
+        self._out = self.array = np.frombuffer(self.request, dtype=np.uint8)
         whole = memoryview(self.request)
         self._views = tuple(whole[:k] for k in range(cap + 1))
         self.n_general = 0

@@ -143,6 +143,9 @@ UMAC_SECTION = Section("The Delta Tau UMAC (Turbo PMAC2) backend over the PMAC E
     "exchange_timeout_fraction": Key(float, 0.8, lo=0, lo_open=True, hi=100,
                                      doc="deadline of the per-cycle exchange, as a fraction of "
                                          "the loop period"),
+    "receive_spin_us": Key(float, 0.0, unit="us", lo=0, hi=20000,
+                           doc="window in which the cycle polls for its reply without blocking "
+                               "(a busy core, no scheduler wake-up) before it blocks; 0 = block"),
     "read_status": Key(bool, True, doc="read '#n?' of the four motors in every cycle"),
     "max_line_chars": Key(int, 255, lo=32, hi=1492, assumption=True,
                           doc="longest command line sent (the card's limit is UNCONFIRMED)"),

@@ -7,8 +7,10 @@ The transport moves bytes; framing is :mod:`hal.umac.protocol`'s job. Rules:
   with a kernel receive timeout (``SO_RCVTIMEO``, set from the time left, changed only when
   that moves by more than a step), so waiting for a reply is one ``recv`` system call, as in
   the plainest client; sends never block (``MSG_DONTWAIT``, then a bounded wait).
-* The stale-byte check before each request asks the kernel how many bytes are waiting
-  (``FIONREAD``): one system call and no exception in the usual case of none.
+* The stale-byte check before each request of :meth:`exchange` asks the kernel how many bytes
+  are waiting (``FIONREAD``): one system call and no exception in the usual case of none. The
+  cycle's exchange (:mod:`hal.umac.transport_cycle`) leaves it out: its stale check is on the
+  reply's content, in the backend.
 * The first failure (socket error, closed link, missed deadline, garbage, stale bytes before a
   request) is **latched**: from then on no byte is sent or read until :meth:`reset`. The only
   exception is :meth:`send_now`, the best-effort path of a safe stop.
@@ -34,9 +36,9 @@ import numpy as np
 import structlog
 
 from hal.interface import HAL_IO_ERROR, HAL_OK, HAL_PROTOCOL, HAL_TIMEOUT, HalError
+from hal.umac import link_io
 from hal.umac import protocol as proto
-from hal.umac.transport_cycle import (RCVTIMEO_STEP_NS, RTT_RING, CycleLink,
-                                     enable_receive_times)
+from hal.umac.transport_cycle import RCVTIMEO_STEP_NS, RTT_RING, CycleLink
 
 __all__ = ["Transport", "FLUSH_ACKS"]
 
@@ -66,6 +68,10 @@ class Transport(CycleLink):
         The command line of the sync probe in :meth:`reset`; it must answer a bare ACK. The
         backend uses its start-up settings (``I3=2 I6=1 I4=0``), which also restore the
         framing the parser needs.
+    receive_spin_us : float
+        Window [us] in which the cycle's exchange polls for its reply without blocking, in
+        compiled code without the GIL, before it blocks (:mod:`hal.umac.link_io`); 0 = block
+        at once.
 
     Attributes
     ----------
@@ -81,7 +87,7 @@ class Transport(CycleLink):
 
     def __init__(self, host: str, port: int, *, connect_timeout_s: float = 1.0,
                  clock: Callable[[], int] = time.monotonic_ns, recv_size: int = 8192,
-                 sync_command: str = "") -> None:
+                 sync_command: str = "", receive_spin_us: float = 0.0) -> None:
         self.host = host
         self.port = int(port)
         self.connect_timeout_s = float(connect_timeout_s)
@@ -104,8 +110,15 @@ class Transport(CycleLink):
         self._t_sent = 0
         self._nread = array.array("i", [0])       # FIONREAD answer
         self._rcv_steps = -1                       # SO_RCVTIMEO set, in RCVTIMEO_STEP_NS
-        self._stamped = False                      # receives carry the kernel's receive time
-        self._bufs = [self._buf]
+        if not 0.0 <= receive_spin_us <= 1e6:
+            raise ValueError(f"receive_spin_us = {receive_spin_us!r}: must be in [0, 1e6] us")
+        self.spin_ns = int(round(receive_spin_us * 1e3))
+        self._fd = -1
+        self._ts = np.zeros(2, dtype=np.int64)     # the poll's timespec workspace
+        self._poll_bound = None                    # the request array the poll is bound to
+        self.n_spin_misses = 0                     # polled exchanges that then had to block
+        if self.spin_ns:
+            link_io.warm_up(self._array, self._ts)
 
     # ------------------------------------------------------------------ link
     @property
@@ -127,9 +140,9 @@ class Transport(CycleLink):
             raise HalError(f"cannot connect to the card at {self.host}:{self.port} "
                            f"(timeout {self.connect_timeout_s} s): {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._stamped = enable_receive_times(sock)   # for the cycle's stale-byte check
         sock.settimeout(None)          # blocking; receives are bounded by SO_RCVTIMEO
         self.sock = sock
+        self._fd = sock.fileno()
         self._rcv_steps = -1
         log.debug("umac_connected", host=self.host, port=self.port)
 
@@ -142,6 +155,7 @@ class Transport(CycleLink):
         ``linger_s`` has passed.
         """
         sock, self.sock = self.sock, None
+        self._fd = -1
         if sock is None:
             return
         try:

@@ -18,11 +18,13 @@ import time
 from collections.abc import Iterator
 
 from hal.interface import HalError
+from hal.umac import protocol as proto
 from hal.umac.backend import STATUS_AMP_ENABLED, UmacHardware
+from hal.umac.cycle import R_ECHO, R_POSITIONS, R_TRIPPED, R_WORDS
 from rtctl.runtime.loop import STOP_SIGNALS
 
 __all__ = ["Stopped", "guarded", "query", "query_numbers", "amplifiers_on", "cycle_line",
-           "exchange", "connect"]
+           "cycle_reply", "exchange", "connect"]
 
 
 class Stopped(Exception):
@@ -102,6 +104,26 @@ def cycle_line(hw: UmacHardware, dac=None) -> str:
     if dac is None:
         return hw._fmt_read % hw._next_heartbeat()
     return hw._fmt_write % ((hw._next_heartbeat(),) + tuple(float(d) for d in dac))
+
+
+def cycle_reply(hw: UmacHardware, reply, what: str) -> tuple[list[float], float, list[int]]:
+    """The fields of the reply to the last :func:`cycle_line`: positions [counts], the PLC's
+    kill latch, the status words ([] without ``read_status``). HalError naming ``what`` for a
+    reply that is not a whole cycle reply, or not this line's (the heartbeat it reads back is
+    not the one the line wrote: a stale reply)."""
+    lines = reply.lines
+    if reply.kind != proto.ReplyKind.OK or len(lines) != hw.n_reply:
+        raise HalError(f"{what}: unexpected cycle reply {reply.kind.name} {list(lines)!r}")
+    try:
+        counts = [float(x) for x in lines[R_POSITIONS]]
+        tripped, echo = float(lines[R_TRIPPED]), float(lines[R_ECHO])
+        words = [int(w, 16) for w in lines[R_WORDS:]]
+    except ValueError as exc:
+        raise HalError(f"{what}: unreadable cycle reply {list(lines)!r}") from exc
+    if echo != hw._hb:
+        raise HalError(f"{what}: stale reply: it reads back heartbeat {echo:g} where the line "
+                       f"wrote {hw._hb}")
+    return counts, tripped, words
 
 
 def wall_sleep(seconds: float) -> None:

@@ -34,7 +34,8 @@ from hal.umac.backend import STATUS_AMP_ENABLED, STATUS_FAULT_BITS
 from hal.umac.scaling import metres_from_counts_checked, percent_from_force_checked
 from rtctl.bringup import commission as C
 from rtctl.bringup import commission_match as CM
-from rtctl.bringup.bringup_link import amplifiers_on, cycle_line, exchange, query, query_numbers
+from rtctl.bringup.bringup_link import (amplifiers_on, cycle_line, cycle_reply, exchange, query,
+                                       query_numbers)
 
 __all__ = ["Aborted", "read_settings", "read_positions", "read_rest", "push", "push_lines",
            "push_duration", "commission"]
@@ -88,12 +89,8 @@ def read_settings(hw, cfg) -> list[tuple[str, str, str, bool]]:
 
 
 def _parse(hw, reply) -> tuple[np.ndarray, float, list[int]]:
-    lines = reply.lines
-    if reply.kind != proto.ReplyKind.OK or len(lines) != hw.n_reply:
-        raise HalError(f"unexpected cycle reply {reply.kind.name} {list(lines)!r}")
-    zs = metres_from_counts_checked(hw.scale, [float(x) for x in lines[1:5]])
-    words = [int(w, 16) for w in lines[6:10]] if hw.n_reply == 10 else []
-    return zs, float(lines[5]), words
+    counts, tripped, words = cycle_reply(hw, reply, "commission")
+    return metres_from_counts_checked(hw.scale, counts), tripped, words
 
 
 def _cycle(hw, dac=None):

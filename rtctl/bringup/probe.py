@@ -137,7 +137,7 @@ def measure_rate(hw, rate_hz: float, seconds: float, *, read_only: bool = False,
     Raises HalError when a reply shows an amplifier enabled or an unexpected reply.
     """
     from hal.umac.backend import STATUS_AMP_ENABLED
-    from rtctl.bringup.bringup_link import cycle_line, wall_sleep
+    from rtctl.bringup.bringup_link import cycle_line, cycle_reply, wall_sleep
     clock = hw.clock if clock is None else clock
     sleep = wall_sleep if sleep is None else sleep
     n = max(1, int(round(seconds * rate_hz)))
@@ -159,16 +159,11 @@ def measure_rate(hw, rate_hz: float, seconds: float, *, read_only: bool = False,
                 raise HalError(f"probe: the link did not recover ({hw.transport.latch_reason})")
         else:
             out[k] = t1 - t0
-            reply = replies[-1]
-            if reply.kind != proto.ReplyKind.OK or len(reply.lines) != hw.n_reply:
-                raise HalError(f"probe: unexpected cycle reply {reply.kind.name} "
-                               f"{list(reply.lines)!r}")
-            if hw.n_reply == 10:
-                on = [m for m, w in zip(hw.numbers, reply.lines[6:10])
-                      if int(w, 16) & STATUS_AMP_ENABLED]
-                if on:
-                    raise HalError(f"probe: amplifiers of motors {on} read enabled: the probe "
-                                   "runs with the amplifiers off only")
+            _, _, words = cycle_reply(hw, replies[-1], "probe")
+            on = [m for m, w in zip(hw.numbers, words) if w & STATUS_AMP_ENABLED]
+            if on:
+                raise HalError(f"probe: amplifiers of motors {on} read enabled: the probe "
+                               "runs with the amplifiers off only")
         k += 1
         t_next += period_ns
         now = clock()

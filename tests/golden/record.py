@@ -72,7 +72,9 @@ OPTION_VALUES = {
 }
 MAIN = (L.OPT_CONTROLLER, L.OPT_LAW, L.OPT_ALLOC, L.OPT_VEL_EST, L.OPT_TRAJ)
 
-# the backend's templates (hal/umac/backend.py) and the percent-output form
+# the backend's templates (hal/umac/backend.py) when recorded, and the percent-output form
+# (the backend's line has since read back P100 after P101: one more read, which the codec
+# packs and parses as any other, so these cases still cover it)
 LINE_TEMPLATES = (
     "P100=%d M1101=%.0f M1201=%.0f M1301=%.0f M1401=%.0f M0 #1P#2P#3P#4P P101 #1?#2?#3?#4?",
     "P100=%d M0 #1P#2P#3P#4P P101 #1?#2?#3?#4?",
