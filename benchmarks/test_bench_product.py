@@ -103,9 +103,13 @@ def test_product_cycle_umac(cfg, period_s, tmp_path, unpinned):
     from conftest import ROOT
     # a 50-period reply deadline, so no stall of a shared machine trips the bench; the gain
     # check would then have to cover 50 cycles of delay, which no gains pass, so it is off (the
-    # platform holds its pose: the bench times the cycle, not the tracking)
+    # platform holds its pose: the bench times the cycle, not the tracking). In fast mode the
+    # loop asks faster than the card's servo clock (a 443 us servo cycle, exchanges of ~0.1 ms),
+    # so several replies in a row carry the same servo counter: stale reads by design here, not
+    # a fault of the link (how many depends on how fast the exchange is), so they are tolerated
     sets = ["trajectory.kind=hold", "hal.umac.heartbeat.timeout_servo_cycles=4000",
-            "hal.umac.exchange_timeout_fraction=50", "gain_check.enabled=false"]
+            "hal.umac.exchange_timeout_fraction=50", "gain_check.enabled=false",
+            "supervisor.hal_stale_max_cycles=1000000"]
     base = load_config(ROOT / "config" / "umac.yaml", sets)
     with unpinned():
         handle = emulator.start_emulator_process(base, port=0)
