@@ -5,14 +5,15 @@
 clock in lockstep (one host period of card time per cycle line), the loop in fast mode. The
 probe of :mod:`tests.alloc_probe`, in a child interpreter of its own, counts the interpreter's allocated blocks at cycle ``START`` and at
 cycle ``START + N_CYCLES``. Each cycle: the line packed into its preallocated request, one
-``send``, one receive into the preallocated buffer, the reply parsed in place by the kernel,
-the checks, the control step, the supervisor, the telemetry row.
+``send``, one receive into the preallocated buffer (or, polled, both in one compiled call:
+``hal.umac.receive_spin_us``), the reply parsed in place by the kernel, the checks, the
+control step, the supervisor, the telemetry row. Both receive modes are measured.
 
 The allowed slack, from the design: everything a cycle keeps from one cycle to the next is a
 slot that is overwritten (the heartbeat, the servo counter and its unwrapped count, the time of
 the last confirmed exchange, the link's counters: each an int replaced by another, one block
-for one block) or an array element; every other object (the reply's tuple from
-``recvmsg_into``, floats of the arithmetic) dies within the cycle. So the design's count is 0,
+for one block) or an array element; every other object (the ints of the
+deadline's arithmetic, floats) dies within the cycle. So the design's count is 0,
 and a block kept per cycle shows as 10^4. The only difference left between two samples at the
 same point of two identical cycles is the occupancy of the interpreter's free lists (floats,
 tuples) and of pymalloc's partially used pools, which hold what the last few cycles released:
@@ -54,9 +55,11 @@ def emu():
     handle.stop()
 
 
-def test_umac_cycle_keeps_no_blocks_over_10k_cycles(emu, tmp_path):
+@pytest.mark.parametrize("spin_us", [0.0, 2000.0], ids=["block", "poll"])
+def test_umac_cycle_keeps_no_blocks_over_10k_cycles(emu, tmp_path, spin_us):
     emu.reset(lockstep_s=1.0 / RATE_HZ)
-    out = measure("umac", START, SLACK_BLOCKS, tmp_path, [*BASE, f"hal.umac.port={emu.port}"])
+    out = measure("umac", START, SLACK_BLOCKS, tmp_path, [*BASE, f"hal.umac.port={emu.port}",
+                                                          f"hal.umac.receive_spin_us={spin_us}"])
     # the cycles measured ran the compiled path (a run that fell back to the general parser
     # every cycle would measure something else)
     hal_info = out["hal_info"]
