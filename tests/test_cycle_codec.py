@@ -265,8 +265,11 @@ def test_exchange_cycle_parses_a_plain_reply_in_place(spin_us):
     assert [r.lines for r in general] == [("7", "-12.5")]
 
 
+SPLIT = [(0, b"7\r-1"), (0.01, b"2.5\r\x06")]
+
+
 @pytest.mark.parametrize("answer", [
-    [(0, b"7\r-1"), (0.01, b"2.5\r\x06")],           # split across two receives
+    SPLIT,                                            # split across two receives
     [(0, b"7\r\x07ERR003\r")],                        # an error
     [(0, card_side.format_text_reply(["7", "-12.5", "3"]))],  # a line too many (the backend judges)
     [(0, card_side.format_text_reply(["7", "x"]))],           # not a number (the backend judges)
@@ -276,6 +279,11 @@ def test_exchange_cycle_parses_a_plain_reply_in_place(spin_us):
 @SPINS
 def test_exchange_cycle_returns_what_exchange_returns_otherwise(answer, spin_us):
     got, values, general = _both(lambda req, conn: answer, spin_us=spin_us)
+    if got == HAL_OK and answer is SPLIT:
+        # the two segments arrived together (the client ran only after the server's 10 ms):
+        # a whole plain reply, parsed in place, with what the general exchange parsed
+        assert values.tolist() == [float(x) for x in general[0].lines]
+        return
     assert values is None and got == general
 
 
@@ -297,11 +305,16 @@ def test_a_reply_later_than_the_poll_window_is_taken_by_the_blocking_receive():
 
 
 def test_a_link_the_card_closed_fails_on_the_polled_exchange():
-    srv = ScriptServer(lambda req, conn: [])
+    """The card closes the link after its first reply (the first exchange has been served, so
+    the server holds the connection it then closes): the next polled exchange fails, latched
+    as an I/O error (a closed link or a reset, whichever the kernel reports first)."""
+    srv = ScriptServer(lambda req, conn: [(0, card_side.format_text_reply(["7", "-12.5"]))])
     try:
         tr = _link(srv, receive_spin_us=1000.0)
-        srv.drop()
         cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
+        assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(),
+                                 cl.array) == HAL_OK
+        srv.drop()
         got = tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(), cl.array)
         assert got == HAL_IO_ERROR and tr.latched == HAL_IO_ERROR, tr.latch_reason
         assert "closed" in tr.latch_reason or "failed" in tr.latch_reason, tr.latch_reason
