@@ -181,11 +181,7 @@ class Emulator:
             raise ValueError(f"lockstep jitter = {jitter_s!r} s: must be in [0, lockstep "
                              f"period = {lockstep_s!r} s)")
         self._set_lockstep_jitter(jitter_s, jitter_seed)
-        with self._lock:
-            self._next = dict.fromkeys(self._next, 0)
-            self._timed = []
-        self._lag = False
-        self._stall_until = 0.0
+        self._drop_faults()
         old = self.card
         with old.lock:
             self.card = self._power_on(lockstep_s)
@@ -469,13 +465,17 @@ class Emulator:
     def clear_faults(self) -> None:
         """Clear pending and latched faults and any stall, and restart the service-time
         statistics."""
+        self._drop_faults()
+        self.n_served = 0
+        self.card.clear_faults()
+
+    def _drop_faults(self) -> None:
+        """No pending, timed or lasting fault (one-shots, timed specs, lag, stall)."""
         with self._lock:
             self._next = dict.fromkeys(self._next, 0)
             self._timed = []
         self._lag = False
         self._stall_until = 0.0
-        self.n_served = 0
-        self.card.clear_faults()
 
     def state(self) -> dict:
         """The card's state plus the server's counters."""

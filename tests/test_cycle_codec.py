@@ -17,6 +17,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -288,19 +290,32 @@ def test_exchange_cycle_returns_what_exchange_returns_otherwise(answer, spin_us)
 
 
 def test_a_reply_later_than_the_poll_window_is_taken_by_the_blocking_receive():
-    """Window 1 ms, reply after 0.5 s: the poll ends without it (counted), the exchange blocks
-    under its deadline (10 s) and parses the reply as usual."""
-    srv = ScriptServer(lambda req, conn: [(0.5, card_side.format_text_reply(["7", "-12.5"]))])
+    """Window 1 ms. The card answers the first request only once the link has entered its
+    blocking receive (the poll ended without the reply: counted), which then takes it and the
+    exchange parses it as usual; the second request is never answered: the poll misses again
+    and the blocking receive ends at the 50 ms deadline."""
+    released = threading.Event()
+    never = threading.Event()
+    answers = iter([[(released, card_side.format_text_reply(["7", "-12.5"]))],
+                    [(never, b"")]])
+    srv = ScriptServer(lambda req, conn: next(answers))
     try:
         tr = _link(srv, receive_spin_us=1000.0)
+        blocking_receive = tr._recv
+
+        def receive(deadline_ns):
+            released.set()                # the reply goes out after the poll gave up
+            return blocking_receive(deadline_ns)
+        tr._recv = receive
         cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
         assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(),
                                  cl.array) == HAL_OK
         assert reply.values.tolist() == [7.0, -12.5] and tr.n_spin_misses == 1
         assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(0.05),
-                                 cl.array) == HAL_TIMEOUT                  # 0.5 s > 50 ms
+                                 cl.array) == HAL_TIMEOUT
         assert tr.n_spin_misses == 2 and "deadline" in tr.latch_reason
     finally:
+        never.set()
         srv.close()
 
 

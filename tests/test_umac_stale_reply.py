@@ -55,24 +55,44 @@ def test_the_reply_layout_reads_back_the_heartbeat_variable(hw):
         assert queries[0] == "M0" and queries[R_WORDS:] == ["#1?", "#2?", "#3?", "#4?"]
 
 
+def _feed(hw, lines, path: str) -> int:
+    """One cycle reply through the general path (``_parse``) or the compiled one (the decode
+    kernel on a bound buffer, then ``_accept``)."""
+    if path == "general":
+        return hw._parse(lines)
+    data = np.frombuffer(card_side.format_text_reply(lines), dtype=np.uint8)
+    buf = np.zeros(4096, dtype=np.uint8)
+    buf[:data.shape[0]] = data
+    hw._reply.bind(buf)
+    assert hw._reply.decode(buf, data.shape[0]) >= 0, "the reply left the fast path"
+    return hw._accept()
+
+
 @pytest.mark.parametrize("path", ["general", "compiled"])
 def test_a_reply_that_reads_back_another_heartbeat_trips(hw, path):
     hw._hb = 41
 
     def feed(lines) -> int:
-        if path == "general":
-            return hw._parse(lines)
-        data = np.frombuffer(card_side.format_text_reply(lines), dtype=np.uint8)
-        buf = np.zeros(4096, dtype=np.uint8)
-        buf[:data.shape[0]] = data
-        hw._reply.bind(buf)
-        assert hw._reply.decode(buf, data.shape[0]) >= 0, "the reply left the fast path"
-        return hw._accept()
+        return _feed(hw, lines, path)
     assert feed(_lines(101, 41)) & HAL_FAULT_MASK == 0 and hw.state == HalState.ACTIVE
     hw._hb = 42
     assert feed(_lines(102, 41)) == HAL_PROTOCOL        # the previous request's reply
     assert hw.state == HalState.ERROR
     assert "stale reply" in hw.error and "heartbeat 41" in hw.error and "wrote 42" in hw.error
+
+
+def test_both_decode_paths_flag_the_same_status_lines(hw):
+    """A status word without the amplifier-enabled bit, on motor 3: the same flag bit (its
+    reply line's) from the kernel and from the general path, and the same trip."""
+    hw._hb = 5
+    lines = _lines(101, 5)
+    lines[R_WORDS + 2] = f"{1 << 23:06X}{0:06X}"             # activated, amplifier off
+    flags = []
+    for path in ("compiled", "general"):
+        hw.state, hw._servo, hw.error = HalState.ACTIVE, 100, None
+        assert _feed(hw, lines, path) & HAL_FAULT_MASK
+        flags.append(hw._reply.flags)
+    assert flags[0] == flags[1] == 1 << (R_WORDS + 2), flags
 
 
 def test_a_stale_reply_that_arrives_after_the_request_is_refused():

@@ -46,7 +46,7 @@ from rtctl.model.layout import ST_NONFINITE
 
 __all__ = ["CyclePath", "STATUS_AMP_ENABLED", "STATUS_OPEN_LOOP", "STATUS_FAULT_BITS",
            "FAULT_MASK", "HEARTBEAT_WRAP", "SERVO_COUNTER_WRAP", "R_SERVO", "R_POSITIONS",
-           "R_TRIPPED", "R_ECHO", "R_WORDS"]
+           "R_TRIPPED", "R_ECHO", "R_WORDS", "cycle_fields"]
 
 # the cycle reply's lines (hal.umac.backend builds the reads in this order)
 R_SERVO = 0                    # the servo counter M0
@@ -66,6 +66,20 @@ SERVO_COUNTER_WRAP = 1 << 24
 _HB_MOD = HEARTBEAT_WRAP - 1
 _ACTIVE, _INACTIVE, _ERROR = HalState.ACTIVE, HalState.INACTIVE, HalState.ERROR
 _OK = proto.ReplyKind.OK
+
+
+def cycle_fields(lines) -> tuple[int, tuple, float, float, list[int]]:
+    """The cycle reply's text lines (``R_*`` order) parsed with ``float`` / ``int``: servo
+    counter, positions [counts], the PLC's kill latch, the heartbeat read back, the status
+    words. ValueError (or OverflowError) for a line that does not parse or a word out of range;
+    the caller checks the line count first."""
+    servo = int(float(lines[R_SERVO]))
+    counts = tuple(float(text) for text in lines[R_POSITIONS])
+    tripped, echo = float(lines[R_TRIPPED]), float(lines[R_ECHO])
+    words = [int(text, 16) for text in lines[R_WORDS:]]
+    if any(not 0 <= w < 1 << 63 for w in words):
+        raise ValueError("status word out of range")
+    return servo, counts, tripped, echo, words
 
 
 class CyclePath:
@@ -165,13 +179,7 @@ class CyclePath:
         if len(lines) != self.n_reply:
             return self._fail(HAL_PROTOCOL, f"{len(lines)} reply lines, expected {self.n_reply}")
         try:
-            servo = int(float(lines[R_SERVO]))
-            counts = tuple(float(text) for text in lines[R_POSITIONS])
-            tripped = float(lines[R_TRIPPED])
-            echo = float(lines[R_ECHO])
-            words = [int(text, 16) for text in lines[R_WORDS:]]
-            if any(not 0 <= w < 1 << 63 for w in words):
-                raise ValueError("status word out of range")
+            servo, counts, tripped, echo, words = cycle_fields(lines)
         except (ValueError, OverflowError):
             return self._fail(HAL_PROTOCOL, f"unreadable cycle reply {list(lines)!r}")
         self._counts[:] = counts
@@ -184,7 +192,7 @@ class CyclePath:
         for i, w in enumerate(words):
             self._status[i] = w
             if w & FAULT_MASK or not w & STATUS_AMP_ENABLED:
-                flags |= 1 << (6 + i)
+                flags |= 1 << (R_WORDS + i)     # the line's bit, as the kernel sets it
         self._reply.flags = flags
         return self._check(servo, tripped, echo)
 

@@ -203,19 +203,19 @@ class CycleLine:
         self.request = bytearray(cap + len(lit))
         self.request[0:6] = bytes((proto.VR_DOWNLOAD, proto.VR_PMAC_GETRESPONSE, 0, 0, 0, 0))
         self.request[cap:] = lit
-        self._out = self.array = np.frombuffer(self.request, dtype=np.uint8)
+        self.array = np.frombuffer(self.request, dtype=np.uint8)
         whole = memoryview(self.request)
         self._views = tuple(whole[:k] for k in range(cap + 1))
         self.n_general = 0
         # compile (or load) the kernel now, not in the cycle; then call it without the dispatch
-        encode_line(self._out, self._table, math.nan)
-        self._encode = compiled_entry(encode_line, (self._out, self._table, 0.0)) or encode_line
+        encode_line(self.array, self._table, math.nan)
+        self._encode = compiled_entry(encode_line, (self.array, self._table, 0.0)) or encode_line
 
     def encode(self, first: float = math.nan):
         """The request for the current ``inputs``, the first field set to ``first`` unless
         that is NaN (a memoryview into the preallocated buffer, valid until the next call;
         bytes from the general path)."""
-        n = self._encode(self._out, self._table, first)
+        n = self._encode(self.array, self._table, first)
         if n < 0:
             self.n_general += 1
             return self.general()

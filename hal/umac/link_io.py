@@ -1,8 +1,8 @@
 """The cycle's send and a bounded poll for its reply, in one compiled call without the GIL.
 
 A blocking receive sleeps until the reply arrives and then waits for the scheduler to wake the
-thread: on the development VM that wake-up is tens of microseconds, a quarter of a loopback
-round trip to the card emulator. :func:`send_poll_recv` sends the request and then polls the
+thread: on the development VM that wake-up is tens of microseconds, about a fifth of a
+loopback round trip to the card emulator. :func:`send_poll_recv` sends the request and then polls the
 socket without blocking (``MSG_DONTWAIT``) for up to a window (``hal.umac.receive_spin_us``),
 so a reply that comes within the window is taken as soon as it is there; the transport then
 blocks for the rest of the deadline as usual (:meth:`hal.umac.transport_cycle.CycleLink.
@@ -20,17 +20,19 @@ where the error, if any, is raised and latched with its message.
 
 from __future__ import annotations
 
+import socket
+import time
+
 import numpy as np
 from numba.core import types as nbt
 
 from rtctl.model._jit import kernel
 
-__all__ = ["send_poll_recv", "warm_up", "POLL_NO_REPLY", "POLL_SENT_BASE", "MSG_DONTWAIT",
-           "MSG_NOSIGNAL"]
+__all__ = ["send_poll_recv", "warm_up", "POLL_NO_REPLY", "POLL_SENT_BASE"]
 
-MSG_DONTWAIT = 0x40            # Linux <sys/socket.h>
-MSG_NOSIGNAL = 0x4000
-CLOCK_MONOTONIC = 1
+_SEND_FLAGS = socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL   # never block, never SIGPIPE
+_RECV_FLAGS = socket.MSG_DONTWAIT
+_CLOCK = time.CLOCK_MONOTONIC
 POLL_NO_REPLY = -1             # sent; nothing received within the window (or a receive error)
 POLL_SENT_BASE = -2            # the send did not complete: -2 - (bytes sent, 0 after an error)
 
@@ -42,7 +44,7 @@ _c_clock_gettime = nbt.ExternalFunction("clock_gettime", nbt.int32(nbt.int32, nb
 
 @kernel
 def _now_ns(ts):
-    _c_clock_gettime(CLOCK_MONOTONIC, ts.ctypes.data)
+    _c_clock_gettime(_CLOCK, ts.ctypes.data)
     return ts[0] * 1_000_000_000 + ts[1]
 
 
@@ -59,12 +61,12 @@ def send_poll_recv(fd, req, nreq, buf, window_ns, ts):
         ``POLL_SENT_BASE - k``: the send did not complete, ``k`` bytes went out (0 after an
         error or a full send buffer).
     """
-    sent = _c_send(fd, req.ctypes.data, nreq, MSG_DONTWAIT | MSG_NOSIGNAL)
+    sent = _c_send(fd, req.ctypes.data, nreq, _SEND_FLAGS)
     if sent != nreq:
         return POLL_SENT_BASE - max(sent, 0)
     t_end = _now_ns(ts) + window_ns
     while True:
-        n = _c_recv(fd, buf.ctypes.data, buf.shape[0], MSG_DONTWAIT)
+        n = _c_recv(fd, buf.ctypes.data, buf.shape[0], _RECV_FLAGS)
         if n >= 0:
             return n
         if _now_ns(ts) >= t_end:

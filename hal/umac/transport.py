@@ -110,8 +110,8 @@ class Transport(CycleLink):
         self._t_sent = 0
         self._nread = array.array("i", [0])       # FIONREAD answer
         self._rcv_steps = -1                       # SO_RCVTIMEO set, in RCVTIMEO_STEP_NS
-        if not 0.0 <= receive_spin_us <= 1e6:
-            raise ValueError(f"receive_spin_us = {receive_spin_us!r}: must be in [0, 1e6] us")
+        if not receive_spin_us >= 0.0:
+            raise ValueError(f"receive_spin_us = {receive_spin_us!r}: must be >= 0 us")
         self.spin_ns = int(round(receive_spin_us * 1e3))
         self._fd = -1
         self._ts = np.zeros(2, dtype=np.int64)     # the poll's timespec workspace

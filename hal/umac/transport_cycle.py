@@ -122,8 +122,9 @@ class CycleLink:
         if r <= POLL_SENT_BASE:           # the rest of the send (all of it after an error)
             if self.send(data[POLL_SENT_BASE - r:], deadline_ns):
                 return 0
-        self.n_spin_misses += 1           # no reply within the window: block until the deadline
-        return self._recv(deadline_ns)
+        else:
+            self.n_spin_misses += 1       # no reply within the window
+        return self._recv(deadline_ns)    # block until the deadline
 
     def _bind_poll(self, array):
         """The poll kernel's compiled entry for ``array``'s type, bound to ``array`` (the

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from hal.interface import HalError
 from hal.umac import protocol as proto
 from hal.umac.backend import STATUS_AMP_ENABLED, UmacHardware
-from hal.umac.cycle import R_ECHO, R_POSITIONS, R_TRIPPED, R_WORDS
+from hal.umac.cycle import cycle_fields
 from rtctl.runtime.loop import STOP_SIGNALS
 
 __all__ = ["Stopped", "guarded", "query", "query_numbers", "amplifiers_on", "cycle_line",
@@ -115,15 +115,13 @@ def cycle_reply(hw: UmacHardware, reply, what: str) -> tuple[list[float], float,
     if reply.kind != proto.ReplyKind.OK or len(lines) != hw.n_reply:
         raise HalError(f"{what}: unexpected cycle reply {reply.kind.name} {list(lines)!r}")
     try:
-        counts = [float(x) for x in lines[R_POSITIONS]]
-        tripped, echo = float(lines[R_TRIPPED]), float(lines[R_ECHO])
-        words = [int(w, 16) for w in lines[R_WORDS:]]
-    except ValueError as exc:
+        _, counts, tripped, echo, words = cycle_fields(lines)
+    except (ValueError, OverflowError) as exc:
         raise HalError(f"{what}: unreadable cycle reply {list(lines)!r}") from exc
     if echo != hw._hb:
         raise HalError(f"{what}: stale reply: it reads back heartbeat {echo:g} where the line "
                        f"wrote {hw._hb}")
-    return counts, tripped, words
+    return list(counts), tripped, words
 
 
 def wall_sleep(seconds: float) -> None:
