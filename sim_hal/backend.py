@@ -41,7 +41,7 @@ from hal.interface import (HAL_BAD_VALUE, HAL_CLIPPED, HAL_DEVICE_ERROR, HAL_FAU
                            HAL_NOT_ACTIVE, HAL_OK, HAL_STALE, Hardware, HalError, HalState,
                            hal_status_names)
 from rtctl.model import layout as L
-from rtctl.model._jit import kernel
+from rtctl.model._jit import compiled_entry, kernel
 from sim_hal.plant import plant_measure, plant_step, rng_seed
 
 __all__ = ["SimHardware", "SimFaults", "saturate_forces", "sim_write"]
@@ -236,6 +236,8 @@ class SimHardware(Hardware):
         self._ring = np.zeros((n, 4))
         self._rows = [self._ring[i] for i in range(n)]
         self._head = 0
+        self._write_fn = sim_write      # sim_write's compiled entry for these arrays (_bind_write)
+        self._write_forces = None       # ... and the forces array it was bound with
         self._t_base = 0.0
         self._tick = 0
         self._origin_ns = -1
@@ -402,8 +404,11 @@ class SimHardware(Hardware):
         if head > self.delay_cycles:
             head = 0
         self._head = head
-        r = sim_write(self.model, self.plant, self.pstate, self.applied if forces is None else
-                      forces, mode, t_end, self._rng, self._ws, self.applied, self._rows[head])
+        if forces is None:
+            forces = self.applied
+        write = self._write_fn if forces is self._write_forces else self._bind_write(forces)
+        r = write(self.model, self.plant, self.pstate, forces, mode, t_end, self._rng, self._ws,
+                  self.applied, self._rows[head])
         if not r:
             return HAL_OK
         status = HAL_OK
@@ -416,6 +421,15 @@ class SimHardware(Hardware):
             status = self._latch(HAL_DEVICE_ERROR, "simulated plant: integration failed "
                                  f"({', '.join(L.status_names(st))}) at t = {t_end:.6f} s")
         return status
+
+    def _bind_write(self, forces: np.ndarray):
+        """:func:`sim_write`'s compiled entry for ``forces`` and the backend's own arrays (the
+        loop passes the same forces array every cycle: no matching of ten argument types per
+        write, about 0.5 us); the dispatcher when ``forces`` is of a type not compiled yet."""
+        entry = compiled_entry(sim_write, (self.model, self.plant, self.pstate, forces, 1, 0.0,
+                                           self._rng, self._ws, self.applied, self._rows[0]))
+        self._write_fn, self._write_forces = (entry or sim_write), forces
+        return self._write_fn
 
     def deactivate(self) -> None:
         """Zero the outputs and disable; callable in any state, idempotent, never raises.

@@ -97,6 +97,26 @@ def test_write_integrates_exactly_one_period_like_the_plant_kernel(quiet_cfg):
     assert hw.plant_time == pytest.approx(30 * DT, abs=1e-12)
 
 
+def test_write_through_the_bound_entry_matches_the_plant_for_any_forces_array(quiet_cfg):
+    """The loop's one forces array (refilled in place), a second one, and a strided view (a
+    type the bound compiled entry was not made for: the dispatcher's path) give the plant
+    kernel's result, bit for bit."""
+    hw = active(quiet_cfg)
+    pa = build_plant_arrays(quiet_cfg)
+    ps = pa.pstate0.copy()
+    ws = np.zeros(L.WS_SIZE)
+    rng = np.random.default_rng(12)
+    fw, other, wide = np.zeros(4), np.zeros(4), np.zeros(8)
+    for k in range(24):
+        f = rng.uniform(-500, 500, size=4)
+        arr = (fw, fw, other, wide[::2])[k % 4]
+        arr[:] = f
+        hw.write(0, arr)
+        assert plant_step(pa.model, pa.plant, ps, f, (k + 1) * DT, ws) == L.ST_OK
+        np.testing.assert_array_equal(hw.pstate, ps)
+        np.testing.assert_array_equal(hw.applied, f)
+
+
 def test_realtime_pacing_integrates_skipped_cycles_with_forces_held(quiet_cfg):
     hw = active(quiet_cfg, pacing="realtime")
     pa = build_plant_arrays(quiet_cfg)

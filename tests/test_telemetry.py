@@ -30,13 +30,27 @@ def test_columns_are_unique_named_with_units_and_cover_every_output():
     assert T.COLUMNS[-1] == "valid"
 
 
-def test_pack_row_puts_every_value_under_its_name():
+def _writer(tel):
+    """``append``-like function over :meth:`Telemetry.cycle_writer` (the loop's writer): the
+    arrays are its own, filled before each call."""
+    zs, f, out = np.zeros(4), np.zeros(4), np.zeros(L.OUT_SIZE)
+    put = tel.cycle_writer(zs, f, out)
+
+    def append(cyc, zs_k, f_k, out_k):
+        zs[:], f[:], out[:] = zs_k, f_k, out_k
+        return put(*cyc.tolist())
+    return append
+
+
+@pytest.mark.parametrize("writer", ["append", "cycle_writer"])
+def test_pack_row_puts_every_value_under_its_name(writer):
     rng = np.random.default_rng(1)
     tel = T.Telemetry(None, 8)
     tel.warm_up()
+    append = tel.append if writer == "append" else _writer(tel)
     rows = [_cycle_inputs(rng, k) for k in range(5)]
-    for r in rows:
-        assert tel.append(*r) >= 0
+    for k, r in enumerate(rows):
+        assert append(*r) == k
     rec = tel.record()
     assert len(rec) == 5
     for k, (cyc, zs, f, out) in enumerate(rows):
@@ -64,6 +78,21 @@ def test_capacity_full_append_refused_and_bad_arguments_raise():
     with pytest.raises(ValueError, match="block_cycles = -1"):
         T.Telemetry(None, 4, block_cycles=-1)
     assert T.pack_row(*r, 5, tel.data) == L.ST_BAD_INPUT
+    put = _writer(T.Telemetry(None, 2))
+    assert put(*r) == 0 and put(*r) == 1 and put(*r) == -1
+
+
+@pytest.mark.parametrize("writer", ["append", "cycle_writer"])
+def test_header_count_and_writeback_flag_move_in_blocks(writer):
+    rng = np.random.default_rng(5)
+    tel = T.Telemetry(None, 40, block_cycles=16)
+    tel.warm_up()
+    append = tel.append if writer == "append" else _writer(tel)
+    for k in range(37):
+        append(*_cycle_inputs(rng, k))
+        assert tel.header[0] == 16 * ((k + 1) // 16) and tel.n == k + 1
+        assert tel.flush_due == ((k + 1) % 16 == 0)
+        tel.flush_due = False             # (what flush_blocks does)
 
 
 def test_header_count_moves_in_blocks_and_partial_load_recovers_the_rest(tmp_path):

@@ -216,6 +216,9 @@ class Core:
         self.lead_in = lead_in if lead_in is not None else LeadIn.from_arrays(arrays)
         self.cstate = np.zeros(L.CS_SIZE)
         self.inp = np.zeros(L.IN_SIZE)
+        #: the (4,) slider readings the step reads (a view of ``inp``): a loop that reads the
+        #: HAL straight into it saves the copy of :meth:`step`
+        self.zs_in = self.inp[L.IN_ZS:L.IN_ZS + 4]
         self.ws = np.zeros(WS_SIZE)
         self.out = np.zeros(OUT_SIZE)
         self.lead_time = 0.0
@@ -282,7 +285,8 @@ class Core:
         Returns the kernel's status; forces and signals are in :attr:`out`.
         """
         inp = self.inp
-        inp[0:4] = zs
+        if zs is not self.zs_in:
+            inp[0:4] = zs
         inp[IN_T] = t
         inp[IN_DT] = dt
         entry = self._entry

@@ -182,13 +182,15 @@ class _LatenessRecorder:
     def flush_blocks(self) -> None:
         pass
 
-    def append(self, cyc, zs, f_cmd, core_out) -> int:  # noqa: ARG002 - the telemetry interface
-        i = self.n
-        missed = int(cyc[T.CYC_MISSED])
-        self.late[i] = int(cyc[T.CYC_LATE]) + (missed - self._missed) * self.period_ns
-        self._missed = missed
-        self.n = i + 1
-        return i
+    def cycle_writer(self, zs, f_cmd, core_out):  # noqa: ARG002 - the telemetry interface
+        def put(cycle, t_s, dt_s, core_st, hal_rd, hal_wr, stop, missed, overruns, late,  # noqa: ARG001
+                read, compute, write, wake, start) -> int:  # noqa: ARG001 - the same signature
+            i = self.n
+            self.late[i] = int(late) + (int(missed) - self._missed) * self.period_ns
+            self._missed = int(missed)
+            self.n = i + 1
+            return i
+        return put
 
 
 class _WakeProbe:

@@ -65,7 +65,6 @@ from typing import Callable
 import numpy as np
 
 from rtctl.model import layout as L
-from rtctl.runtime import telemetry as T
 from rtctl.runtime.supervisor import RAMPING, RUNNING, STOPPED
 
 __all__ = ["Loop", "LoopStats", "SignalStop", "StopRequested", "STOP_SIGNALS"]
@@ -149,11 +148,15 @@ class Loop:
     Parameters
     ----------
     core : object
-        ``step(zs, t, dt) -> int`` and ``out`` (OUT_SIZE,) (:class:`rtctl.control.core.Core`).
+        ``step(zs, t, dt) -> int`` and ``out`` (OUT_SIZE,) (:class:`rtctl.control.core.Core`);
+        when it has ``zs_in`` (4,), the array its step reads the sliders from, the HAL reads
+        into that array (no copy per step).
     hal : hal.interface.Hardware
         Configured and activated backend.
     supervisor : rtctl.runtime.supervisor.Supervisor
     telemetry : rtctl.runtime.telemetry.Telemetry
+        (or an object with its ``cycle_writer``, ``warm_up``, ``flush_blocks``, ``flush_due``
+        and ``capacity``)
     rate_hz : float
         Cycle rate [Hz] (> 0); the period is rounded to whole nanoseconds.
     mode : str
@@ -209,9 +212,10 @@ class Loop:
         self._stop_signal = 0
         self._stop_reason = ""
         # preallocated per-cycle buffers
-        self._zs = np.zeros(4)
+        # the core's own input row when it offers one (Core.zs_in): the HAL reads into it
+        zs_in = getattr(core, "zs_in", None)
+        self._zs = zs_in if zs_in is not None else np.zeros(4)
         self._fw = np.zeros(4)
-        self._cyc = np.zeros(T.CYC_SIZE)
         self._fview = core.out[L.OUT_F:L.OUT_F + 4]
         self._ring = [-(1 << 62)] * self.overrun_max
 
@@ -285,12 +289,13 @@ class Loop:
         sup = self.sup
         check, check_write, stop_output = sup.check, sup.check_write, sup.stop_output
         tel = self.tel
-        append, flush_blocks = tel.append, tel.flush_blocks
+        flush_blocks = tel.flush_blocks
         capacity = tel.capacity
         clock, sleeper = self.clock, self.sleeper
         period, period_s, spin = self.period_ns, self.period_s, self.spin_ns
         realtime = self.mode == "realtime"
-        zs, fw, cyc = self._zs, self._fw, self._cyc
+        zs, fw = self._zs, self._fw
+        put = tel.cycle_writer(zs, fw, out)   # one compiled call per row, these arrays
         ring, nring, ring_pos, window = self._ring, self.overrun_max, 0, self.overrun_window
         status_fn = self.status_fn if realtime else None
         status_next = 0
@@ -362,10 +367,7 @@ class Loop:
                 t2 = clock()
                 state = check(g, t_s, cs, hs)
                 if state == RUNNING:
-                    fw[0] = fview[0]
-                    fw[1] = fview[1]
-                    fw[2] = fview[2]
-                    fw[3] = fview[3]
+                    fw[...] = fview
                 else:
                     # fw still holds the last forces written: the first call of a ramp (for
                     # any stop reason) starts from them
@@ -375,22 +377,8 @@ class Loop:
                 state = check_write(g, t_s, hw)
                 t3 = clock()
                 # ---------------------------------------------------------- record
-                cyc[0] = g
-                cyc[1] = t_s
-                cyc[2] = dt
-                cyc[3] = cs
-                cyc[4] = hs
-                cyc[5] = hw
-                cyc[6] = wrote
-                cyc[7] = missed
-                cyc[8] = overruns
-                cyc[9] = late
-                cyc[10] = t1 - now
-                cyc[11] = t2 - t1
-                cyc[12] = t3 - t2
-                cyc[13] = wake
-                cyc[14] = now - t_first
-                append(cyc, zs, fw, out)
+                put(g, t_s, dt, cs, hs, hw, wrote, missed, overruns, late, t1 - now, t2 - t1,
+                    t3 - t2, wake, now - t_first)
                 n += 1
                 prev_g = g
                 t_prev = t_s

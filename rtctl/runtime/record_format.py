@@ -31,7 +31,7 @@ from rtctl.model import layout as L
 from rtctl.model._jit import kernel
 
 __all__ = [
-    "COLUMNS", "OUT_COLUMNS", "NCOL", "COL", "CYC_NAMES", "CYC_SIZE", "Record", "pack_row",
+    "COLUMNS", "OUT_COLUMNS", "NCOL", "COL", "CYC_NAMES", "CYC_SIZE", "Record", "pack_row", "pack_cycle", "ROW_BLOCK_END",
     "versions", "partial_dir_for", "jsonable", "FORMAT_VERSION",
 ]
 
@@ -68,7 +68,7 @@ CYC_NAMES = ("cycle", "t_s", "dt_s", "core_status", "hal_read_status", "hal_writ
 CYC_SIZE = len(CYC_NAMES)
 (CYC_CYCLE, CYC_T, CYC_DT, CYC_CORE_ST, CYC_HAL_RD, CYC_HAL_WR, CYC_STOP, CYC_MISSED,
  CYC_OVERRUNS, CYC_LATE, CYC_READ, CYC_COMPUTE, CYC_WRITE, CYC_WAKE, CYC_START) = range(CYC_SIZE)
-_N_HEAD = 9   # CYC_NAMES[:9] come first in a row, the four timings after the core outputs
+_N_HEAD = 9   # CYC_NAMES[:9] come first in a row, the timings after the core outputs
 
 COLUMNS = (
     CYC_NAMES[:_N_HEAD]
@@ -86,16 +86,53 @@ _C_OUT = COL[OUT_COLUMNS[0]]
 _C_TIMING = COL["lateness_ns"]
 _C_VALID = COL["valid"]
 assert len(set(COLUMNS)) == NCOL
+assert COLUMNS[:_N_HEAD] == CYC_NAMES[:_N_HEAD]                     # pack_cycle's stores
+assert COLUMNS[_C_TIMING:_C_TIMING + CYC_SIZE - _N_HEAD] == CYC_NAMES[_N_HEAD:]
+
+
+#: :func:`pack_cycle`'s flag (not an ST_* bit): the row completed a block of the record
+ROW_BLOCK_END = 1 << 30
 
 
 @kernel
-def pack_row(cyc, zs, f_cmd, core_out, row, data):
-    """Copy one cycle into ``data[row]`` (``valid`` written last).
+def _store_row(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status, stop_state,
+               missed_total, overruns_total, lateness_ns, read_ns, compute_ns, write_ns,
+               wake_late_ns, start_ns, zs, f_cmd, core_out, row, data):
+    """One cycle into ``data[row]`` (``row`` in range), ``valid`` written last."""
+    data[row, CYC_CYCLE] = cycle
+    data[row, CYC_T] = t_s
+    data[row, CYC_DT] = dt_s
+    data[row, CYC_CORE_ST] = core_status
+    data[row, CYC_HAL_RD] = hal_read_status
+    data[row, CYC_HAL_WR] = hal_write_status
+    data[row, CYC_STOP] = stop_state
+    data[row, CYC_MISSED] = missed_total
+    data[row, CYC_OVERRUNS] = overruns_total
+    for i in range(4):
+        data[row, _C_ZS + i] = zs[i]
+        data[row, _C_FCMD + i] = f_cmd[i]
+    for i in range(L.OUT_SIZE):
+        data[row, _C_OUT + i] = core_out[i]
+    data[row, _C_TIMING] = lateness_ns
+    data[row, _C_TIMING + 1] = read_ns
+    data[row, _C_TIMING + 2] = compute_ns
+    data[row, _C_TIMING + 3] = write_ns
+    data[row, _C_TIMING + 4] = wake_late_ns
+    data[row, _C_TIMING + 5] = start_ns
+    data[row, _C_VALID] = 1.0
+
+
+@kernel
+def pack_cycle(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status, stop_state,
+               missed_total, overruns_total, lateness_ns, read_ns, compute_ns, write_ns,
+               wake_late_ns, start_ns, zs, f_cmd, core_out, row, data, header, block):
+    """Store one cycle in ``data[row]`` and, when the row ends a block of ``block`` rows, the
+    row count in ``header[0]``: the loop's one call per row.
 
     Parameters
     ----------
-    cyc : (CYC_SIZE,) float64
-        Per-cycle scalars in the order of ``CYC_NAMES``.
+    cycle ... start_ns : float
+        The per-cycle scalars, named and ordered as ``CYC_NAMES``.
     zs : (4,) float64
         Slider positions read from the HAL [m].
     f_cmd : (4,) float64
@@ -106,24 +143,39 @@ def pack_row(cyc, zs, f_cmd, core_out, row, data):
         Row to fill; ignored (status ST_BAD_INPUT) when outside ``data``.
     data : (capacity, NCOL) float64
         The record, modified in place.
+    header : (8,) int64
+        The record's header; ``header[0]`` (valid rows) set at the end of each block.
+    block : int
+        Rows per block (>= 1).
 
     Returns
     -------
     int
-        ST_OK, or ST_BAD_INPUT if ``row`` is out of range.
+        ST_OK, ST_BAD_INPUT if ``row`` is out of range, or :data:`ROW_BLOCK_END` when the row
+        completed a block.
     """
     if row < 0 or row >= data.shape[0]:
         return L.ST_BAD_INPUT
-    for i in range(_N_HEAD):
-        data[row, i] = cyc[i]
-    for i in range(4):
-        data[row, _C_ZS + i] = zs[i]
-        data[row, _C_FCMD + i] = f_cmd[i]
-    for i in range(L.OUT_SIZE):
-        data[row, _C_OUT + i] = core_out[i]
-    for i in range(CYC_SIZE - _N_HEAD):
-        data[row, _C_TIMING + i] = cyc[_N_HEAD + i]
-    data[row, _C_VALID] = 1.0
+    _store_row(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status, stop_state,
+               missed_total, overruns_total, lateness_ns, read_ns, compute_ns, write_ns,
+               wake_late_ns, start_ns, zs, f_cmd, core_out, row, data)
+    if (row + 1) % block == 0:
+        header[0] = row + 1
+        return ROW_BLOCK_END
+    return L.ST_OK
+
+
+@kernel
+def pack_row(cyc, zs, f_cmd, core_out, row, data):
+    """Copy one cycle into ``data[row]`` (``valid`` written last); the per-cycle scalars in
+    a (CYC_SIZE,) array ``cyc``, in the order of ``CYC_NAMES``.
+
+    Returns ST_OK, or ST_BAD_INPUT if ``row`` is out of range (the header is the caller's).
+    """
+    if row < 0 or row >= data.shape[0]:
+        return L.ST_BAD_INPUT
+    _store_row(cyc[0], cyc[1], cyc[2], cyc[3], cyc[4], cyc[5], cyc[6], cyc[7], cyc[8], cyc[9],
+               cyc[10], cyc[11], cyc[12], cyc[13], cyc[14], zs, f_cmd, core_out, row, data)
     return L.ST_OK
 
 

@@ -7,7 +7,7 @@ While a run is going, rows live in a memory-mapped ``.npy`` file
     header.npy      (8,) int64: [valid rows, capacity, NCOL, block, format, finalised, 0, 0]
     meta.json       column names, rate, resolved config, versions (written before the loop)
 
-A row is written by one compiled call (:func:`pack_row`), its ``valid`` column last; the
+A row is written by one compiled call (:func:`pack_cycle`), its ``valid`` column last; the
 header's row count is stored every ``block_cycles`` rows (a plain memory store, no system
 call). Both files are shared mappings, so the rows written so far are in the page cache and
 survive a crash, SIGKILL or Ctrl-C of the writing process: :func:`load_record` trusts the
@@ -38,11 +38,12 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.model import layout as L
+from rtctl.model._jit import compiled_entry
 from rtctl.runtime.record_format import (  # noqa: F401 - re-exported: the record's names
     COL, COLUMNS, CYC_CORE_ST, CYC_CYCLE, CYC_COMPUTE, CYC_DT, CYC_HAL_RD, CYC_HAL_WR, CYC_LATE,
     CYC_MISSED, CYC_NAMES, CYC_OVERRUNS, CYC_READ, CYC_SIZE, CYC_START, CYC_STOP, CYC_T,
-    CYC_WAKE, CYC_WRITE, FORMAT_VERSION, NCOL, OUT_COLUMNS, Record, jsonable, pack_row,
-    partial_dir_for, versions)
+    CYC_WAKE, CYC_WRITE, FORMAT_VERSION, NCOL, OUT_COLUMNS, ROW_BLOCK_END, Record, jsonable,
+    pack_cycle, pack_row, partial_dir_for, versions)
 from rtctl.runtime.records import (  # noqa: F401 - re-exported
     crashed_partials, load_record, new_run_path, point_latest, recover_crashed,
     recover_partial)
@@ -136,11 +137,41 @@ class Telemetry:
 
     # -- before the loop -------------------------------------------------------------
     def warm_up(self) -> None:
-        """Compile :func:`pack_row` with the very arrays the loop uses, then clear row 0."""
+        """Compile :func:`pack_row` and :func:`pack_cycle` (float scalars, arrays of the loop's
+        types), then clear row 0."""
         pack_row(self._cyc, self._z4, self._z4, self._o, 0, self.data)
+        pack_cycle(*self._cyc, self._z4, self._z4, self._o, 0, self.data, np.zeros(8, np.int64),
+                   2)
         self.data[0, :] = 0.0
 
-    # -- in the cycle ------------------------------------------------------------------
+    def cycle_writer(self, zs: np.ndarray, f_cmd: np.ndarray, core_out: np.ndarray):
+        """The loop's row writer for these very arrays: ``put(*scalars) -> row`` stores one
+        cycle (the ``CYC_NAMES`` scalars, then ``zs``, ``f_cmd`` and ``core_out`` as they are
+        at the call) like :meth:`append`; -1 when the record is full.
+
+        It calls :func:`pack_cycle`'s compiled entry for exactly these arrays (float scalars:
+        ints are taken as floats): no array of scalars to fill, no matching of 22 argument
+        types per row. :meth:`warm_up` first, or the first call compiles. (22, not 20: CPython
+        3.11 parks up to 2000 freed 20-tuples, the argument tuple of a 20-argument call, so
+        such a call keeps a new block per call for its first 2000 calls.)
+        """
+        data, header, block = self.data, self.header, self.block
+        args = (0.0,) * CYC_SIZE + (zs, f_cmd, core_out, 0, data, header, block)
+        pack = compiled_entry(pack_cycle, args) or pack_cycle
+
+        def put(cycle, t_s, dt_s, core_st, hal_rd, hal_wr, stop, missed, overruns, late,
+                read, compute, write, wake, start) -> int:
+            i = self.n
+            if i >= self.capacity:        # (also after close(): capacity = n)
+                return -1
+            if pack(cycle, t_s, dt_s, core_st, hal_rd, hal_wr, stop, missed, overruns, late,
+                    read, compute, write, wake, start, zs, f_cmd, core_out, i, data, header,
+                    block) == ROW_BLOCK_END:
+                self.flush_due = True
+            self.n = i + 1
+            return i
+        return put
+
     def append(self, cyc: np.ndarray, zs: np.ndarray, f_cmd: np.ndarray,
                core_out: np.ndarray) -> int:
         """Store one cycle; returns the row index, or -1 when the record is full."""
