@@ -172,7 +172,7 @@ class LoopModel:
         self.opts[L.OPT_TRAJ] = L.TRAJ_KIND_HOLD
         lim = L.OFF_LIMITS
         self.params[lim + L.LIM_FTRIP:lim + L.LIM_FTRIP + 4] = np.inf
-        law = law_of(self.opts)                    # how this law is linearised
+        law = law_of(self.opts[L.OPT_CONTROLLER])  # how this law is linearised
         if self.opts[L.OPT_SWITCH] == L.SWITCH_SGN:
             for key in law.gain_check.zero_with_sgn:
                 g = L.OFF_GAINS + GAIN_SLOTS[key]

@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rtctl.model import layout as L
-from rtctl.model.controllers import GAIN_SLOTS, LAWS
+from rtctl.model.controllers import GAINS, LAWS
 from rtctl.config.loader import Config, config_from_dict
 
 __all__ = [
@@ -206,12 +206,11 @@ def trip_mask_from_ignore(ignore) -> int:
 
 
 def _gains(c: Config) -> np.ndarray:
-    g = c.controller.gains
+    """The gains vector: each block declared in the controller table (``GAINS``) from its key
+    ``controller.<section>.<key>`` at its ``GAIN_*`` slot."""
     gains = np.zeros(L.GAIN_SIZE)
-    for name, slot in GAIN_SLOTS.items():
-        _put(gains, slot, g[name])
-    gains[L.GAIN_VEL_CUTOFF] = c.controller.velocity_estimator.cutoff_hz
-    gains[L.GAIN_VEL_BANDWIDTH] = c.controller.velocity_estimator.bandwidth_hz
+    for g in GAINS:
+        _put(gains, getattr(L, g.const), c.controller[g.section][g.key])
     return gains
 
 

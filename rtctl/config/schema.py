@@ -17,7 +17,7 @@ from hal import registry as backend_registry
 from rtctl.config.schema_identify import IDENTIFY, SINES, check_sines
 from rtctl.config.schema_tools import COMMISSION, PROBE, TUNE
 from rtctl.config.spec import ConfigError, Key, Section, format_value
-from rtctl.model.controllers import LAWS
+from rtctl.model.controllers import GAINS, LAWS
 from rtctl.model.layout import STATUS_NAMES
 
 #: trips that guard against corrupt state: ignoring one needs ``supervisor.unsafe_ignore``
@@ -101,27 +101,18 @@ MACHINE = Section("The manipulator's model as the controller sees it (paper Sec.
 })
 
 # ----------------------------------------------------------------------------- controller
-_GAINS = Section("Controller gains, per axis [y, z, beta].", {
-    "Gamma": _v(float, 0.3, 3, lo=0, hi=1, doc=f"synchronisation (contour) error weight ({_P5})"),
-    "Lambda": _v(float, 600.0, 3, unit="1/s", lo=0, lo_open=True,
-                 doc=f"sliding-surface slope ({_P5})"),
-    "k": _v(float, 400.0, 3, unit="N s/m, N m s/rad", lo=0, doc=f"reaching gain ({_P5})"),
-    "k_w": _v(float, 10.0, 3, unit="N/m, N m/rad", lo=0,
-              doc=f"weighted-integral switching gain ({_P5})"),
-    "k_f": _v(float, -5.0, 3, unit="1/s", hi=0, hi_open=True, doc=f"rho leak, < 0 ({_P5})"),
-    "gamma": _v(float, [2000.0, 2000.0, 20.0], 3, unit="N/m, N m/rad", lo=0,
-                doc=f"adaptation rate of tau_hat ({_ASSUME}: the paper gives none)"),
-    "phi": _v(float, 0.005, 3, unit="m/s, rad/s", lo=0, lo_open=True,
-              doc=f"boundary-layer width of sat(s/phi) ({_ASSUME})"),
-    "k_sw": _v(float, [200.0, 200.0, 5.0], 3, unit="N, N m", lo=0,
-               doc=f"switching gain of the conventional SMC ({_ASSUME})"),
-    "kp": _v(float, [4.0e5, 4.0e5, 2.0e3], 3, unit="N/m, N m/rad", lo=0,
-             doc=f"PD baselines: proportional gain ({_ASSUME})"),
-    "kd": _v(float, [4.0e3, 4.0e3, 40.0], 3, unit="N s/m, N m s/rad", lo=0,
-             doc=f"PD baselines: derivative gain ({_ASSUME})"),
-    "tau_hat_max": _v(float, [500.0, 1500.0, 50.0], 3, unit="N, N m", lo=0,
-                      doc=f"|tau_hat| clamp, anti-windup ({_ASSUME})"),
-})
+def _gain_keys(section: str) -> dict[str, Key]:
+    """The keys of ``controller.<section>`` declared in the controller table (``GAINS``): a
+    vector of ``size`` values, or a scalar for size 1."""
+    keys = {}
+    for g in (g for g in GAINS if g.section == section):
+        kw = dict(unit=g.unit, lo=g.lo, hi=g.hi, lo_open=g.lo_open, hi_open=g.hi_open, doc=g.doc)
+        keys[g.key] = _v(float, g.default, g.size, **kw) if g.size > 1 else Key(float, g.default,
+                                                                                 **kw)
+    return keys
+
+
+_GAINS = Section("Controller gains, per axis [y, z, beta].", _gain_keys("gains"))
 
 CONTROLLER = Section("The control law and its options.", {
     "type": Key(str, LAWS[0].name, choices=tuple(law.name for law in LAWS),
@@ -142,11 +133,7 @@ CONTROLLER = Section("The control law and its options.", {
         "kind": Key(str, "dirty", choices=("dirty", "difference", "tracker"),
                     doc="dirty: first-order filtered difference; difference: raw backward "
                         "difference; tracker: alpha-beta-gamma tracker (constant acceleration)"),
-        "cutoff_hz": Key(float, 400.0, unit="Hz", lo=0, lo_open=True,
-                         doc=f"dirty-derivative cutoff frequency ({_ASSUME})"),
-        "bandwidth_hz": Key(float, 800.0, unit="Hz", lo=0, lo_open=True,
-                            doc="tracker bandwidth f_b: triple error pole at z = "
-                                f"exp(-2 pi f_b dt) ({_ASSUME})"),
+        **_gain_keys("velocity_estimator"),
     }),
     "forward_kinematics": Section("Pose from the slider encoders.", {
         "exclude_slider": Key(int, 0, choices=(0, 1, 2, 4),

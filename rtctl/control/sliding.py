@@ -12,12 +12,12 @@ import math
 from collections import namedtuple
 
 from rtctl.model._jit import kernel
+from rtctl.model import layout
+from rtctl.model.controllers import GAINS
 from rtctl.model.linalg3 import dot3_0, store3, store_rows, t3
 from rtctl.model.layout import (
-    GAIN_ADAPT, GAIN_GAMMA, GAIN_K, GAIN_KD, GAIN_KF, GAIN_KP, GAIN_KSW, GAIN_KW, GAIN_LAMBDA,
-    GAIN_PHI, GAIN_SIZE, GAIN_TAUHAT_MAX, GAIN_VEL_BANDWIDTH, GAIN_VEL_CUTOFF, RHO_NORM2,
-    RHO_PER_AXIS, SIGMA_PAPER, SIGMA_PROJECTOR, ST_BAD_INPUT, ST_NONFINITE, ST_OK, SWITCH_SAT,
-    SWITCH_SGN,
+    RHO_NORM2, RHO_PER_AXIS, SIGMA_PAPER, SIGMA_PROJECTOR, ST_BAD_INPUT, ST_NONFINITE, ST_OK,
+    SWITCH_SAT, SWITCH_SGN,
 )
 
 
@@ -26,13 +26,9 @@ from rtctl.model.layout import (
 # the gains as the named tuple Gains): no array crosses a call, so the compiled helpers inline
 # into the fused cycle without reference counting. The array kernels are adapters.
 
-#: the GAIN_* vector by name: per-axis 3-tuples [y, z, beta] and the two estimator scalars
-Gains = namedtuple("Gains", "gamma lam k kw kf adapt phi ksw kp kd tauhat_max vel_cutoff "
-                            "vel_bandwidth")
-
-assert (GAIN_GAMMA, GAIN_LAMBDA, GAIN_K, GAIN_KW, GAIN_KF, GAIN_ADAPT, GAIN_PHI, GAIN_KSW,
-        GAIN_KP, GAIN_KD, GAIN_TAUHAT_MAX, GAIN_VEL_CUTOFF, GAIN_VEL_BANDWIDTH,
-        GAIN_SIZE) == (0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 34, 35)
+#: the GAIN_* vector by name: per-axis 3-tuples [y, z, beta] and the estimator scalars, one
+#: field per declaration of the controller table (``GAINS``: ``Gain.field``), in slot order
+Gains = namedtuple("Gains", [d.field for d in GAINS])
 
 
 @kernel(inline="always")
@@ -40,16 +36,21 @@ def _axes(v, o):
     return (v[o], v[o + 1], v[o + 2])
 
 
-@kernel(inline="always")
-def gains_of(params, o):
-    """The :data:`Gains` of the GAIN_* vector ``params[o:o + GAIN_SIZE]``."""
-    return Gains(_axes(params, o + GAIN_GAMMA), _axes(params, o + GAIN_LAMBDA),
-                 _axes(params, o + GAIN_K), _axes(params, o + GAIN_KW),
-                 _axes(params, o + GAIN_KF), _axes(params, o + GAIN_ADAPT),
-                 _axes(params, o + GAIN_PHI), _axes(params, o + GAIN_KSW),
-                 _axes(params, o + GAIN_KP), _axes(params, o + GAIN_KD),
-                 _axes(params, o + GAIN_TAUHAT_MAX), params[o + GAIN_VEL_CUTOFF],
-                 params[o + GAIN_VEL_BANDWIDTH])
+def _gains_of_source() -> str:
+    """The source of :func:`gains_of`: one argument of ``Gains`` per declaration (numba builds
+    no named tuple of a length known only at run time, so the constructor is written out)."""
+    assert all(d.size in (1, 3) for d in GAINS), "a gain is a scalar or per axis"
+    slot = {d.const: getattr(layout, d.const) for d in GAINS}      # GAIN_* of the layout
+    parts = [f"_axes(params, o + {slot[d.const]})" if d.size == 3
+             else f"params[o + {slot[d.const]}]" for d in GAINS]
+    return ("def gains_of(params, o):\n"
+            '    """The :data:`Gains` of the GAIN_* vector ``params[o:o + GAIN_SIZE]``."""\n'
+            f"    return Gains({', '.join(parts)})\n")
+
+
+# compiled under this file's name, so numba caches it as it does the kernels written here
+exec(compile(_gains_of_source(), __file__, "exec"), globals())
+gains_of = kernel(inline="always")(gains_of)  # noqa: F821  (defined by the exec above)
 
 
 # ----------------------------------------------------------------------------- building blocks

@@ -27,8 +27,10 @@ inlined call site is typed and compiled again, so inlining large kernels costs c
 Cache location. numba's on-disk cache checks only the source file of the kernel it compiled,
 not the files of the kernels it calls (a kernel in ``core.py`` inlines kernels from
 ``kinematics.py``; editing the latter leaves a stale ``control_step`` in the cache). So the
-cache lives in a directory named by a digest of every kernel module's source and the numba and
-numpy versions: ``$NUMBA_CACHE_DIR/<digest>`` when that variable is set, else
+cache lives in a directory named by a digest of every kernel module's source, of every module
+of ``rtctl/model`` (the constants kernels compile in: the layout's slots and the controller
+table its gain slots derive from) and of the numba and numpy versions:
+``$NUMBA_CACHE_DIR/<digest>`` when that variable is set, else
 ``$XDG_CACHE_HOME/rtctl/numba/<digest>`` (``~/.cache/rtctl/numba/<digest>``). Any edit to a
 kernel module therefore starts a fresh cache, and an unchanged tree never recompiles.
 """
@@ -47,14 +49,15 @@ _PACKAGES = ("rtctl", "hal", "sim_hal")
 
 
 def source_digest() -> str:
-    """Digest of the kernel modules' sources and the compiler versions (names the cache)."""
+    """Digest of the kernel modules' sources, of ``rtctl/model`` and the compiler versions
+    (names the cache)."""
     h = hashlib.sha256()
     h.update(f"numba {numba.__version__} numpy {np.__version__}".encode())
     for pkg in _PACKAGES:
         for path in sorted((_ROOT / pkg).rglob("*.py")):
             data = path.read_bytes()
             if (b"rtctl.model._jit import" in data or b"import numba" in data
-                    or b"from numba" in data):
+                    or b"from numba" in data or path.parent == _ROOT / "rtctl" / "model"):
                 h.update(path.relative_to(_ROOT).as_posix().encode())
                 h.update(data)
     return h.hexdigest()[:16]

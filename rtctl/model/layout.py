@@ -8,7 +8,8 @@ Arrays
 ------
 ``model``  (MODEL_SIZE,)  geometry and inertia of the manipulator (one for the controller's
            model, one, possibly different, for the simulated plant).
-``gains``  (GAIN_SIZE,)   controller gains, per axis [y, z, beta].
+``gains``  (GAIN_SIZE,)   controller gains, per axis [y, z, beta]; the blocks are declared in the
+           controller table (``rtctl.model.controllers.GAINS``), the slots derived here.
 ``limits`` (LIM_SIZE,)    force, position, velocity, following-error and workspace limits.
 ``traj``   (TRAJ_SIZE,)   trajectory parameters (kind is in ``opts``).
 ``drive``  (DRV_SIZE,)    the drive train as the controller compensates it (friction, screw
@@ -31,6 +32,10 @@ what happened; whether it trips a safe stop is the supervisor's decision (``ST_T
 """
 
 from __future__ import annotations
+
+# the controller table is data only (it imports no module of the project): the laws' codes
+# (CTRL_*, re-exported below) and the gain declarations the GAIN_* slots derive from
+from rtctl.model import controllers as _table
 
 # ----------------------------------------------------------------------------- status bits
 ST_OK = 0
@@ -102,20 +107,14 @@ MODEL_MR4 = 23
 MODEL_SIZE = 24
 
 # ----------------------------------------------------------------------------- gains (per axis y, z, beta)
-GAIN_GAMMA = 0      # Gamma: weight of the synchronisation (contour) error, 0..1
-GAIN_LAMBDA = 3     # Lambda: sliding-surface slope [1/s]
-GAIN_K = 6          # k: reaching gain (N s/m for y, z; N m s/rad for beta in the printed form)
-GAIN_KW = 9         # k_w: weighted-integral switching gain
-GAIN_KF = 12        # k_f: rho leak (< 0) [1/s]
-GAIN_ADAPT = 15     # gamma: adaptation rate of tau_hat
-GAIN_PHI = 18       # boundary-layer width of sat(s/phi) [m/s, rad/s]
-GAIN_KSW = 21       # constant switching gain of the conventional SMC [N, N m]
-GAIN_KP = 24        # PD baselines: proportional gain
-GAIN_KD = 27        # PD baselines: derivative gain
-GAIN_TAUHAT_MAX = 30  # |tau_hat| clamp (anti-windup) [N, N m]
-GAIN_VEL_CUTOFF = 33  # velocity estimator cutoff [Hz] (scalar)
-GAIN_VEL_BANDWIDTH = 34  # tracker (VEL_TRACK) bandwidth [Hz] (scalar)
-GAIN_SIZE = 35
+# Derived from the declarations of the controller table (rtctl.model.controllers.GAINS: key,
+# length, unit, range, meaning): GAIN_<name> is the first slot of each block, in the table's
+# order, and GAIN_SIZE their total. The recorded blocks (tests/test_controllers.py keeps them):
+# GAIN_GAMMA 0, GAIN_LAMBDA 3, GAIN_K 6, GAIN_KW 9, GAIN_KF 12, GAIN_ADAPT 15, GAIN_PHI 18,
+# GAIN_KSW 21, GAIN_KP 24, GAIN_KD 27, GAIN_TAUHAT_MAX 30 (per axis), GAIN_VEL_CUTOFF 33,
+# GAIN_VEL_BANDWIDTH 34 (scalars).
+globals().update(_table.gain_layout(_table.GAINS))
+GAIN_SIZE: int
 
 # ----------------------------------------------------------------------------- limits
 LIM_FMAX = 0         # allocation upper bound per slider [N]
@@ -196,10 +195,8 @@ OPT_VEL_EST = 8      # VEL_*
 OPT_ADAPT = 9        # ADAPT_*
 OPT_SIZE = 10
 
-CTRL_ASMC = 0        # synchronized adaptive SMC (the paper)
-CTRL_SMC = 1         # conventional SMC: Gamma = 0, no adaptation, constant switching gain
-CTRL_PDG = 2         # PD + gravity compensation
-CTRL_CTPD = 3        # computed-torque PD
+# CTRL_*: the laws' codes, defined beside their entries in rtctl.model.controllers
+globals().update({n: v for n, v in vars(_table).items() if n.startswith("CTRL_")})
 
 LAW_PRINTED = 0      # eq. (35) as printed
 LAW_REACHING = 1     # the form that enforces the reaching law (33)
