@@ -138,6 +138,21 @@ _ADDED_GAIN = textwrap.dedent("""
     params = build_core_arrays(load_default(["controller.gains.k_new[1]=7"])).params
     assert tuple(params[L.OFF_GAINS + 35:L.OFF_GAINS + 38]) == (1.0, 7.0, 3.0)
     assert gains_of(params, L.OFF_GAINS).knew == (1.0, 7.0, 3.0)
+    # the golden replay maps its recorded parameter vectors onto the grown layout
+    import sys
+    import numpy as np
+    sys.path.insert(0, "tests")
+    from golden.record import CONFIGS, ROOT
+    from rtctl.config.loader import load_config
+    from test_golden import DATA, _replay_arrays
+    with np.load(DATA) as data:
+        g = {k: data[k] for k in ("cs_params", "cs_cstate0", "cs_p0", "cs_t0", "cs_lead",
+                                  "cs_cfg")}
+    built = [build_core_arrays(load_config([ROOT / p for p in c])).params for c in CONFIGS]
+    for k in range(g["cs_params"].shape[0]):
+        p, cs, n = _replay_arrays(g, k, built)
+        assert p.shape == (L.PARAM_SIZE,) and cs.shape == (L.CS_SIZE,)
+        assert tuple(p[L.OFF_GAINS + 35:L.OFF_GAINS + 38]) == (1.0, 2.0, 3.0)
     try:
         load_default(["controller.gains.k_new[2]=11"])
     except ConfigErrors as err:
@@ -149,7 +164,8 @@ _ADDED_GAIN = textwrap.dedent("""
 
 def test_a_gain_declared_in_the_table_reaches_layout_schema_build_and_gains():
     """The table gets one more gain (and code) before anything reads it: the layout, the
-    schema, its range errors, the build and ``gains_of`` all have it."""
+    schema, its range errors, the build and ``gains_of`` all have it, and the golden replay
+    maps its recorded parameters onto the grown layout (no edit of the replay per gain)."""
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, NUMBA_DISABLE_JIT="1",
                PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))

@@ -43,10 +43,16 @@ def test_enough_cases(golden):
 
 # The recording predates the run's start moving from the parameters to the controller state:
 # its params hold the start in the trajectory block (P0 at 10..12, T0 at 13, the planned
-# lead-in at 9, 43 slots) and its cstate has the 23 slots before CS_START. The replay moves
-# the start into the state, checks that what is left is exactly the configured parameters,
-# and runs on those (read-only, as the loop does).
+# lead-in at 9, 43 slots) and its cstate has the 23 slots before CS_START. Its gains are the 35
+# slots of the gain blocks declared then (GAIN_GAMMA .. GAIN_VEL_BANDWIDTH); a gain declared
+# in the controller table since has its slots after them (tests/test_controllers.py keeps the
+# recorded ones in place) and takes the configuration's value: no recorded law reads it. The
+# replay moves the start into the state, checks that what is left is exactly the configured
+# parameters, and runs on those (read-only, as the loop does).
 _REC_TRAJ_LEAD, _REC_TRAJ_P0, _REC_TRAJ_T0, _REC_TRAJ_SIZE = 9, 10, 13, 43
+_REC_GAIN_SIZE = 35
+_REC_OFF_LIMITS = L.OFF_GAINS + _REC_GAIN_SIZE
+_REC_OFF_TRAJ = _REC_OFF_LIMITS + L.LIM_SIZE
 
 
 def _replay_arrays(g, k, built):
@@ -57,18 +63,21 @@ def _replay_arrays(g, k, built):
     if cstate.shape[0] == L.CS_SIZE:
         params.flags.writeable = False
         return params, cstate, L.CS_SIZE
-    assert cstate.shape[0] == L.CS_START and params.shape[0] == L.PARAM_SIZE + 4
-    rec_traj = params[L.OFF_TRAJ:L.OFF_TRAJ + _REC_TRAJ_SIZE]
+    assert cstate.shape[0] == L.CS_START
+    assert params.shape[0] == _REC_OFF_TRAJ + _REC_TRAJ_SIZE + L.DRV_SIZE
+    rec_traj = params[_REC_OFF_TRAJ:_REC_OFF_TRAJ + _REC_TRAJ_SIZE]
     start = np.zeros(L.START_SIZE)
     start[L.START_P0:L.START_P0 + 3] = rec_traj[_REC_TRAJ_P0:_REC_TRAJ_P0 + 3]
     start[L.START_T0] = rec_traj[_REC_TRAJ_T0]
     start[L.START_LEAD] = rec_traj[_REC_TRAJ_LEAD]
     assert _same(start[L.START_P0:L.START_P0 + 3], g["cs_p0"][k])
     assert start[L.START_T0] == g["cs_t0"][k] and start[L.START_LEAD] == g["cs_lead"][k]
-    rest = np.concatenate((params[:L.OFF_TRAJ + _REC_TRAJ_LEAD],
-                           rec_traj[_REC_TRAJ_T0 + 1:],
-                           params[L.OFF_TRAJ + _REC_TRAJ_SIZE:]))
     now = built[int(g["cs_cfg"][k])]
+    rest = np.concatenate((params[:_REC_OFF_LIMITS],                   # model, recorded gains
+                           now[_REC_OFF_LIMITS:L.OFF_LIMITS],          # gains declared since
+                           params[_REC_OFF_LIMITS:_REC_OFF_TRAJ + _REC_TRAJ_LEAD],
+                           rec_traj[_REC_TRAJ_T0 + 1:],
+                           params[_REC_OFF_TRAJ + _REC_TRAJ_SIZE:]))
     # every slot but TRAJ_LEAD_MIN (the configured minimum; the recording held the planned
     # lead-in there) is the configuration's
     assert _same(np.delete(now, L.OFF_TRAJ + L.TRAJ_LEAD_MIN), rest), k
