@@ -13,7 +13,8 @@ Model (what the emulator promises, and where it simplifies):
   commands.
 * Output chain per motor: ``#nO{x}`` -> DAC = round(x/100 * Ixx69) -> volts = DAC/32767 * 10
   -> amplifier torque = clip(volts / V_amp, -1, 1) * T_max * PC13/100 -> slider force
-  = sign * torque * 2 pi eta / lead (the physical values of ``hal.umac.drive``).
+  = sign * torque * 2 pi eta / lead (the physical values of ``hal.umac.drive``; each step a
+  helper of :mod:`rtctl.model.drive_train`, as in :mod:`hal.umac.scaling`).
 * Motor modes: killed (amplifier off, zero force), open loop (``O``), closed loop (``J/``,
   ``A``: a PD hold at the position where the loop closed, gains ``hold_kp``/``hold_kd``).
 * Brakes: while any of the four amplifiers is off, the machine is held (velocity zero, no
@@ -41,6 +42,7 @@ import time
 import numpy as np
 
 from rtctl.model import layout as L
+from rtctl.model.drive_train import amplifier_torque, dac_from_percent, percent_from_dac
 from sim_hal import emulator_servo as S
 from sim_hal.emulator_commands import ERR_SYNTAX, MAX_RANGE, Commands
 from sim_hal.emulator_plc import PlcError, PlcProgram
@@ -140,8 +142,8 @@ class Card:
         drive, mot = u["drive"], u["motors"]
         self.lead = np.array(drive["screw_lead_m"], float)
         self.eta = np.array(drive["screw_efficiency"], float)
-        self.t_amp = (np.array(drive["motor_max_torque_nm"], float)
-                      * drive["amplifier_torque_percent_at_max_volts"] / 100.0)
+        self.t_amp = amplifier_torque(drive["motor_max_torque_nm"],
+                                      drive["amplifier_torque_percent_at_max_volts"])
         self.v_amp = float(drive["amplifier_max_torque_at_volts"])
         self.sign = np.array(mot["sign"], float)
         self.cpm = np.array(mot["counts_per_metre"], float)
@@ -377,7 +379,8 @@ class Card:
             self.enables += 1
         pct = max(-100.0, min(100.0, pct))
         s[S.MS_MODE, j], s[S.MS_OUT_PCT, j], s[S.MS_FE_FAULT, j] = OPEN, pct, 0.0
-        s[S.MS_DAC, j] = round(pct / 100.0 * self.vars.get(("I", 100 * j + 69), 0.0))
+        limit = self.vars.get(("I", 100 * j + 69), 0.0)
+        s[S.MS_DAC, j] = round(dac_from_percent(float(pct), limit))
 
     def close_loop(self, m: Motor) -> None:
         """``#nJ/``: close the loop at the present position."""
@@ -398,7 +401,7 @@ class Card:
         dac = int(round(max(-32767.0, min(32767.0, dac))))
         limit = self.vars.get(("I", 100 * j + 69), 0.0)
         s[S.MS_DAC, j] = dac
-        s[S.MS_OUT_PCT, j] = 100.0 * dac / limit if limit else 0.0
+        s[S.MS_OUT_PCT, j] = percent_from_dac(float(dac), float(limit))
 
     def abort_all(self) -> None:
         """``A`` / Ctrl-A: every motor with its amplifier on holds its present position."""

@@ -7,6 +7,7 @@ Per servo cycle, for each of the four slider motors::
 
     closed loop (J/, A): DAC = clip(PD hold towards the target, +-Ixx69)
     force  = sign * clip(DAC/32767*10 V / V_amp, -1, 1) * T_amp * 2 pi eta / lead   (0 if killed)
+             (each step a helper of rtctl.model.drive_train, shared with hal.umac.scaling)
     plant  : sim_hal.plant.plant_step over one servo period, forces held (only while all four
              amplifiers are on and the plant has not faulted; otherwise the brakes hold: qd = 0,
              and each amplifier's output follows its command, 0 when killed, with its lag)
@@ -30,7 +31,10 @@ import math
 import numpy as np
 
 from rtctl.model._jit import kernel
-from rtctl.model.drive_train import lag_factor
+from rtctl.model.drive_train import (
+    dac_from_volts, force_from_motor_torque, lag_factor, motor_torque_from_force, percent_from_dac,
+    torque_from_volts, volts_from_dac, volts_from_torque,
+)
 from rtctl.model.layout import PL_AMP_BW, PL_FSAT, PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
 from sim_hal.plant import PLANT_WS_MIN, lagged, plant_measure, plant_step, saturated
 
@@ -91,9 +95,8 @@ def _force_from_dac(sp, mst, i, m):
     """Slider ``i``'s force [N] for motor ``m``'s DAC value (0 when killed)."""
     if mst[MS_MODE, m] == KILLED:
         return 0.0
-    volts = mst[MS_DAC, m] / 32767.0 * 10.0
-    torque = max(-1.0, min(1.0, volts / sp[SP_V_AMP])) * sp[SP_T_AMP + i]
-    return sp[SP_SIGN + i] * torque * 2.0 * math.pi * sp[SP_ETA + i] / sp[SP_LEAD + i]
+    torque = torque_from_volts(volts_from_dac(mst[MS_DAC, m]), sp[SP_T_AMP + i], sp[SP_V_AMP])
+    return force_from_motor_torque(sp[SP_SIGN + i] * torque, sp[SP_LEAD + i], sp[SP_ETA + i])
 
 
 @kernel
@@ -103,12 +106,12 @@ def _hold_output(sp, ivar, mst, i, m):
     err_m = (mst[MS_TARGET, m] - mst[MS_COUNTS, m]) / cpm * sign
     vel_m = mst[MS_VEL, m] / sp[SP_PERIOD] / cpm * sign
     force = sp[SP_KP] * err_m - sp[SP_KD] * vel_m
-    volts = (sign * force * sp[SP_LEAD + i] / (2.0 * math.pi * sp[SP_ETA + i])
-             / sp[SP_T_AMP + i] * sp[SP_V_AMP])
+    torque = motor_torque_from_force(sign * force, sp[SP_LEAD + i], sp[SP_ETA + i])
+    volts = volts_from_torque(torque, sp[SP_T_AMP + i], sp[SP_V_AMP])
     limit = ivar[IV_DAC_MAX, m]
-    dac = round(max(-limit, min(limit, volts / 10.0 * 32767.0)))
+    dac = round(max(-limit, min(limit, dac_from_volts(volts))))
     mst[MS_DAC, m] = dac
-    mst[MS_OUT_PCT, m] = 100.0 * dac / limit if limit != 0.0 else 0.0
+    mst[MS_OUT_PCT, m] = percent_from_dac(dac, limit)
 
 
 @kernel

@@ -182,3 +182,66 @@ def test_gain_check_carries_the_amplifier_lag():
     slow = gc.check_gains(load_default(
         [one, "machine.drive_train.amplifier_bandwidth_hz=[100, 100, 100, 100]"]), 0)
     assert not slow.ok
+
+
+# ----------------------------------------------------------------------------- the motor chain
+def _chain_values(n=200, seed=11):
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(-3000.0, 3000.0, n), rng.uniform(0.002, 0.02, n),
+            rng.uniform(0.6, 0.98, n), rng.uniform(0.5, 5.0, n), rng.uniform(2.0, 10.0, n),
+            rng.uniform(1.0, 32767.0, n))
+
+
+def test_motor_chain_helpers_keep_their_order_of_operations():
+    """Each helper of the force -> torque -> volts -> DAC -> percent chain, bit for bit against
+    the expression the UMAC scale and the card emulator were recorded with."""
+    from rtctl.model import drive_train as D
+    for f, lead, eta, t_amp, v_amp, i69 in zip(*_chain_values()):
+        t = f * lead / (2.0 * math.pi * eta)
+        assert D.motor_torque_from_force(f, lead, eta) == t
+        assert D.force_from_motor_torque(t, lead, eta) == t * 2.0 * math.pi * eta / lead
+        v = t / t_amp * v_amp
+        assert D.volts_from_torque(t, t_amp, v_amp) == v
+        assert D.torque_from_volts(v, t_amp, v_amp) == max(-1.0, min(1.0, v / v_amp)) * t_amp
+        dac = v / 10.0 * 32767.0
+        assert D.dac_from_volts(v) == dac
+        assert D.volts_from_dac(dac) == dac / 32767.0 * 10.0
+        assert D.percent_from_dac(dac, i69) == 100.0 * dac / i69
+        assert D.dac_from_percent(f / 30.0, i69) == f / 30.0 / 100.0 * i69
+    assert D.percent_from_dac(5.0, 0.0) == 0.0
+    assert np.array_equal(D.amplifier_torque([2.0, 3.0, 4.0, 5.0], 80), [1.6, 2.4, 3.2, 4.0])
+
+
+def test_motor_chain_helpers_invert_each_other_and_the_amplifier_saturates():
+    from rtctl.model import drive_train as D
+    for f, lead, eta, t_amp, v_amp, i69 in zip(*_chain_values(seed=12)):
+        t = D.motor_torque_from_force(f, lead, eta)
+        assert D.force_from_motor_torque(t, lead, eta) == pytest.approx(f, rel=1e-13)
+        v = D.volts_from_torque(t, t_amp, v_amp)
+        back = D.torque_from_volts(D.volts_from_dac(D.dac_from_volts(v)), t_amp, v_amp)
+        assert back == pytest.approx(t if abs(v) <= v_amp else math.copysign(t_amp, v),
+                                     rel=1e-13)
+        dac = D.dac_from_volts(v)
+        pct = D.percent_from_dac(dac, i69)
+        assert D.dac_from_percent(pct, i69) == pytest.approx(dac, rel=1e-13)
+    # 1 N m at 2 N m full torque: half of V_amp; 10 V is full scale
+    assert D.volts_from_torque(1.0, 2.0, 8.0) == 4.0
+    assert D.volts_from_dac(32767.0) == 10.0
+
+
+def test_umac_scale_is_the_model_chain():
+    """hal.umac.scaling's percent per newton is the chain of rtctl.model.drive_train."""
+    from hal.umac.scaling import SC_PCT_PER_N, build_scale
+    from rtctl.model import drive_train as D
+    from rtctl.config.loader import config_from_dict
+    u = config_from_dict({})["hal"]["umac"]
+    drive, sign = u["drive"], np.asarray(u["motors"]["sign"], float)
+    scale = build_scale(u)
+    t_amp = D.amplifier_torque(drive["motor_max_torque_nm"],
+                               drive["amplifier_torque_percent_at_max_volts"])
+    for i in range(4):
+        t = D.motor_torque_from_force(1000.0 * sign[i], drive["screw_lead_m"][i],
+                                      drive["screw_efficiency"][i])
+        v = D.volts_from_torque(t, t_amp[i], drive["amplifier_max_torque_at_volts"])
+        pct = D.percent_from_dac(D.dac_from_volts(v), float(drive["ixx69"][i]))
+        assert 1000.0 * scale[SC_PCT_PER_N + i] == pytest.approx(pct, rel=1e-12)

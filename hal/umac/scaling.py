@@ -13,6 +13,7 @@ so ``O = F * pct_per_newton``. The card's ``#nO{O}`` drives its DAC to
 
     z = sign * counts / counts_per_metre + offset_m                     [m]
 
+Each step is one helper of :mod:`rtctl.model.drive_train` (shared with the card emulator).
 The scale vector ``scale`` (``SCALE_SIZE``,) holds the per-motor factors at the ``SC_*`` slots;
 :func:`build_scale` makes it once from configuration (read-only). The per-cycle kernels write
 into passed arrays and allocate nothing.
@@ -27,6 +28,10 @@ import numpy as np
 import numpy.typing as npt
 
 from rtctl.model._jit import kernel
+from rtctl.model.drive_train import (
+    DAC_FULL_SCALE, DAC_FULL_SCALE_VOLTS, amplifier_torque, dac_from_percent,
+    motor_torque_from_force, volts_from_dac, volts_from_torque,
+)
 from rtctl.model.layout import ST_BAD_INPUT, ST_FORCE_SATURATED, ST_NONFINITE, ST_OK
 
 __all__ = [
@@ -43,14 +48,25 @@ SC_M_PER_COUNT = 8   # sign / counts_per_metre [m] (4)
 SC_OFFSET = 12       # offset_m [m] (4)
 SCALE_SIZE = 16
 
-DAC_FULL_SCALE = 32767.0        # DAC units at +10 V
-DAC_FULL_SCALE_VOLTS = 10.0
 
 
 def volts_from_percent(percent, ixx69):
-    """DAC output [V] of ``#nO{percent}`` with output limit ``ixx69`` (array or scalar)."""
-    return np.asarray(percent, dtype=float) / 100.0 * (np.asarray(ixx69, dtype=float)
-                                                        / DAC_FULL_SCALE) * DAC_FULL_SCALE_VOLTS
+    """DAC output [V] of ``#nO{percent}`` with output limit ``ixx69`` (arrays or scalars)."""
+    return _volts_of_percent(np.asarray(percent, dtype=float), np.asarray(ixx69, dtype=float))
+
+
+def _volts_one(percent, ixx69):
+    return volts_from_dac(dac_from_percent(percent, ixx69))
+
+
+_volts_of_percent = np.vectorize(_volts_one, otypes=[float])
+
+
+def _percent_per_newton(sign, lead, eta, t_amp, v_amp, v_full):
+    """``O / F`` [% per N] of one motor: the chain of :mod:`rtctl.model.drive_train` for a
+    force of ``sign`` (+-1) newton, as a share of ``v_full`` (the volts at O = 100 %)."""
+    torque = motor_torque_from_force(sign, lead, eta)
+    return volts_from_torque(torque, t_amp, v_amp) / v_full * 100.0
 
 
 def build_scale(umac: Mapping, ixx69=None) -> npt.NDArray[np.float64]:
@@ -78,14 +94,15 @@ def build_scale(umac: Mapping, ixx69=None) -> npt.NDArray[np.float64]:
         raise ValueError(f"ixx69 = {i69.tolist()}: must be 4 values in [1, 32767]")
     lead = np.asarray(drive["screw_lead_m"], dtype=float)
     eta = np.asarray(drive["screw_efficiency"], dtype=float)
-    tmax = np.asarray(drive["motor_max_torque_nm"], dtype=float)
     v_amp = float(drive["amplifier_max_torque_at_volts"])
-    t_at_vamp = tmax * float(drive["amplifier_torque_percent_at_max_volts"]) / 100.0
+    t_at_vamp = amplifier_torque(drive["motor_max_torque_nm"],
+                                 drive["amplifier_torque_percent_at_max_volts"])
     sign = np.asarray(motors["sign"], dtype=float)
-    v_full = i69 / DAC_FULL_SCALE * DAC_FULL_SCALE_VOLTS        # volts at O = 100 %
+    v_full = np.array([volts_from_dac(float(d)) for d in i69])    # volts at O = 100 %
     out = np.zeros(SCALE_SIZE)
-    out[SC_PCT_PER_N:SC_PCT_PER_N + 4] = (sign * lead / (2.0 * math.pi * eta) / t_at_vamp
-                                          * v_amp / v_full * 100.0)
+    out[SC_PCT_PER_N:SC_PCT_PER_N + 4] = [
+        _percent_per_newton(float(sign[i]), float(lead[i]), float(eta[i]), float(t_at_vamp[i]),
+                            v_amp, float(v_full[i])) for i in range(4)]
     out[SC_PCT_LIMIT:SC_PCT_LIMIT + 4] = np.minimum(100.0, 100.0 * v_amp / v_full)
     out[SC_M_PER_COUNT:SC_M_PER_COUNT + 4] = sign / np.asarray(motors["counts_per_metre"], float)
     out[SC_OFFSET:SC_OFFSET + 4] = np.asarray(motors["offset_m"], dtype=float)

@@ -18,6 +18,19 @@ which inverts the screw and friction of its own model at the reference slider ve
 
 (``F`` = the allocated force, ``qd_dot`` the reference velocity). The amplifier lag is not
 inverted: the gain check (:mod:`rtctl.analysis.gaincheck`) includes it.
+
+The electrical chain of a motor (the card's DAC, the amplifier, the screw), one scalar helper
+per step, used by the UMAC backend's scale (:mod:`hal.umac.scaling`) and by the card emulator
+(:mod:`sim_hal.emulator_servo`, :mod:`sim_hal.emulator_card`)::
+
+    torque   T = F lead / (2 pi eta)          F = T 2 pi eta / lead                  [N m, N]
+    volts    V = T / T_amp V_amp               T = clip(V / V_amp, -1, 1) T_amp      [V]
+    DAC      V = dac / 32767 * 10 V            dac = V / 10 V * 32767
+    percent  dac = O / 100 * Ixx69             O = 100 dac / Ixx69                   [% of Ixx69]
+
+(``T_amp`` the torque at the amplifier's full-torque voltage ``V_amp``, :func:`amplifier_torque`.)
+Each helper's order of operations is recorded behaviour; sign factors (+-1) are applied by the
+callers, to the force or torque, as before.
 """
 
 from __future__ import annotations
@@ -29,8 +42,14 @@ import numpy as np
 from rtctl.model._jit import kernel
 from rtctl.model.layout import DRV_COUL, DRV_ETA, DRV_FOFF, DRV_VEPS, DRV_VISC
 
-__all__ = ["friction_force", "drive_command_t", "slider_bounds_t", "lag_factor", "reflected_inertia",
-           "drive_command_checked", "slider_bounds_checked"]
+__all__ = ["friction_force", "drive_command_t", "slider_bounds_t", "lag_factor",
+           "reflected_inertia", "drive_command_checked", "slider_bounds_checked", "DAC_FULL_SCALE",
+           "DAC_FULL_SCALE_VOLTS", "motor_torque_from_force", "force_from_motor_torque",
+           "volts_from_torque", "torque_from_volts", "volts_from_dac", "dac_from_volts",
+           "dac_from_percent", "percent_from_dac", "amplifier_torque"]
+
+DAC_FULL_SCALE = 32767.0        # DAC units at +10 V
+DAC_FULL_SCALE_VOLTS = 10.0
 
 
 @kernel(inline="always")
@@ -114,7 +133,63 @@ def slider_bounds_t(params, off, j, qd_dot, lo, hi):
              _slider_bound(params, off, 3, veps, j[9], j[10], j[11], qd_dot, hi[3])))
 
 
+# ----------------------------------------------------------------------------- motor chain
+@kernel(inline="always")
+def motor_torque_from_force(force, lead, eta):
+    """``F lead / (2 pi eta)``: the motor torque [N m] that drives slider force ``force`` [N]."""
+    return force * lead / (2.0 * math.pi * eta)
+
+
+@kernel(inline="always")
+def force_from_motor_torque(torque, lead, eta):
+    """``T 2 pi eta / lead``: the slider force [N] of motor torque ``torque`` [N m]."""
+    return torque * 2.0 * math.pi * eta / lead
+
+
+@kernel(inline="always")
+def volts_from_torque(torque, t_amp, v_amp):
+    """``T / T_amp V_amp``: the amplifier command [V] for motor torque ``torque`` [N m]
+    (linear; the amplifier saturates beyond ``v_amp``)."""
+    return torque / t_amp * v_amp
+
+
+@kernel(inline="always")
+def torque_from_volts(volts, t_amp, v_amp):
+    """``clip(V / V_amp, -1, 1) T_amp``: the motor torque [N m] of amplifier command ``volts``."""
+    return max(-1.0, min(1.0, volts / v_amp)) * t_amp
+
+
+@kernel(inline="always")
+def volts_from_dac(dac):
+    """The DAC's output [V] for ``dac`` DAC units (32767 = 10 V)."""
+    return dac / DAC_FULL_SCALE * DAC_FULL_SCALE_VOLTS
+
+
+@kernel(inline="always")
+def dac_from_volts(volts):
+    """DAC units (unrounded, unclipped) for an output of ``volts`` [V]."""
+    return volts / DAC_FULL_SCALE_VOLTS * DAC_FULL_SCALE
+
+
+@kernel(inline="always")
+def dac_from_percent(percent, ixx69):
+    """DAC units (unrounded) of ``#nO{percent}`` with output limit Ixx69 ``ixx69``."""
+    return percent / 100.0 * ixx69
+
+
+@kernel(inline="always")
+def percent_from_dac(dac, ixx69):
+    """The output [% of Ixx69] of ``dac`` DAC units (0 when ``ixx69`` is 0)."""
+    return 100.0 * dac / ixx69 if ixx69 != 0.0 else 0.0
+
+
 # ----------------------------------------------------------------------------- Python helpers
+def amplifier_torque(motor_max_torque, torque_percent) -> np.ndarray:
+    """``T_amp = T_max p / 100`` [N m] per motor: the torque at the amplifier's full-torque
+    voltage from the motor's maximum torque [N m] and the percentage reached there."""
+    return np.asarray(motor_max_torque, dtype=np.float64) * float(torque_percent) / 100.0
+
+
 def reflected_inertia(rotor_inertia, screw_lead) -> np.ndarray:
     """``J (2 pi / lead)^2`` [kg] per slider from rotor inertias [kg m^2] and leads [m]."""
     j = np.asarray(rotor_inertia, dtype=np.float64)
