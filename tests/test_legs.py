@@ -43,6 +43,22 @@ def test_products_are_the_products_with_j(model):
         np.testing.assert_allclose(LG.task_forces(lt, *f), j.T @ f, rtol=1e-13, atol=1e-12)
 
 
+def test_normal_equations_are_jt_w_j_and_jt_w_r(model):
+    rng = np.random.default_rng(13)
+    for q in tw.random_poses(rng, 100):
+        _, lt = _legs(model, q)
+        j = np.reshape(LG.jacobian_t(lt), (4, 3))
+        w, r = rng.uniform(0.0, 2.0, 4), rng.normal(0.0, 1e-3, 4)
+        ne = LG.normal_equations(lt, tuple(w), *r)
+        h = j.T @ np.diag(w) @ j
+        assert h[0, 2] == 0.0
+        np.testing.assert_allclose([ne.h11, ne.h12, ne.h22, ne.h23, ne.h33],
+                                   [h[0, 0], h[0, 1], h[1, 1], h[1, 2], h[2, 2]],
+                                   rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose([ne.g1, ne.g2, ne.g3], j.T @ (w * r), rtol=1e-12,
+                                   atol=1e-16)
+
+
 def test_jacobian_dot_is_the_derivative_of_j(model):
     rng = np.random.default_rng(13)
     h = 1e-6

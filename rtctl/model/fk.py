@@ -19,7 +19,7 @@ import numpy as np
 
 from rtctl.model._jit import kernel
 from rtctl.model.layout import ST_BAD_INPUT, ST_NONFINITE, ST_NOT_CONVERGED, ST_OK, ST_SINGULAR
-from rtctl.model.legs import geometry, legs, slider_positions
+from rtctl.model.legs import geometry, legs, normal_equations, slider_positions
 from rtctl.model.linalg3 import solve_spd3
 
 #: a pose evaluated by the solve: its :data:`rtctl.model.legs.Legs` and ``IK(q) - zs`` [m]
@@ -44,23 +44,13 @@ def _fk_cost(w, ev):
 
 @kernel
 def _fk_gauss_newton_step(w, ev):
-    """Gauss-Newton step ``(J^T W J) dq = -J^T W r`` from the residuals ``ev`` of a pose inside
-    the workspace (:func:`_fk_residuals`). Returns ``(ok, cost, dy, dz, dbeta)``, ``cost =
-    sum w_i r_i^2`` [m^2]."""
-    r1, r2, r3, r4 = ev.r1, ev.r2, ev.r3, ev.r4
-    d1, d2, k3 = ev.lt.d1, ev.lt.d2, ev.lt.k3
-    w1, w2, w3, w4 = w
+    """Gauss-Newton step ``(J^T W J) dq = -J^T W r`` (:func:`rtctl.model.legs.normal_equations`)
+    from the residuals ``ev`` of a pose inside the workspace (:func:`_fk_residuals`).
+    Returns ``(ok, cost, dy, dz, dbeta)``, ``cost = sum w_i r_i^2`` [m^2]."""
     cost = _fk_cost(w, ev)
-    # rows of J: [-d1, 1, 0], [-d2, 1, 0], [0, 1, k3], [-1, 0, 0]
-    h11 = w1 * d1 * d1 + w2 * d2 * d2 + w4
-    h12 = -(w1 * d1 + w2 * d2)
-    h22 = w1 + w2 + w3
-    h23 = w3 * k3
-    h33 = w3 * k3 * k3
-    g1 = -(w1 * d1 * r1 + w2 * d2 * r2 + w4 * r4)
-    g2 = w1 * r1 + w2 * r2 + w3 * r3
-    g3 = w3 * k3 * r3
-    ok, dy, dz, db = solve_spd3(h11, h12, 0.0, h22, h23, h33, -g1, -g2, -g3)
+    ne = normal_equations(ev.lt, w, ev.r1, ev.r2, ev.r3, ev.r4)
+    ok, dy, dz, db = solve_spd3(ne.h11, ne.h12, 0.0, ne.h22, ne.h23, ne.h33, -ne.g1, -ne.g2,
+                                -ne.g3)
     return ok, cost, dy, dz, db
 
 

@@ -39,6 +39,10 @@ Legs = namedtuple("Legs", "status S1 S2 S3 s1 s2 s3 d1 d2 d3 a sb cb k3")
 #: ``dd1 = dD1/dy``, ``dd2 = dD2/dy`` [1/m], ``dd3 = dD3/dbeta``, ``dk3 = dK3/dbeta`` [m/rad^2]
 LegRates = namedtuple("LegRates", "dd1 dd2 dd3 dk3")
 
+#: the weighted normal equations of J: ``J^T W J`` by its independent non-zero entries
+#: ``h11 h12 h22 h23 h33`` (``h13 = 0``) and ``J^T W r`` as ``g1 g2 g3``
+Normal = namedtuple("Normal", "h11 h12 h22 h23 h33 g1 g2 g3")
+
 
 @kernel(inline="always")
 def geometry(model):
@@ -127,3 +131,21 @@ def slider_rates(lt, yd, zd, bd):
 def task_forces(lt, f1, f2, f3, f4):
     """``J^T F`` (3-tuple) [N, N, N m], the product with :func:`jacobian_t` by its zeros."""
     return (-lt.d1 * f1 - lt.d2 * f2 - f4, f1 + f2 + f3, lt.k3 * f3)
+
+
+@kernel
+def normal_equations(lt, w, r1, r2, r3, r4):
+    """The :data:`Normal` ``(J^T W J, J^T W r)`` of :func:`jacobian_t` by its zeros, for the
+    weights ``w`` (4-tuple) and the residuals ``r1..r4`` (the Gauss-Newton step of the FK).
+
+    The weights multiply first (``w_i d_i r_i``, not :func:`task_forces` of ``w_i r_i``): the
+    order the FK was recorded with. The workspace margin's ``J^T J`` (unit weights,
+    :func:`rtctl.model.kinematics.margins_of_legs`) sums ``1 + d1^2 + d2^2`` in another order,
+    also recorded, so it keeps its own line.
+    """
+    d1, d2, k3 = lt.d1, lt.d2, lt.k3
+    w1, w2, w3, w4 = w
+    return Normal(w1 * d1 * d1 + w2 * d2 * d2 + w4, -(w1 * d1 + w2 * d2), w1 + w2 + w3,
+                  w3 * k3, w3 * k3 * k3,
+                  -(w1 * d1 * r1 + w2 * d2 * r2 + w4 * r4), w1 * r1 + w2 * r2 + w3 * r3,
+                  w3 * k3 * r3)
