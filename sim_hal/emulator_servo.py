@@ -35,8 +35,8 @@ from rtctl.model.drive_train import (
     dac_from_volts, force_from_motor_torque, lag_factor, motor_torque_from_force, percent_from_dac,
     torque_from_volts, volts_from_dac, volts_from_torque,
 )
-from rtctl.model.layout import PL_AMP_BW, PL_FSAT, PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
-from sim_hal.plant import PLANT_WS_MIN, lagged, plant_measure, plant_step, saturated
+from rtctl.model.layout import PS_FAMP, PS_QD, PS_T, ST_BAD_INPUT, ST_OK
+from sim_hal.plant import PLANT_WS_MIN, lagged, plant_measure, plant_of, plant_step, saturated
 
 __all__ = ["servo_cycles", "servo_measure", "servo_params", "SERVO_WS_MIN", "N_MOTORS", "KILLED",
            "OPEN", "CLOSED"]
@@ -194,6 +194,7 @@ def servo_cycles(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle
         return ST_BAD_INPUT
     result = ST_OK
     period = sp[SP_PERIOD]
+    pl = plant_of(plant)
     k = 0
     while k < n:
         steps = 1
@@ -223,9 +224,9 @@ def servo_cycles(sp, model, plant, sliders, ivar, pstate, rng, mst, flags, cycle
             for i in range(4):
                 # the amplifiers still follow their commands (a killed one's is 0): an enable
                 # after a kill starts from no torque, as on the machine
-                pstate[PS_FAMP + i] = lagged(saturated(out_forces[i], plant[PL_FSAT + i]),
+                pstate[PS_FAMP + i] = lagged(saturated(out_forces[i], pl.fsat[i]),
                                              pstate[PS_FAMP + i],
-                                             lag_factor(plant[PL_AMP_BW + i], steps * period))
+                                             lag_factor(pl.amp_bw[i], steps * period))
         for i in range(4):
             ws[PLANT_WS_MIN + i] = mst[MS_COUNTS, sliders[i]]
         servo_measure(sp, model, plant, sliders, pstate, rng, mst, ws, out_zs)

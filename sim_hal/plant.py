@@ -24,6 +24,7 @@ reproduces a run.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -46,22 +47,35 @@ from rtctl.model.layout import (
 PLANT_WS_MIN = 64
 
 
-# The integration runs on tuples of floats (the plant's parameters read once per call, the
-# state and the RK4 stages as 6-tuples): no array crosses a call inside the substeps, and one
-# evaluation of the legs per derivative serves M, C, G and J. The array kernels are adapters.
+# The integration runs on tuples of floats (the plant's parameters read once per call as the
+# named tuple PlantParams, the state and the RK4 stages as 6-tuples): no array crosses a call
+# inside the substeps, and one evaluation of the legs per derivative serves M, C, G and J. The
+# array kernels are adapters.
+
+#: the PL_* vector by name (``pl`` of the tuple helpers): per-slider 4-tuples ``visc coul fsat
+#: cpm noise enc_offset eta foff amp_bw``, per-axis 3-tuples ``dist_*``, scalars ``veps dt_sub``
+PlantParams = namedtuple("PlantParams", "visc coul veps fsat cpm noise dist_amp dist_freq "
+                                        "dist_phase dist_bias dt_sub enc_offset eta foff amp_bw")
+
 @kernel(inline="always")
-def plant_tuple(plant):
-    """The PL_* vector as a tuple (``pl`` of the tuple helpers)."""
-    return (plant[0], plant[1], plant[2], plant[3], plant[4], plant[5], plant[6], plant[7],
-            plant[8], plant[9], plant[10], plant[11], plant[12], plant[13], plant[14], plant[15],
-            plant[16], plant[17], plant[18], plant[19], plant[20], plant[21], plant[22],
-            plant[23], plant[24], plant[25], plant[26], plant[27], plant[28], plant[29],
-            plant[30], plant[31], plant[32], plant[33], plant[34], plant[35], plant[36],
-            plant[37], plant[38], plant[39], plant[40], plant[41], plant[42], plant[43],
-            plant[44], plant[45], plant[46], plant[47], plant[48], plant[49])
+def _four(v, o):
+    return (v[o], v[o + 1], v[o + 2], v[o + 3])
 
 
-assert PL_SIZE == 50
+@kernel(inline="always")
+def _three(v, o):
+    return (v[o], v[o + 1], v[o + 2])
+
+
+@kernel(inline="always")
+def plant_of(plant):
+    """The :data:`PlantParams` of a PL_* vector."""
+    return PlantParams(_four(plant, PL_VISC), _four(plant, PL_COUL), plant[PL_VEPS],
+                       _four(plant, PL_FSAT), _four(plant, PL_CPM), _four(plant, PL_NOISE),
+                       _three(plant, PL_DIST_AMP), _three(plant, PL_DIST_FREQ),
+                       _three(plant, PL_DIST_PHASE), _three(plant, PL_DIST_BIAS),
+                       plant[PL_DT_SUB], _four(plant, PL_ENC_OFFSET), _four(plant, PL_ETA),
+                       _four(plant, PL_FOFF), _four(plant, PL_AMP_BW))
 
 
 @kernel
@@ -74,20 +88,20 @@ def saturated(force, limit):
 def _net_slider_force(pl, i, force, zsdot):
     """Force on slider ``i`` [N]: the screw's share of the (saturated) amplifier force plus the
     offset, minus friction."""
-    f = saturated(force, pl[PL_FSAT + i])
-    fr = friction_force(pl[PL_VISC + i], pl[PL_COUL + i], pl[PL_VEPS], zsdot)
-    return pl[PL_ETA + i] * f + pl[PL_FOFF + i] - fr
+    f = saturated(force, pl.fsat[i])
+    fr = friction_force(pl.visc[i], pl.coul[i], pl.veps, zsdot)
+    return pl.eta[i] * f + pl.foff[i] - fr
 
 
 @kernel
 def _disturbance(pl, i, t):
     """tau_d component ``i`` at time ``t`` [N or N m]."""
-    amp, bias = pl[PL_DIST_AMP + i], pl[PL_DIST_BIAS + i]
+    amp, bias = pl.dist_amp[i], pl.dist_bias[i]
     # no sine: amp * sin(..) is a signed zero and adding it to bias gives bias + 0.0 (the
     # sign of the zero only matters when bias is -0.0), so the sine is skipped
     if amp == 0.0 and (bias != 0.0 or math.copysign(1.0, bias) > 0.0):
         return bias + 0.0
-    return (amp * math.sin(2.0 * math.pi * pl[PL_DIST_FREQ + i] * t + pl[PL_DIST_PHASE + i])
+    return (amp * math.sin(2.0 * math.pi * pl.dist_freq[i] * t + pl.dist_phase[i])
             + bias)
 
 
@@ -104,21 +118,21 @@ def plant_derivative_t(geo, mass, pl, x, forces, t):
     lt = legs(geo, y, b)
     if lt.status & ST_NONFINITE:
         return lt.status, x
-    st, m11, m12, m22, m23, m33, a, bb, c, d = inertia_of_legs(geo, mass, lt)
-    if st != ST_OK:
-        return st, x
-    _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
+    mi = inertia_of_legs(geo, mass, lt)
+    if mi.status != ST_OK:
+        return mi.status, x
+    gr = gravity_of_legs(geo, mass, lt)
     v = slider_rates(lt, yd, zd, bd)
     tf = task_forces(lt, _net_slider_force(pl, 0, forces[0], v[0]),
                      _net_slider_force(pl, 1, forces[1], v[1]),
                      _net_slider_force(pl, 2, forces[2], v[2]),
                      _net_slider_force(pl, 3, forces[3], v[3]))
     # rhs = J^T f - tau_d - C qd - G (C qd by the non-zero entries of C, row by row)
-    cm = coriolis9(a, bb, c, d, yd, bd)
-    r1 = tf[0] - _disturbance(pl, 0, t) - cm[0] * yd - g1
-    r2 = tf[1] - _disturbance(pl, 1, t) - cm[3] * yd - cm[5] * bd - g2
-    r3 = tf[2] - _disturbance(pl, 2, t) - cm[8] * bd - g3
-    ok, a1, a2, a3 = solve_spd3(m11, m12, 0.0, m22, m23, m33, r1, r2, r3)
+    cm = coriolis9(mi.a, mi.b, mi.c, mi.d, yd, bd)
+    r1 = tf[0] - _disturbance(pl, 0, t) - cm[0] * yd - gr.g1
+    r2 = tf[1] - _disturbance(pl, 1, t) - cm[3] * yd - cm[5] * bd - gr.g2
+    r3 = tf[2] - _disturbance(pl, 2, t) - cm[8] * bd - gr.g3
+    ok, a1, a2, a3 = solve_spd3(mi.m11, mi.m12, 0.0, mi.m22, mi.m23, mi.m33, r1, r2, r3)
     if not ok:
         return ST_SINGULAR, x
     return ST_OK, (yd, zd, bd, a1, a2, a3)
@@ -144,7 +158,7 @@ def plant_derivative(model, plant, x, forces, t, ws, out_xdot):
     int : ST_OK; ST_SINGULAR outside the workspace or with M not positive definite,
     ST_NONFINITE for non-finite x or forces (out_xdot untouched in both cases).
     """
-    st, xd = plant_derivative_t(geometry(model), mass_params(model), plant_tuple(plant),
+    st, xd = plant_derivative_t(geometry(model), mass_params(model), plant_of(plant),
                                 (x[0], x[1], x[2], x[3], x[4], x[5]),
                                 (forces[0], forces[1], forces[2], forces[3]), t)
     if st == ST_OK:
@@ -218,10 +232,10 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
             return ST_NONFINITE
     if t_end == t0:
         return ST_OK
-    geo, mass, pl = geometry(model), mass_params(model), plant_tuple(plant)
+    geo, mass, pl = geometry(model), mass_params(model), plant_of(plant)
     fc = _clip4(pl, forces[0], forces[1], forces[2], forces[3])
     f0 = (pstate[PS_FAMP], pstate[PS_FAMP + 1], pstate[PS_FAMP + 2], pstate[PS_FAMP + 3])
-    bw = (pl[PL_AMP_BW], pl[PL_AMP_BW + 1], pl[PL_AMP_BW + 2], pl[PL_AMP_BW + 3])
+    bw = pl.amp_bw
     # e: what is left of the initial error F_amp(0) - F_sat at the substep's start (0 without lag)
     e = (_lag0(bw[0]), _lag0(bw[1]), _lag0(bw[2]), _lag0(bw[3]))
     r = (lag_factor(bw[0], 0.5 * h), lag_factor(bw[1], 0.5 * h), lag_factor(bw[2], 0.5 * h),
@@ -254,8 +268,8 @@ def plant_step(model, plant, pstate, forces, t_end, ws):
 @kernel(inline="always")
 def _clip4(pl, f1, f2, f3, f4):
     """The command clipped to the amplifiers' limits PL_FSAT."""
-    return (saturated(f1, pl[PL_FSAT]), saturated(f2, pl[PL_FSAT + 1]),
-            saturated(f3, pl[PL_FSAT + 2]), saturated(f4, pl[PL_FSAT + 3]))
+    return (saturated(f1, pl.fsat[0]), saturated(f2, pl.fsat[1]), saturated(f3, pl.fsat[2]),
+            saturated(f4, pl.fsat[3]))
 
 
 @kernel(inline="always")
@@ -327,9 +341,10 @@ def plant_measure(model, plant, pstate, rng_state, ws, out_zs):
     u2 = _next_uniform(rng_state)
     rad = math.sqrt(-2.0 * math.log(u1))
     noise = (n1, n2, rad * math.cos(2.0 * math.pi * u2), rad * math.sin(2.0 * math.pi * u2))
+    pl = plant_of(plant)
     for i in range(4):
-        zi = ws[i] + plant[PL_ENC_OFFSET + i]
-        cpm, sigma = plant[PL_CPM + i], plant[PL_NOISE + i]
+        zi = ws[i] + pl.enc_offset[i]
+        cpm, sigma = pl.cpm[i], pl.noise[i]
         if cpm > 0.0:
             out_zs[i] = np.floor(zi * cpm + sigma * noise[i] + 0.5) / cpm
         else:

@@ -147,12 +147,12 @@ def test_zero_coulomb_and_zero_amplitude_shortcuts_are_exact():
         pl[L.PL_VISC] = visc
         pl[L.PL_COUL] = coul
         pl[L.PL_ETA], pl[L.PL_FOFF] = eta, foff
-        got = P._net_slider_force(P.plant_tuple(pl), 0, force, zsdot)
+        got = P._net_slider_force(P.plant_of(pl), 0, force, zsdot)
         assert _same_bits(got, _net_force_formula(1e4, visc, coul, veps, eta, foff, force, zsdot))
         amp = float(rng.choice([0.0, -0.0]))
         bias = float(rng.choice([0.0, -0.0, 2.5, -1.0]))
         freq, phase, t = float(rng.uniform(0, 5)), float(rng.uniform(-3, 3)), float(rng.uniform(0, 9))
         pl = P.plant_params(dist_frequency=freq, dist_phase=phase)
         pl[L.PL_DIST_AMP], pl[L.PL_DIST_BIAS] = amp, bias
-        got = P._disturbance(P.plant_tuple(pl), 0, t)
+        got = P._disturbance(P.plant_of(pl), 0, t)
         assert _same_bits(got, _disturbance_formula(amp, freq, phase, bias, t))

@@ -312,3 +312,42 @@ def test_model_and_plant_kernels_allocate_nothing(model):
         if not enabled:
             _nrt_python.memsys_disable_stats()
     assert c.alloc - b.alloc == b.alloc - a.alloc      # only the argument boxing, once per call
+
+
+def test_plant_params_are_read_by_name_from_their_slots():
+    """``plant_of``: every field of PlantParams is its PL_* slot (4 per slider, 3 per axis)."""
+    pl = np.arange(L.PL_SIZE, dtype=np.float64) + 0.5
+    pp = P.plant_of(pl)
+    slots = {"visc": (L.PL_VISC, 4), "coul": (L.PL_COUL, 4), "veps": (L.PL_VEPS, 0),
+             "fsat": (L.PL_FSAT, 4), "cpm": (L.PL_CPM, 4), "noise": (L.PL_NOISE, 4),
+             "dist_amp": (L.PL_DIST_AMP, 3), "dist_freq": (L.PL_DIST_FREQ, 3),
+             "dist_phase": (L.PL_DIST_PHASE, 3), "dist_bias": (L.PL_DIST_BIAS, 3),
+             "dt_sub": (L.PL_DT_SUB, 0), "enc_offset": (L.PL_ENC_OFFSET, 4),
+             "eta": (L.PL_ETA, 4), "foff": (L.PL_FOFF, 4), "amp_bw": (L.PL_AMP_BW, 4)}
+    assert set(slots) == set(P.PlantParams._fields)
+    seen = []
+    for name, (off, n) in slots.items():
+        got = getattr(pp, name)
+        want = pl[off] if n == 0 else tuple(pl[off:off + n])
+        assert got == want, name
+        seen += [off] if n == 0 else list(range(off, off + n))
+    assert sorted(seen) == list(range(L.PL_SIZE))         # every slot, once
+
+
+def test_inertia_and_gravity_are_named():
+    """dynamics.Inertia and Gravity by field name against the twins (M, dM/dq, G)."""
+    model = tw.paper_model(g=9.81)
+    rng = np.random.default_rng(21)
+    for q in tw.random_poses(rng, 20):
+        mi = D.inertia_terms(model, float(q[0]), float(q[2]))
+        gr = D.gravity_terms(model, float(q[0]), float(q[2]))
+        assert mi.status == L.ST_OK and gr.status == L.ST_OK
+        m = tw.mass_matrix_twin(model, q)
+        np.testing.assert_allclose([mi.m11, mi.m12, mi.m22, mi.m23, mi.m33],
+                                   [m[0, 0], m[0, 1], m[1, 1], m[1, 2], m[2, 2]], rtol=1e-12)
+        dm = tw.mass_matrix_derivatives_twin(model, q)
+        np.testing.assert_allclose([mi.a, mi.b, mi.c, mi.d],
+                                   [dm[0][0, 0], dm[0][0, 1], dm[2][1, 2], dm[2][2, 2]],
+                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose([gr.g1, gr.g2, gr.g3], tw.gravity_twin(model, q),
+                                   rtol=1e-12, atol=1e-9)

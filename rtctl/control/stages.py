@@ -161,13 +161,15 @@ def reference_and_model(params, opts, cstate, inp, out, lt):
         out[SIG_QD_DDOT + i] = qd_ddot[i]
     alpha = tangent_angle_t(qd_dot[0], qd_dot[1], cstate[CS_ALPHA])
     out[SIG_ALPHA] = alpha
-    st_m, m11, m12, m22, m23, m33, a, b, c, d = inertia_of_legs(geo, mass, lt)
+    mi = inertia_of_legs(geo, mass, lt)
+    st_m = mi.status
     if not (math.isfinite(out[SIG_QDOT]) and math.isfinite(out[SIG_QDOT + 1])
             and math.isfinite(out[SIG_QDOT + 2]) and math.isfinite(out[SIG_Q + 1])):
         st_m |= ST_NONFINITE
-    _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
-    return (st | st_r | st_m, alpha, mass_matrix9(m11, m12, m22, m23, m33),
-            coriolis9(a, b, c, d, out[SIG_QDOT], out[SIG_QDOT + 2]), (g1, g2, g3))
+    gr = gravity_of_legs(geo, mass, lt)
+    return (st | st_r | st_m, alpha, mass_matrix9(mi.m11, mi.m12, mi.m22, mi.m23, mi.m33),
+            coriolis9(mi.a, mi.b, mi.c, mi.d, out[SIG_QDOT], out[SIG_QDOT + 2]),
+            (gr.g1, gr.g2, gr.g3))
 
 
 @kernel

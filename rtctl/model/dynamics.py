@@ -51,6 +51,12 @@ from rtctl.model.layout import (
 #: and the reflected rotor inertias ``mr1..mr4`` [kg] of the sliders
 Mass = namedtuple("Mass", "mp mb1 mb2 mb3 mb4 ml1 ml2 ml3 ip g leg_rot mr1 mr2 mr3 mr4")
 
+#: the independent entries of M and of its derivatives (:func:`inertia_terms`), with a status
+Inertia = namedtuple("Inertia", "status m11 m12 m22 m23 m33 a b c d")
+
+#: G (:func:`gravity_terms`), with a status
+Gravity = namedtuple("Gravity", "status g1 g2 g3")
+
 
 @kernel(inline="always")
 def mass_params(model):
@@ -98,27 +104,27 @@ def inertia_of_legs(geo, mass, lt):
            + rot * ml3 * (r3 * r3 * sb * sb + d3 * d3) / 12.0)
     d = (2.0 * mb3 * k3 * dk3 + ml3 * (0.5 * r3 * r3 * sb * cb + 2.0 * h3 * dh3)
          + rot * ml3 * (2.0 * r3 * r3 * sb * cb + 2.0 * d3 * dd3) / 12.0)
-    return st, m11, m12, m22, m23, m33, a, b, c, d
+    return Inertia(st, m11, m12, m22, m23, m33, a, b, c, d)
 
 
 @kernel
 def inertia_terms(model, y, beta):
     """Independent entries of M and of its derivatives at ``(y, beta)``.
 
-    Returns ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with ``a = dM11/dy``,
+    Returns the :data:`Inertia` ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with ``a = dM11/dy``,
     ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
     derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is not 0 or 1.
     """
     geo = geometry(model)
     lt = legs(geo, y, beta)
     if lt.status & ST_NONFINITE:
-        return lt.status, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return Inertia(lt.status, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     return inertia_of_legs(geo, mass_params(model), lt)
 
 
 @kernel
 def gravity_of_legs(geo, mass, lt):
-    """``(status, G1, G2, G3)`` of :func:`gravity_terms` from the named tuples of
+    """The :data:`Gravity` of :func:`gravity_terms` from the named tuples of
     :func:`inertia_of_legs`. (``G3 = g (m_b3 K3 + m_l3 H3)`` with ``H3`` written
     ``K3 + D3/2``.)"""
     d3, k3 = lt.d3, lt.k3
@@ -127,12 +133,13 @@ def gravity_of_legs(geo, mass, lt):
     g1 = -g * ((mb1 + 0.5 * ml1) * lt.d1 + (mb2 + 0.5 * ml2) * lt.d2)
     g2 = g * (mass.mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
     g3 = g * (mb3 * k3 + ml3 * (k3 + 0.5 * d3))
-    return lt.status, g1, g2, g3
+    return Gravity(lt.status, g1, g2, g3)
 
 
 @kernel
 def gravity_terms(model, y, beta):
-    """``(status, G1, G2, G3)`` [N, N, N m], the gradient of U (gravity along -Z)."""
+    """The :data:`Gravity` ``(status, G1, G2, G3)`` [N, N, N m], the gradient of U (gravity
+    along -Z)."""
     geo = geometry(model)
     return gravity_of_legs(geo, mass_params(model), legs(geo, y, beta))
 
@@ -150,13 +157,20 @@ def coriolis9(a, b, c, d, qd0, qd2):
 
 
 @kernel
-def _write_M(m11, m12, m22, m23, m33, out_M):
-    store_rows(mass_matrix9(m11, m12, m22, m23, m33), out_M)
+def _write_M(mi, out_M):
+    store_rows(mass_matrix9(mi.m11, mi.m12, mi.m22, mi.m23, mi.m33), out_M)
 
 
 @kernel
-def _write_C(a, b, c, d, qd, out_C):
-    store_rows(coriolis9(a, b, c, d, qd[0], qd[2]), out_C)
+def _write_C(mi, qd, out_C):
+    store_rows(coriolis9(mi.a, mi.b, mi.c, mi.d, qd[0], qd[2]), out_C)
+
+
+@kernel
+def _write_G(gr, out_G):
+    out_G[0] = gr.g1
+    out_G[1] = gr.g2
+    out_G[2] = gr.g3
 
 
 @kernel
@@ -179,11 +193,11 @@ def mass_matrix(model, pose, out_M):
     int : ST_OK; ST_SINGULAR outside the workspace (a singular leg's D is taken as 0, outputs
     finite but meaningless); ST_NONFINITE (out_M untouched); ST_BAD_INPUT (bad LEG_ROT).
     """
-    st, m11, m12, m22, m23, m33, _, _, _, _ = inertia_terms(model, pose[0], pose[2])
-    if st & ST_NONFINITE:
-        return st
-    _write_M(m11, m12, m22, m23, m33, out_M)
-    return st
+    mi = inertia_terms(model, pose[0], pose[2])
+    if mi.status & ST_NONFINITE:
+        return mi.status
+    _write_M(mi, out_M)
+    return mi.status
 
 
 @kernel
@@ -200,23 +214,21 @@ def coriolis_matrix(model, pose, qd, out_C):
     -------
     int : as :func:`mass_matrix`; ST_NONFINITE also for a non-finite qd.
     """
-    st, _, _, _, _, _, a, b, c, d = inertia_terms(model, pose[0], pose[2])
-    if st & ST_NONFINITE or not _finite3(qd):
-        return st | ST_NONFINITE
-    _write_C(a, b, c, d, qd, out_C)
-    return st
+    mi = inertia_terms(model, pose[0], pose[2])
+    if mi.status & ST_NONFINITE or not _finite3(qd):
+        return mi.status | ST_NONFINITE
+    _write_C(mi, qd, out_C)
+    return mi.status
 
 
 @kernel
 def gravity_vector(model, pose, out_G):
     """Gravity vector G(q) = dU/dq, out_G (3,) modified in place [N, N, N m]; status as M."""
-    st, g1, g2, g3 = gravity_terms(model, pose[0], pose[2])
-    if st & ST_NONFINITE or not math.isfinite(pose[1]):
-        return st | ST_NONFINITE
-    out_G[0] = g1
-    out_G[1] = g2
-    out_G[2] = g3
-    return st
+    gr = gravity_terms(model, pose[0], pose[2])
+    if gr.status & ST_NONFINITE or not math.isfinite(pose[1]):
+        return gr.status | ST_NONFINITE
+    _write_G(gr, out_G)
+    return gr.status
 
 
 @kernel
@@ -227,27 +239,25 @@ def dynamics_terms(model, pose, qd, out_M, out_C, out_G):
     lt = legs(geo, pose[0], pose[2])
     if lt.status & ST_NONFINITE:
         return lt.status
-    st, m11, m12, m22, m23, m33, a, b, c, d = inertia_of_legs(geo, mass, lt)
+    mi = inertia_of_legs(geo, mass, lt)
     if not (_finite3(qd) and math.isfinite(pose[1])):
-        return st | ST_NONFINITE
-    _, g1, g2, g3 = gravity_of_legs(geo, mass, lt)
-    _write_M(m11, m12, m22, m23, m33, out_M)
-    _write_C(a, b, c, d, qd, out_C)
-    out_G[0] = g1
-    out_G[1] = g2
-    out_G[2] = g3
-    return st
+        return mi.status | ST_NONFINITE
+    _write_M(mi, out_M)
+    _write_C(mi, qd, out_C)
+    _write_G(gravity_of_legs(geo, mass, lt), out_G)
+    return mi.status
 
 
 @kernel
 def kinetic_energy(model, pose, qd):
     """Kinetic energy ``T = 1/2 qd^T M(q) qd`` [J] (rotors included); NaN outside the workspace
     or on bad input."""
-    st, m11, m12, m22, m23, m33, _, _, _, _ = inertia_terms(model, pose[0], pose[2])
-    if st != ST_OK:
+    mi = inertia_terms(model, pose[0], pose[2])
+    if mi.status != ST_OK:
         return np.nan
     y, z, b = qd[0], qd[1], qd[2]
-    return 0.5 * (m11 * y * y + m22 * z * z + m33 * b * b) + m12 * y * z + m23 * z * b
+    return (0.5 * (mi.m11 * y * y + mi.m22 * z * z + mi.m33 * b * b) + mi.m12 * y * z
+            + mi.m23 * z * b)
 
 
 @kernel
