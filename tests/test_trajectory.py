@@ -179,6 +179,32 @@ def test_bad_parameters_give_status_and_p0_at_rest():
     assert np.all(np.isfinite(q))
 
 
+def test_traj_is_read_by_name_and_every_slot_is_checked():
+    """``traj_tuple``: each field of Traj is its TRAJ_* slot, and a NaN in any one slot gives
+    ST_NONFINITE (the check covers every value of the named tuple)."""
+    v = np.arange(L.TRAJ_SIZE, dtype=np.float64) + 0.25
+    tr = T.traj_tuple(v, 0)
+    slots = {"center": (L.TRAJ_CENTER, 2), "radius": (L.TRAJ_RADIUS, 0),
+             "freq": (L.TRAJ_FREQ, 0), "phase": (L.TRAJ_PHASE, 0), "beta": (L.TRAJ_BETA, 0),
+             "npoints": (L.TRAJ_NPOINTS, 0), "move_t": (L.TRAJ_MOVE_T, 0),
+             "dwell_t": (L.TRAJ_DWELL_T, 0), "lead_min": (L.TRAJ_LEAD_MIN, 0),
+             "sines_t": (L.TRAJ_SINES_T, 0), "sines_ramp": (L.TRAJ_SINES_RAMP, 0),
+             "sines_amp": (L.TRAJ_SINES_AMP, 9), "sines_freq": (L.TRAJ_SINES_FREQ, 9),
+             "sines_phase": (L.TRAJ_SINES_PHASE, 9)}
+    assert set(slots) == set(T.Traj._fields)
+    seen = []
+    for name, (off, n) in slots.items():
+        assert getattr(tr, name) == (v[off] if n == 0 else tuple(v[off:off + n])), name
+        seen += [off] if n == 0 else list(range(off, off + n))
+    assert sorted(seen) == list(range(L.TRAJ_SIZE))
+    traj, start = tw.make_traj()
+    q, qd, qdd = np.zeros(3), np.zeros(3), np.zeros(3)
+    for i in range(L.TRAJ_SIZE):
+        bad = traj.copy()
+        bad[i] = np.nan
+        assert T.reference(bad, start, HOLD, 1.0, q, qd, qdd) == L.ST_NONFINITE, i
+
+
 # ----------------------------------------------------------------------------- lead-in planner
 @pytest.fixture(scope="module")
 def model():

@@ -19,8 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from rtctl.model._jit import kernel
-from rtctl.model.layout import (TRAJ_BETA, TRAJ_CENTER, TRAJ_SINES_AMP, TRAJ_SINES_FREQ,
-                                TRAJ_SINES_N, TRAJ_SINES_PHASE)
+from rtctl.model.layout import TRAJ_SINES_N
 
 __all__ = ["sines_target"]
 
@@ -35,9 +34,9 @@ def _axis(tr, a, w, w1, w2, tt):
     s2 = 0.0
     for k in range(TRAJ_SINES_N):
         i = a * TRAJ_SINES_N + k
-        amp = tr[TRAJ_SINES_AMP + i]
-        om = _TWO_PI * tr[TRAJ_SINES_FREQ + i]
-        arg = om * tt + tr[TRAJ_SINES_PHASE + i]
+        amp = tr.sines_amp[i]
+        om = _TWO_PI * tr.sines_freq[i]
+        arg = om * tt + tr.sines_phase[i]
         sn = np.sin(arg)
         cs = np.cos(arg)
         s += amp * sn
@@ -61,5 +60,5 @@ def sines_target(tr, tt, up, down, ramp):
     y = _axis(tr, 0, w, w1, w2, tt)
     z = _axis(tr, 1, w, w1, w2, tt)
     b = _axis(tr, 2, w, w1, w2, tt)
-    return ((tr[TRAJ_CENTER] + y[0], tr[TRAJ_CENTER + 1] + z[0], tr[TRAJ_BETA] + b[0]),
+    return ((tr.center[0] + y[0], tr.center[1] + z[0], tr.beta + b[0]),
             (y[1], z[1], b[1]), (y[2], z[2], b[2]))

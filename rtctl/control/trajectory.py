@@ -47,10 +47,10 @@ from rtctl.control.sines import sines_target
 from rtctl.model.layout import (
     MODEL_SIZE, START_LEAD, START_P0, START_SIZE, START_T0, ST_BAD_INPUT, ST_NONFINITE, ST_OK,
     TRAJ_BETA, TRAJ_CENTER, TRAJ_DWELL_T, TRAJ_FREQ, TRAJ_KIND_CIRCLE, TRAJ_KIND_HOLD,
-    TRAJ_KIND_POINTS, TRAJ_MOVE_T, TRAJ_NPOINTS, TRAJ_PHASE, TRAJ_RADIUS, TRAJ_SIZE,
-    status_names,
+    TRAJ_KIND_POINTS, TRAJ_KIND_SINES, TRAJ_LEAD_MIN, TRAJ_MOVE_T, TRAJ_NPOINTS, TRAJ_PHASE,
+    TRAJ_RADIUS, TRAJ_SINES_AMP, TRAJ_SINES_FREQ, TRAJ_SINES_PHASE, TRAJ_SINES_RAMP,
+    TRAJ_SINES_T, TRAJ_SIZE, status_names,
 )
-from rtctl.model.layout import TRAJ_KIND_SINES, TRAJ_SINES_RAMP, TRAJ_SINES_T
 
 log = structlog.get_logger(__name__)
 
@@ -60,8 +60,8 @@ _KINDS = (TRAJ_KIND_CIRCLE, TRAJ_KIND_POINTS, TRAJ_KIND_HOLD, TRAJ_KIND_SINES)
 
 
 # ----------------------------------------------------------------------------- kernels
-# The reference is computed on tuples of floats (the TRAJ_* vector read once): no array
-# crosses a call, so it inlines into the fused cycle; the array kernels are adapters.
+# The reference is computed on tuples of floats (the TRAJ_* vector read once, as Traj): no
+# array crosses a call, so it inlines into the fused cycle; the array kernels are adapters.
 @kernel
 def quintic(u):
     """``(s, ds/du, d2s/du2)`` of ``s = 10u^3 - 15u^4 + 6u^5``, u clipped to [0, 1]."""
@@ -71,20 +71,27 @@ def quintic(u):
             60.0 * u * (1.0 + u * (-3.0 + 2.0 * u)))
 
 
+#: the TRAJ_* vector by name (``tr`` of :func:`reference_t`): ``center`` (y, z) and the
+#: sines' ``sines_amp``, ``sines_freq``, ``sines_phase`` (axis-major 9-tuples); the rest floats
+Traj = namedtuple("Traj", "center radius freq phase beta npoints move_t dwell_t lead_min "
+                          "sines_t sines_ramp sines_amp sines_freq sines_phase")
+
+
 @kernel(inline="always")
 def traj_tuple(traj, o):
-    """The TRAJ_* vector ``traj[o:o + TRAJ_SIZE]`` as a tuple (``tr`` of :func:`reference_t`)."""
-    return (traj[o], traj[o + 1], traj[o + 2], traj[o + 3], traj[o + 4], traj[o + 5],
-            traj[o + 6], traj[o + 7], traj[o + 8], traj[o + 9],
-            # the sines' slots (TRAJ_SINES_T .. TRAJ_SIZE - 1)
-            traj[o + 10], traj[o + 11], traj[o + 12], traj[o + 13], traj[o + 14], traj[o + 15],
-            traj[o + 16], traj[o + 17], traj[o + 18], traj[o + 19], traj[o + 20], traj[o + 21],
-            traj[o + 22], traj[o + 23], traj[o + 24], traj[o + 25], traj[o + 26], traj[o + 27],
-            traj[o + 28], traj[o + 29], traj[o + 30], traj[o + 31], traj[o + 32], traj[o + 33],
-            traj[o + 34], traj[o + 35], traj[o + 36], traj[o + 37], traj[o + 38])
+    """The :data:`Traj` of the TRAJ_* vector ``traj[o:o + TRAJ_SIZE]``."""
+    return Traj((traj[o + TRAJ_CENTER], traj[o + TRAJ_CENTER + 1]), traj[o + TRAJ_RADIUS],
+                traj[o + TRAJ_FREQ], traj[o + TRAJ_PHASE], traj[o + TRAJ_BETA],
+                traj[o + TRAJ_NPOINTS], traj[o + TRAJ_MOVE_T], traj[o + TRAJ_DWELL_T],
+                traj[o + TRAJ_LEAD_MIN], traj[o + TRAJ_SINES_T], traj[o + TRAJ_SINES_RAMP],
+                _nine(traj, o + TRAJ_SINES_AMP), _nine(traj, o + TRAJ_SINES_FREQ),
+                _nine(traj, o + TRAJ_SINES_PHASE))
 
 
-assert TRAJ_SIZE == 39
+@kernel(inline="always")
+def _nine(v, o):
+    return (v[o], v[o + 1], v[o + 2], v[o + 3], v[o + 4], v[o + 5], v[o + 6], v[o + 7], v[o + 8])
+
 
 #: the run's start: ``p0`` (3-tuple) [m, m, rad], ``t0`` [s], ``lead`` [s] (START_* slots)
 Start = namedtuple("Start", "p0 t0 lead")
@@ -101,10 +108,10 @@ def start_tuple(v, o):
 def _on_circle(tr, theta, w, wd):
     """Point at angle theta [rad] with angular rate w [rad/s] and acceleration wd [rad/s^2]:
     ``(q, qd, qdd)`` (3-tuples)."""
-    r = tr[TRAJ_RADIUS]
+    r = tr.radius
     c = np.cos(theta)
     s = np.sin(theta)
-    return ((tr[TRAJ_CENTER] + r * c, tr[TRAJ_CENTER + 1] + r * s, tr[TRAJ_BETA]),
+    return ((tr.center[0] + r * c, tr.center[1] + r * s, tr.beta),
             (-r * s * w, r * c * w, 0.0),
             (-r * c * w * w - r * s * wd, -r * s * w * w + r * c * wd, 0.0))
 
@@ -114,15 +121,15 @@ def _target(tr, p0, kind, tt, prev):
     """The target X(T0 + tt), tt >= 0, without lead-in: ``(status, q, qd, qdd)``; ``prev``
     (the three 3-tuples) is returned when the parameters are refused before any output."""
     if kind == TRAJ_KIND_CIRCLE:
-        cyc = tr[TRAJ_FREQ] * tt
+        cyc = tr.freq * tt
         cyc -= np.floor(cyc)                      # keeps theta accurate for long runs
-        w = _TWO_PI * tr[TRAJ_FREQ]
-        q, qd, qdd = _on_circle(tr, _TWO_PI * cyc + tr[TRAJ_PHASE], w, 0.0)
+        w = _TWO_PI * tr.freq
+        q, qd, qdd = _on_circle(tr, _TWO_PI * cyc + tr.phase, w, 0.0)
         return ST_OK, q, qd, qdd
     if kind == TRAJ_KIND_POINTS:
-        npt = np.floor(tr[TRAJ_NPOINTS] + 0.5)
-        move = tr[TRAJ_MOVE_T]
-        dwell = tr[TRAJ_DWELL_T]
+        npt = np.floor(tr.npoints + 0.5)
+        move = tr.move_t
+        dwell = tr.dwell_t
         if not (npt >= 1.0 and move > 0.0 and dwell >= 0.0):
             return ST_BAD_INPUT, prev[0], prev[1], prev[2]
         seg = dwell + move
@@ -131,12 +138,12 @@ def _target(tr, p0, kind, tt, prev):
         k -= npt * np.floor(k / npt)              # point index modulo N
         step = _TWO_PI / npt
         s, s1, s2 = quintic((local - dwell) / move)
-        q, qd, qdd = _on_circle(tr, tr[TRAJ_PHASE] + step * (k + s), step * s1 / move,
+        q, qd, qdd = _on_circle(tr, tr.phase + step * (k + s), step * s1 / move,
                                 step * s2 / (move * move))
         return ST_OK, q, qd, qdd
     if kind == TRAJ_KIND_SINES:
-        ramp = tr[TRAJ_SINES_RAMP]
-        dur = tr[TRAJ_SINES_T]
+        ramp = tr.sines_ramp
+        dur = tr.sines_t
         if not (ramp > 0.0 and dur >= 2.0 * ramp):
             return ST_BAD_INPUT, prev[0], prev[1], prev[2]
         q, qd, qdd = sines_target(tr, tt, quintic(tt / ramp), quintic((dur - tt) / ramp), ramp)
@@ -154,11 +161,13 @@ def _blend(h, h1, h2, p, x, xd, xdd):
 
 @kernel
 def reference_t(tr, start, kind, t, prev):
-    """:func:`reference` on the tuple ``tr`` of :func:`traj_tuple` and the :data:`Start`
+    """:func:`reference` on the :data:`Traj` ``tr`` of :func:`traj_tuple` and the :data:`Start`
     ``start``: ``(status, qd, qd_dot, qd_ddot)`` (3-tuples). ``prev`` = the output's values
     before the call (see _target)."""
     st = ST_OK
-    for v in tr:
+    for v in (tr.center + (tr.radius, tr.freq, tr.phase, tr.beta, tr.npoints, tr.move_t,
+                           tr.dwell_t, tr.lead_min, tr.sines_t, tr.sines_ramp)
+              + tr.sines_amp + tr.sines_freq + tr.sines_phase):         # every TRAJ_* value
         if not np.isfinite(v):
             st = ST_NONFINITE
     p = start.p0

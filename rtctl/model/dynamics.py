@@ -111,8 +111,8 @@ def inertia_of_legs(geo, mass, lt):
 def inertia_terms(model, y, beta):
     """Independent entries of M and of its derivatives at ``(y, beta)``.
 
-    Returns the :data:`Inertia` ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with ``a = dM11/dy``,
-    ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
+    Returns the :data:`Inertia` ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with
+    ``a = dM11/dy``, ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
     derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is not 0 or 1.
     """
     geo = geometry(model)
