@@ -170,3 +170,23 @@ def test_bad_inputs_give_statuses_and_errors():
     assert_close(mm, D.mass_matrix_checked(m, np.zeros(3)), atol=0)
     t, u = D.energies_checked(m, np.zeros(3), np.array([0.1, 0, 0]))
     assert_close(t, 0.5 * 0.01 * mm[0, 0], rtol=1e-14)
+
+
+def test_h3_two_recorded_orders_are_one_quantity():
+    """H3 = dz_G3/dbeta (the centre of leg 3): M sums it as r3 cos(beta) - D3/2, G3 as
+    K3 + D3/2; each bit for bit in its own order, both the derivative of z_G3."""
+    from rtctl.model import legs as LG
+    model = tw.paper_model()
+    geo = LG.geometry(model)
+    rng = np.random.default_rng(31)
+    for q in tw.random_poses(rng, 50):
+        lt = LG.legs(geo, float(q[0]), float(q[2]))
+        assert D.h3_of_legs(geo, lt) == geo.rp3 * lt.cb - 0.5 * lt.d3
+        assert D.h3_of_k3(lt) == lt.k3 + 0.5 * lt.d3
+        # z_G3 = z + r3 sin(beta) + s3 / 2: its beta derivative by central differences
+        h = 1e-6
+        zg = [geo.rp3 * np.sin(b) + 0.5 * LG.legs(geo, float(q[0]), b).s3
+              for b in (float(q[2]) - h, float(q[2]) + h)]
+        fd = (zg[1] - zg[0]) / (2 * h)
+        assert D.h3_of_legs(geo, lt) == pytest.approx(fd, rel=1e-6, abs=1e-9)
+        assert D.h3_of_k3(lt) == pytest.approx(D.h3_of_legs(geo, lt), rel=1e-12, abs=1e-15)

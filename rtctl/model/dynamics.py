@@ -68,6 +68,19 @@ def mass_params(model):
                 model[MODEL_MR2], model[MODEL_MR3], model[MODEL_MR4])
 
 
+@kernel(inline="always")
+def h3_of_legs(geo, lt):
+    """``H3 = r3 cos(beta) - D3/2`` [m] (= dz_G3/dbeta), summed as M's entries use it."""
+    return geo.rp3 * lt.cb - 0.5 * lt.d3
+
+
+@kernel(inline="always")
+def h3_of_k3(lt):
+    """``H3`` written ``K3 + D3/2``, as G3 uses it: the same quantity rounded another way; the
+    two orders are both recorded behaviour (the golden replay of M and of G), so each stays."""
+    return lt.k3 + 0.5 * lt.d3
+
+
 @kernel
 def inertia_of_legs(geo, mass, lt):
     """:func:`inertia_terms` from the :data:`rtctl.model.legs.Legs` ``lt`` (at a finite pose),
@@ -96,7 +109,7 @@ def inertia_of_legs(geo, mass, lt):
     b = -(mb1 + ml1 / 2.0) * dd1 - (mb2 + ml2 / 2.0) * dd2
     m22 = mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3
     # beta-dependent block (leg 3 and slider 3)
-    h3 = r3 * cb - 0.5 * d3
+    h3 = h3_of_legs(geo, lt)
     dh3 = -r3 * sb - 0.5 * dd3
     m23 = mb3 * k3 + ml3 * h3
     c = mb3 * dk3 + ml3 * dh3
@@ -112,8 +125,9 @@ def inertia_terms(model, y, beta):
     """Independent entries of M and of its derivatives at ``(y, beta)``.
 
     Returns the :data:`Inertia` ``(status, M11, M12, M22, M23, M33, a, b, c, d)`` with
-    ``a = dM11/dy``, ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m, kg m^2 and their
-    derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is not 0 or 1.
+    ``a = dM11/dy``, ``b = dM12/dy``, ``c = dM23/dbeta``, ``d = dM33/dbeta`` (kg, kg m,
+    kg m^2 and their derivatives per m or rad). ST_BAD_INPUT if ``model[MODEL_LEG_ROT]`` is
+    not 0 or 1.
     """
     geo = geometry(model)
     lt = legs(geo, y, beta)
@@ -125,14 +139,13 @@ def inertia_terms(model, y, beta):
 @kernel
 def gravity_of_legs(geo, mass, lt):
     """The :data:`Gravity` of :func:`gravity_terms` from the named tuples of
-    :func:`inertia_of_legs`. (``G3 = g (m_b3 K3 + m_l3 H3)`` with ``H3`` written
-    ``K3 + D3/2``.)"""
-    d3, k3 = lt.d3, lt.k3
+    :func:`inertia_of_legs`. (``G3 = g (m_b3 K3 + m_l3 H3)`` with ``H3`` of :func:`h3_of_k3`.)"""
+    k3 = lt.k3
     mb1, mb2, mb3, ml1, ml2, ml3, g = (mass.mb1, mass.mb2, mass.mb3, mass.ml1, mass.ml2,
                                        mass.ml3, mass.g)
     g1 = -g * ((mb1 + 0.5 * ml1) * lt.d1 + (mb2 + 0.5 * ml2) * lt.d2)
     g2 = g * (mass.mp + mb1 + mb2 + mb3 + ml1 + ml2 + ml3)
-    g3 = g * (mb3 * k3 + ml3 * (k3 + 0.5 * d3))
+    g3 = g * (mb3 * k3 + ml3 * h3_of_k3(lt))
     return Gravity(lt.status, g1, g2, g3)
 
 
