@@ -239,8 +239,9 @@ def test_wrappers_validate_and_agree(model):
     q = np.array([0.05, 0.01, 0.2])
     assert_close(K.inverse_kinematics_checked(model, q), ik(model, q), atol=0)
     assert_close(K.jacobian_checked(model, q), jac(model, q), atol=0)
-    pose, res, it = K.forward_kinematics_checked(model, ik(model, q), pose_guess=q + 1e-3)
-    assert_close(pose, q, atol=1e-11)
+    fk = K.forward_kinematics_checked(model, ik(model, q), pose_guess=q + 1e-3)
+    assert_close(fk.pose, q, atol=1e-11)
+    assert 0.0 <= fk.residual < 1e-12 and isinstance(fk.iterations, int) and fk.iterations >= 1
     with pytest.raises(ValueError, match=r"pose\[0\] \(y\) = 0.2 m: allowed range"):
         K.inverse_kinematics_checked(model, [0.2, 0.0, 0.0])
     with pytest.raises(ValueError, match=r"beta"):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import time
+from collections import namedtuple
 from collections.abc import Iterator
 
 from hal.interface import HalError
@@ -106,11 +107,15 @@ def cycle_line(hw: UmacHardware, dac=None) -> str:
     return hw._fmt_write % ((hw._next_heartbeat(),) + tuple(float(d) for d in dac))
 
 
-def cycle_reply(hw: UmacHardware, reply, what: str) -> tuple[list[float], float, list[int]]:
-    """The fields of the reply to the last :func:`cycle_line`: positions [counts], the PLC's
-    kill latch, the status words ([] without ``read_status``). HalError naming ``what`` for a
-    reply that is not a whole cycle reply, or not this line's (the heartbeat it reads back is
-    not the one the line wrote: a stale reply)."""
+#: :func:`cycle_reply`'s fields: ``counts`` (positions [counts]), the PLC's kill latch
+#: ``tripped`` and the status ``words`` ([] without ``read_status``)
+CycleRead = namedtuple("CycleRead", "counts tripped words")
+
+
+def cycle_reply(hw: UmacHardware, reply, what: str) -> CycleRead:
+    """The :data:`CycleRead` of the reply to the last :func:`cycle_line`. HalError naming
+    ``what`` for a reply that is not a whole cycle reply, or not this line's (the heartbeat it
+    reads back is not the one the line wrote: a stale reply)."""
     lines = reply.lines
     if reply.kind != proto.ReplyKind.OK or len(lines) != hw.n_reply:
         raise HalError(f"{what}: unexpected cycle reply {reply.kind.name} {list(lines)!r}")
@@ -121,7 +126,7 @@ def cycle_reply(hw: UmacHardware, reply, what: str) -> tuple[list[float], float,
     if echo != hw._hb:
         raise HalError(f"{what}: stale reply: it reads back heartbeat {echo:g} where the line "
                        f"wrote {hw._hb}")
-    return list(counts), tripped, words
+    return CycleRead(list(counts), tripped, words)
 
 
 def wall_sleep(seconds: float) -> None:

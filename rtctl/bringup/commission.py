@@ -117,7 +117,7 @@ def null_vector(model, pose) -> np.ndarray:
 def consistency(model, zs, guess=None) -> tuple[float, float, np.ndarray]:
     """``(residual [m], rho [m], pose)`` of readings ``zs``; ValueError when they give no
     pose."""
-    pose, _, _ = forward_kinematics_checked(model, zs, pose_guess=guess, max_iter=50)
+    pose = forward_kinematics_checked(model, zs, pose_guess=guess, max_iter=50).pose
     r = np.asarray(zs, dtype=float) - inverse_kinematics_checked(model, pose)
     return float(np.linalg.norm(r)), float(null_vector(model, pose) @ r), pose
 

@@ -117,10 +117,10 @@ def identify(cfg, hal: str = "sim", *, signals: bool = True, write: bool = True,
     base = _structure(cfg, model)
     p0 = np.asarray(cfg["plant"]["initial_pose"], dtype=np.float64)
     ex, va = ic["excitation"], ic["validation"]
-    segs, cond, _ = X.design(cfg, model, base, int(ex["segments"]), int(ex["seed"]), p0,
-                             v_eps=v_eps)
-    vsegs, _, _ = X.design(cfg, model, base, int(va["segments"]), int(va["seed"]), p0,
-                           candidates=1, v_eps=v_eps)
+    best = X.design(cfg, model, base, int(ex["segments"]), int(ex["seed"]), p0, v_eps=v_eps)
+    segs, cond = best.segments, best.condition
+    vsegs = X.design(cfg, model, base, int(va["segments"]), int(va["seed"]), p0, candidates=1,
+                     v_eps=v_eps).segments
     if log is not None:
         log.info("identify_design", segments=[s.to_dict() for s in segs],
                  condition=round(cond, 2), validation=[s.to_dict() for s in vsegs])

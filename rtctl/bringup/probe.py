@@ -159,7 +159,7 @@ def measure_rate(hw, rate_hz: float, seconds: float, *, read_only: bool = False,
                 raise HalError(f"probe: the link did not recover ({hw.transport.latch_reason})")
         else:
             out[k] = t1 - t0
-            _, _, words = cycle_reply(hw, replies[-1], "probe")
+            words = cycle_reply(hw, replies[-1], "probe").words
             on = [m for m, w in zip(hw.numbers, words) if w & STATUS_AMP_ENABLED]
             if on:
                 raise HalError(f"probe: amplifiers of motors {on} read enabled: the probe "

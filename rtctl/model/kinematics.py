@@ -20,6 +20,7 @@ status built from the ``ST_*`` bits of :mod:`rtctl.model.layout`.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -279,9 +280,14 @@ def workspace_margins_checked(model, pose, margin_min: float = 0.0,
     return out, int(st)
 
 
+#: :func:`forward_kinematics_checked`'s result: ``pose`` (3,), ``residual`` [m], ``iterations``
+FkResult = namedtuple("FkResult", "pose residual iterations")
+
+
 def forward_kinematics_checked(model, zs, weights=None, pose_guess=None, max_iter: int = 20,
-                               tol: float = 1e-12) -> tuple[np.ndarray, float, int]:
-    """Pose (3,) from slider positions ``zs`` (4,): ``(pose, residual [m], iterations)``.
+                               tol: float = 1e-12) -> FkResult:
+    """Pose (3,) from slider positions ``zs`` (4,): the :data:`FkResult` ``(pose, residual
+    [m], iterations)``.
 
     ``weights`` defaults to all ones (see :func:`fk_weights`), ``pose_guess`` to the home pose.
 
@@ -308,4 +314,4 @@ def forward_kinematics_checked(model, zs, weights=None, pose_guess=None, max_ite
     if st:
         raise ValueError(f"zs = {z.tolist()}: FK did not converge in {max_iter} iterations "
                          f"(status {st})")
-    return pose, float(info[0]), int(info[1])
+    return FkResult(pose, float(info[0]), int(info[1]))

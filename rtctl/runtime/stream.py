@@ -42,6 +42,7 @@ import json
 import math
 import socket
 import threading
+from collections import namedtuple
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -112,17 +113,22 @@ def check_stream_hz(stream_hz: float, rate_hz: float, name: str = "--stream-hz")
     return float(stream_hz)
 
 
-def message_fields(columns=T.COLUMNS) -> list[tuple[str, str | None, int, float]]:
-    """The message layout: (group or None, field name, column index, scale) per value."""
+#: one value of the message: its ``group`` (None: top level), field ``name``, record
+#: ``column`` index and ``scale``
+Field = namedtuple("Field", "group name column scale")
+
+
+def message_fields(columns=T.COLUMNS) -> list[Field]:
+    """The message layout: one :data:`Field` per value."""
     col = {c: i for i, c in enumerate(columns)}
-    fields: list = [(None, "timestamp", col["t_s"], 1.0), (None, "cycle", col["cycle"], 1.0)]
+    fields = [Field(None, "timestamp", col["t_s"], 1.0), Field(None, "cycle", col["cycle"], 1.0)]
     for group, items in GROUPS:
         for fname, c in items:
             if c in col:
-                fields.append((group, fname, col[c], 1.0))
+                fields.append(Field(group, fname, col[c], 1.0))
     for c in columns:                           # every stage timing of the record, in us
         if c.endswith("_ns"):
-            fields.append(("timing_us", c[:-3], col[c], 1e-3))
+            fields.append(Field("timing_us", c[:-3], col[c], 1e-3))
     return fields
 
 
@@ -134,7 +140,8 @@ def _template(fields) -> str:
     """
     top: list[str] = []
     groups: dict[str, list[str]] = {}
-    for g, fname, _, _ in fields:
+    for f in fields:
+        g, fname = f.group, f.name
         if g is None:
             top.append(f'"{fname}": %.12g' if fname == "timestamp" else f'"{fname}": %.10g')
             if fname == "cycle":
@@ -175,8 +182,8 @@ class TelemetryStream:
         self.decimation = max(1, int(round(self.rate_hz / self.stream_hz)))
         self.queue_rows = int(queue_rows)
         self.fields = message_fields()
-        self._idx = np.array([f[2] for f in self.fields], dtype=np.intp)
-        self._scale = np.array([f[3] for f in self.fields])
+        self._idx = np.array([f.column for f in self.fields], dtype=np.intp)
+        self._scale = np.array([f.scale for f in self.fields])
         self._template = _template(self.fields)
         self._interval = 1.0 / self.stream_hz
         self.sent = self.dropped = self.send_errors = 0
@@ -196,7 +203,8 @@ class TelemetryStream:
             v = vals.tolist()
             return (self._template % (v[0], v[1], seq, *v[2:])).encode()
         doc: dict = {}
-        for (group, fname, _, _), x in zip(self.fields, vals.tolist()):
+        for f, x in zip(self.fields, vals.tolist()):
+            group, fname = f.group, f.name
             x = x if math.isfinite(x) else None
             (doc if group is None else doc.setdefault(group, {}))[fname] = x
             if fname == "cycle" and group is None:

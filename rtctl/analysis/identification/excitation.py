@@ -19,6 +19,7 @@ condition number wins.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -166,9 +167,14 @@ def within_limits(cfg, model, seg: Segment, p0, ex, max_shrink: int = 12):
                      f"(ratio {ratio:.3g}; lower identify.excitation.amplitude / frequency)")
 
 
+#: :func:`design`'s result: the best ``segments``, their ``condition`` number and how many
+#: sets were ``tried``
+Design = namedtuple("Design", "segments condition tried")
+
+
 def design(cfg, model, base, n_segments: int, seed: int, p0, *, candidates: int | None = None,
-           v_eps: float = 1e-3):
-    """The best of ``candidates`` random segment sets: ``(segments, condition, tried)``."""
+           v_eps: float = 1e-3) -> Design:
+    """The best of ``candidates`` random segment sets: the :data:`Design`."""
     ex = cfg["identify"]["excitation"]
     candidates = int(ex["candidates"]) if candidates is None else int(candidates)
     rng = np.random.default_rng(seed)
@@ -188,4 +194,4 @@ def design(cfg, model, base, n_segments: int, seed: int, p0, *, candidates: int 
         cond = stacked_condition(model, states, base, None, v_eps)
         if cond < best_cond:
             best, best_cond = segs, cond
-    return best, best_cond, candidates
+    return Design(best, best_cond, candidates)

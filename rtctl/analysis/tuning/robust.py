@@ -27,6 +27,7 @@ slowest amplifier).
 from __future__ import annotations
 
 import itertools
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,12 +38,15 @@ from rtctl.analysis.gaincheck import ALPHAS, LoopModel, classify_modes, loop_jac
 
 __all__ = ["corner_patches", "check_corners", "robust_check", "RobustVerdict", "corner_label"]
 
-# (tune.uncertainty key, plant path, broadcast to the 4 sliders, enters the gain check)
-UNCERTAIN_KEYS = (("mass_scale", ("mass_scale",), False, True),
-                  ("rotor_inertia", ("drive_train", "rotor_inertia"), True, True),
-                  ("amplifier_bandwidth", ("drive_train", "amplifier_bandwidth_hz"), True, True),
-                  ("viscous", ("drive_train", "friction", "viscous"), True, True),
-                  ("coulomb", ("drive_train", "friction", "coulomb"), True, False))
+#: one uncertain parameter: its ``tune.uncertainty`` key ``name``, its ``path`` in ``plant``,
+#: whether it is ``broadcast`` to the 4 sliders and whether it enters the gain ``check``
+Uncertain = namedtuple("Uncertain", "name path broadcast check")
+UNCERTAIN_KEYS = (Uncertain("mass_scale", ("mass_scale",), False, True),
+                  Uncertain("rotor_inertia", ("drive_train", "rotor_inertia"), True, True),
+                  Uncertain("amplifier_bandwidth", ("drive_train", "amplifier_bandwidth_hz"),
+                            True, True),
+                  Uncertain("viscous", ("drive_train", "friction", "viscous"), True, True),
+                  Uncertain("coulomb", ("drive_train", "friction", "coulomb"), True, False))
 
 
 def _ends(cfg, name: str) -> list[float]:
@@ -55,13 +59,14 @@ def _ends(cfg, name: str) -> list[float]:
 
 def _patch(values: dict) -> dict:
     plant: dict = {}
-    for name, path, broadcast, _ in UNCERTAIN_KEYS:
-        if name not in values:
+    for key in UNCERTAIN_KEYS:
+        if key.name not in values:
             continue
         node = plant
-        for part in path[:-1]:
+        for part in key.path[:-1]:
             node = node.setdefault(part, {})
-        node[path[-1]] = [values[name]] * 4 if broadcast else values[name]
+        value = values[key.name]
+        node[key.path[-1]] = [value] * 4 if key.broadcast else value
     return {"plant": plant}
 
 
@@ -74,7 +79,7 @@ _LEFT_OUT = ((L.PL_COUL, 4), (L.PL_VEPS, 1), (L.PL_FSAT, 4), (L.PL_CPM, 4), (L.P
 
 def corner_values(cfg, for_check: bool = False) -> list[dict]:
     """The corners as ``{key: value}`` (only the keys of the gain check when ``for_check``)."""
-    names = [n for n, _, _, chk in UNCERTAIN_KEYS if chk or not for_check]
+    names = [k.name for k in UNCERTAIN_KEYS if k.check or not for_check]
     ends = [_ends(cfg, n) for n in names]
     return [dict(zip(names, combo)) for combo in itertools.product(*ends)]
 
