@@ -215,7 +215,7 @@ ROWS: list[Callable[[dict], Row | None]] = [
             _client_ref(None, " (<= 1.0x)"), "transport_over_minimal_client"),
     _simple("transport_round_trip_blocking", "transport round trip, its I/O, blocking (the "
             "default: send, `recv_into` under the deadline)",
-            _client_ref(None, " (<= 1.0x)", "transport_blocking_over_minimal_client"),
+            _client_ref(None, " (<= 1.05x)", "transport_blocking_over_minimal_client"),
             "transport_blocking_over_minimal_client"),
     _simple("transport_exchange_cycle", "transport cycle exchange, polled (round trip + "
             "in-place decode, the backend's path)", _client_ref("with_decode_ratio")),

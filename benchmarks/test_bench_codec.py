@@ -358,7 +358,7 @@ def test_emulator_round_trip(bench, cfg, period_s, unpinned):
 LINK_ROUNDS = 3000
 LINK_MAX_RATIO = 1.0
 LINK_SPIN_US = 2000.0          # the poll window of the polled round trip (hal.umac.link_io)
-LINK_BLOCKING_MAX_RATIO = 1.0   # the blocking round trip (the default): the same two calls
+LINK_BLOCKING_MAX_RATIO = 1.05  # the blocking round trip: the same two calls plus the deadline
 
 
 def test_transport_vs_minimal_client(cfg, period_s, unpinned):
@@ -369,16 +369,14 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
     bounded receive, reply parse into a :class:`Reply`), ``Transport.exchange_cycle`` (the
     backend's cycle: the polled round trip, then the reply parsed into a
     :class:`hal.umac.cycle_codec.CycleReply` by the kernel), ``Transport.round_trip`` polled
-    (its I/O alone: send and poll in one compiled call, :mod:`hal.umac.link_io`), blocking
-    (the default, ``receive_spin_us = 0``: the send and one blocking receive under the
-    deadline's receive timeout in one compiled call), its I/O without the request array (the
-    general path: ``send`` and ``recv_into`` from Python; recorded), and the plainest
+    (its I/O alone: send and poll in one compiled call, :mod:`hal.umac.link_io`) and blocking
+    (no request array: one ``send``, a ``recv_into`` under the deadline), and the plainest
     client on the same socket (``sendall`` the packet, ``recv`` until the ACK), all sending
     the cycle's read line. Medians are compared; the budget (<= 1.0) is on the polled round
-    trip and on the blocking one, like for like with the minimal client (the decode is the
-    codec's budget, ``test_codec_cycle_kernels``); the ratio with the decode is recorded beside
-    them. The blocking client sets the transport's window to 0 for its call (two attribute
-    stores in its time, tens of ns of a round trip of tens of us). The stale-reply check is not
+    trip, like for like with the minimal client (the decode is the codec's budget,
+    ``test_codec_cycle_kernels``); the blocking round trip is held to
+    ``LINK_BLOCKING_MAX_RATIO`` (parity: the same two system calls, plus the deadline's
+    Python); the ratio with the decode is recorded beside them. The stale-reply check is not
     in the link: it is the backend's, on the reply's content (the heartbeat echo).
     """
     from hal.umac.transport import Transport
@@ -402,10 +400,9 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
         sock = link.sock
         clock = time.perf_counter_ns
         mono = time.monotonic_ns
-        times = np.empty((6, LINK_ROUNDS))
-        bad = [0] * 6
+        times = np.empty((5, LINK_ROUNDS))
+        bad = [0] * 5
         buf = link._buf
-        spin = link.spin_ns
 
         def general() -> bool:
             replies = link.exchange(request, parser, mono() + 10**9)
@@ -420,15 +417,7 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
                 n = link._recv(mono() + 10**9)
             return n > 0
 
-        def blocking() -> bool:               # the default (receive_spin_us = 0)
-            link.spin_ns = 0
-            n = link.round_trip(cycle_request, mono() + 10**9, array)
-            link.spin_ns = spin
-            while n and buf[n - 1] != 6:
-                n = link._recv(mono() + 10**9)
-            return n > 0
-
-        def python_io() -> bool:              # no request array: the general path's I/O
+        def blocking() -> bool:
             n = link.round_trip(cycle_request, mono() + 10**9)
             while n and buf[n - 1] != 6:
                 n = link._recv(mono() + 10**9)
@@ -440,8 +429,8 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
             while data[-1] != 6:
                 data += sock.recv(4096)
             return True
-        clients = (general, cycle, minimal, round_trip, blocking, python_io)
-        orders = [np.random.default_rng(i).permutation(6) for i in range(LINK_ROUNDS)]
+        clients = (general, cycle, minimal, round_trip, blocking)
+        orders = [np.random.default_rng(i).permutation(5) for i in range(LINK_ROUNDS)]
         for _ in range(50):
             for c in clients:
                 c()
@@ -463,7 +452,7 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
         link.close()
     finally:
         handle.stop()
-    fl, fc, fm, fr, fb, fp = (figures_from(t) for t in times)
+    fl, fc, fm, fr, fb = (figures_from(t) for t in times)
     RESULTS.add_bench("transport_exchange", fl, period_s=period_s, max_ns=float(times[0].max()))
     RESULTS.add_bench("transport_exchange_cycle", fc, period_s=period_s,
                       max_ns=float(times[1].max()))
@@ -474,17 +463,14 @@ def test_transport_vs_minimal_client(cfg, period_s, unpinned):
                       spin_misses=int(link.n_spin_misses))
     RESULTS.add_bench("transport_round_trip_blocking", fb, period_s=period_s,
                       max_ns=float(times[4].max()))
-    RESULTS.add_bench("transport_round_trip_python_io", fp, period_s=period_s,
-                      max_ns=float(times[5].max()))
     ratio = fr.median / fm.median
     blocking_ratio = fb.median / fm.median
     RESULTS.add_ratio("transport_over_minimal_client", ratio, ceiling=LINK_MAX_RATIO,
                       request_bytes=len(request), general_path_ratio=fl.median / fm.median,
                       with_decode_ratio=fc.median / fm.median, spin_us=LINK_SPIN_US)
     RESULTS.add_ratio("transport_blocking_over_minimal_client", blocking_ratio,
-                      ceiling=LINK_BLOCKING_MAX_RATIO, python_io_ratio=fp.median / fm.median)
-    assert bad == [0] * 6, ("failed exchanges (general, cycle, minimal, polled, blocking, "
-                            f"python I/O): {bad}")
+                      ceiling=LINK_BLOCKING_MAX_RATIO)
+    assert bad == [0] * 5, f"failed exchanges (general, cycle, minimal, polled, blocking): {bad}"
     assert blocking_ratio <= LINK_BLOCKING_MAX_RATIO, (
         f"blocking round trip {fb.median / 1e3:.1f} us, minimal client {fm.median / 1e3:.1f} us "
         f"(median): ratio {blocking_ratio:.3f}")

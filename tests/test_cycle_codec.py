@@ -319,47 +319,13 @@ def test_a_reply_later_than_the_poll_window_is_taken_by_the_blocking_receive():
         srv.close()
 
 
-def test_the_blocking_cycle_exchange_receives_in_the_compiled_call():
-    """Window 0 (the default): the send and the blocking receive are the kernel's one call
-    (:mod:`hal.umac.link_io`); Python's receive is never needed for a reply in time. A
-    request never answered ends at its 50 ms deadline (the receive timeout, then the
-    deadline's check), latched as a timeout."""
-    never = threading.Event()
-    answers = iter([[(0, card_side.format_text_reply(["7", f"{k}.5"]))] for k in range(3)]
-                   + [[(never, b"")]])
-    srv = ScriptServer(lambda req, conn: next(answers))
-    try:
-        tr = _link(srv)
-        python_receive = tr._recv
-        calls = []
-
-        def receive(deadline_ns):
-            calls.append(deadline_ns)
-            return python_receive(deadline_ns)
-        tr._recv = receive
-        cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
-        for k in range(3):
-            assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(),
-                                     cl.array) == HAL_OK
-            assert reply.values.tolist() == [7.0, k + 0.5]
-        assert calls == [] and tr._poll_bound is cl.array and tr.n_spin_misses == 0
-        assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(0.05),
-                                 cl.array) == HAL_TIMEOUT
-        assert len(calls) == 1 and "deadline" in tr.latch_reason and tr.n_spin_misses == 0
-    finally:
-        never.set()
-        srv.close()
-
-
-@SPINS
-def test_a_link_the_card_closed_fails_on_the_cycle_exchange(spin_us):
+def test_a_link_the_card_closed_fails_on_the_polled_exchange():
     """The card closes the link after its first reply (the first exchange has been served, so
-    the server holds the connection it then closes): the next cycle exchange, polled or
-    blocking, fails, latched as an I/O error (a closed link or a reset, whichever the kernel
-    reports first)."""
+    the server holds the connection it then closes): the next polled exchange fails, latched
+    as an I/O error (a closed link or a reset, whichever the kernel reports first)."""
     srv = ScriptServer(lambda req, conn: [(0, card_side.format_text_reply(["7", "-12.5"]))])
     try:
-        tr = _link(srv, receive_spin_us=spin_us)
+        tr = _link(srv, receive_spin_us=1000.0)
         cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
         assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(),
                                  cl.array) == HAL_OK

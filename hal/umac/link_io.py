@@ -1,5 +1,4 @@
-"""The cycle's send and its receive (a bounded poll, or one blocking receive), in one compiled
-call without the GIL.
+"""The cycle's send and a bounded poll for its reply, in one compiled call without the GIL.
 
 A blocking receive sleeps until the reply arrives and then waits for the scheduler to wake the
 thread: on the development VM that wake-up is tens of microseconds, about a fifth of a
@@ -13,10 +12,6 @@ kernel caches like any other), and holds no GIL: other threads (the live stream'
 while it waits. It costs a busy core for up to the window per cycle: use it where the loop has
 a core of its own (``isolcpus``) and the card answers within the window (``rtctl probe``
 measures the card's reply time).
-
-Without a window the same call sends and then blocks in one ``recv`` under the socket's
-receive timeout: the plainest client's two system calls, with none of the interpreter's work
-between them (two socket method calls, their GIL release and take-back).
 
 Errors are not decoded here (no ``errno``): a send that did not complete, or a window without
 a reply (a receive error included), hands over to the Python path, which repeats the call
@@ -38,8 +33,7 @@ __all__ = ["send_poll_recv", "warm_up", "POLL_NO_REPLY", "POLL_SENT_BASE"]
 _SEND_FLAGS = socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL   # never block, never SIGPIPE
 _RECV_FLAGS = socket.MSG_DONTWAIT
 _CLOCK = time.CLOCK_MONOTONIC
-POLL_NO_REPLY = -1             # sent; nothing received within the window / the receive timeout
-                               # (or a receive error)
+POLL_NO_REPLY = -1             # sent; nothing received within the window (or a receive error)
 POLL_SENT_BASE = -2            # the send did not complete: -2 - (bytes sent, 0 after an error)
 
 _IO = nbt.intp(nbt.int32, nbt.voidptr, nbt.uintp, nbt.int32)
@@ -58,8 +52,6 @@ def _now_ns(ts):
 def send_poll_recv(fd, req, nreq, buf, window_ns, ts):
     """Send ``req[:nreq]`` on socket ``fd``, then poll a receive into ``buf`` for up to
     ``window_ns`` [ns, CLOCK_MONOTONIC]; ``ts`` is an int64 (2,) workspace (a timespec).
-    ``window_ns < 0``: one blocking receive instead (the socket's ``SO_RCVTIMEO`` bounds it;
-    the caller sets it for the deadline), the blocking transport's cycle in one call.
 
     Returns
     -------
@@ -72,9 +64,6 @@ def send_poll_recv(fd, req, nreq, buf, window_ns, ts):
     sent = _c_send(fd, req.ctypes.data, nreq, _SEND_FLAGS)
     if sent != nreq:
         return POLL_SENT_BASE - max(sent, 0)
-    if window_ns < 0:       # one blocking receive, bounded by the socket's SO_RCVTIMEO
-        n = _c_recv(fd, buf.ctypes.data, buf.shape[0], 0)
-        return n if n >= 0 else POLL_NO_REPLY
     t_end = _now_ns(ts) + window_ns
     while True:
         n = _c_recv(fd, buf.ctypes.data, buf.shape[0], _RECV_FLAGS)

@@ -117,7 +117,8 @@ class Transport(CycleLink):
         self._ts = np.zeros(2, dtype=np.int64)     # the poll's timespec workspace
         self._poll_bound = None                    # the request array the poll is bound to
         self.n_spin_misses = 0                     # polled exchanges that then had to block
-        link_io.warm_up(self._array, self._ts)
+        if self.spin_ns:
+            link_io.warm_up(self._array, self._ts)
 
     # ------------------------------------------------------------------ link
     @property

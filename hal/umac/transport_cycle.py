@@ -70,18 +70,17 @@ class CycleLink:
         already set. A partial send, an expired receive timeout or a receive timeout to move
         take :meth:`_recv`'s loop; a latched or closed link returns at once.
 
-        With ``array``, a uint8 array that holds ``data`` at its start when ``data`` is a
-        memoryview (the cycle line's own buffer), the send and the receive are one compiled
-        call (:mod:`hal.umac.link_io`): a poll for up to the receive window (``spin_ns``), or
-        one blocking receive; what it leaves (the rest of a send, a reply later than the
-        window or the receive timeout, an error to raise) takes the same paths.
+        With a receive window (``spin_ns``) and ``array``, a uint8 array that holds ``data``
+        at its start when ``data`` is a memoryview (the cycle line's own buffer), the send and
+        the poll for the reply are one compiled call (:mod:`hal.umac.link_io`); what it
+        leaves (the rest of a send, a reply later than the window) takes the same paths.
         """
         sock = self.sock
         if self.latched or sock is None:
             self._before_send()           # the latch, or "not connected" latched
             return 0
-        if array is not None and type(data) is memoryview:
-            return self._round_trip_compiled(data, deadline_ns, array)
+        if self.spin_ns and array is not None and type(data) is memoryview:
+            return self._round_trip_polled(data, deadline_ns, array)
         try:
             sent = sock.send(data, _DONTWAIT)
         except BlockingIOError:
@@ -108,25 +107,13 @@ class CycleLink:
             self.latch(HAL_IO_ERROR, "connection closed by the card")
         return n
 
-    def _round_trip_compiled(self, data, deadline_ns: int, array) -> int:
-        """:meth:`round_trip` through :func:`hal.umac.link_io.send_poll_recv`: polled for up to
-        ``spin_ns``, or (``spin_ns`` 0) one blocking receive under the receive timeout, set
-        for the deadline first when it has moved to another step. The round trip's start is
-        the clock read before the send."""
+    def _round_trip_polled(self, data, deadline_ns: int, array) -> int:
+        """:meth:`round_trip` through :func:`hal.umac.link_io.send_poll_recv`: the round
+        trip's start is the clock read before the send."""
         poll = self._poll_entry if array is self._poll_bound else self._bind_poll(array)
         self._t_sent = t = self.clock()
-        spin = self.spin_ns
-        if spin:
-            window = min(spin, deadline_ns - t)
-        else:
-            window = -1
-            steps = (deadline_ns - t) // RCVTIMEO_STEP_NS
-            if steps != self._rcv_steps:
-                if steps <= 0:            # (no time left: the send, then the deadline's latch)
-                    window = 0
-                else:
-                    self._set_rcvtimeo(deadline_ns - t, steps)
-        r = poll(self._fd, array, len(data), self._array, window, self._ts)
+        r = poll(self._fd, array, len(data), self._array, min(self.spin_ns, deadline_ns - t),
+                 self._ts)
         if r > 0:
             return r
         if r == 0:
@@ -135,7 +122,7 @@ class CycleLink:
         if r <= POLL_SENT_BASE:           # the rest of the send (all of it after an error)
             if self.send(data[POLL_SENT_BASE - r:], deadline_ns):
                 return 0
-        elif spin:
+        else:
             self.n_spin_misses += 1       # no reply within the window
         return self._recv(deadline_ns)    # block until the deadline
 
