@@ -319,13 +319,15 @@ def test_a_reply_later_than_the_poll_window_is_taken_by_the_blocking_receive():
         srv.close()
 
 
-def test_a_link_the_card_closed_fails_on_the_polled_exchange():
+@SPINS
+def test_a_link_the_card_closed_fails_on_the_cycle_exchange(spin_us):
     """The card closes the link after its first reply (the first exchange has been served, so
-    the server holds the connection it then closes): the next polled exchange fails, latched
-    as an I/O error (a closed link or a reset, whichever the kernel reports first)."""
+    the server holds the connection it then closes): the next cycle exchange, polled or
+    blocking, fails, latched as an I/O error (a closed link or a reset, whichever the kernel
+    reports first)."""
     srv = ScriptServer(lambda req, conn: [(0, card_side.format_text_reply(["7", "-12.5"]))])
     try:
-        tr = _link(srv, receive_spin_us=1000.0)
+        tr = _link(srv, receive_spin_us=spin_us)
         cl, reply = CycleLine("M0 #1P"), CycleReply("ff")
         assert tr.exchange_cycle(cl.encode(), reply, P.ReplyParser(), _deadline(),
                                  cl.array) == HAL_OK
