@@ -4,15 +4,15 @@
 
 Each revision is exported (``git archive``) into a temporary directory with its own numba
 cache. Then, alternating the revisions ``--rounds`` times (A B A B ...; the first pass of each
-compiles and is not counted), a fresh interpreter in each tree runs its own
-``benchmarks/test_bench_cycle.SimCycle`` (the default configuration's core on the simulated
-plant, lockstep, as the runner starts it; the class is the same code in both trees up to the
-module paths) and reports two medians over ``--cycles`` cycles after 2000 warm-up cycles:
+compiles and is not counted), a fresh interpreter in each tree sets up the default
+configuration's core on the simulated plant (lockstep, started as the runner does:
+``benchmarks/test_bench_cycle.SimCycle``) and runs one cycle written here with the calls both
+revisions have (HAL read, ``Core.step``, HAL write, ``Telemetry.append``: the older tree's
+loop, so the product's newer per-cycle calls are not what is compared), 2000 warm-up cycles,
+then ``--cycles`` cycles of each of:
 
-* ``sim_cycle``: one whole cycle (HAL read, ``Core.step``, HAL write, telemetry row), timed
-  around :meth:`SimCycle.cycle`;
-* ``step``: ``Core.step`` alone (the fused ``control_step`` and its Python wrapper), from the
-  clock reads of :meth:`SimCycle.cycle_stamped`.
+* ``sim_cycle``: one whole cycle, timed around it;
+* ``step``: ``Core.step`` alone (the fused ``control_step`` and its Python wrapper).
 
 Printed: each round's medians, the ratio after / before per round and the median of those
 ratios. A ratio <= 1.05 means "no slower" within the noise this shared machine allows; the
@@ -38,27 +38,50 @@ import numpy as np
 sys.path.insert(0, "benchmarks")
 from rtctl.config import load_default
 from test_bench_cycle import SimCycle
+try:
+    from rtctl.runtime.telemetry import CYC_SIZE
+except ImportError:                                  # the layout before rtctl/runtime/
+    from rtctl.telemetry import CYC_SIZE
 n = int(sys.argv[1])
-sim = SimCycle(load_default(), n + 4000)
-for _ in range(2000):
-    sim.cycle()
+sim = SimCycle(load_default(), 2 * n + 4000)        # the set-up only: core, backend, record
+core, hw, tel = sim.core, sim.hw, sim.tel
+zs, fw, cyc, out = np.zeros(4), np.zeros(4), np.zeros(CYC_SIZE), core.out
+dt, period_ns = sim.dt, sim.period_ns
 clock = time.perf_counter_ns
-cyc = np.empty(n)
+cyc_ns, step_ns = np.empty(n), np.empty(n)
+
+def cycle(g, i, stamped):
+    # the cycle written with the calls both revisions have (the older tree's loop)
+    t_ns, t = g * period_ns, g * dt
+    t0 = clock()
+    hs = hw.read(t_ns, zs)
+    t1 = clock()
+    cs = core.step(zs, t, dt)
+    t2 = clock()
+    fw[0], fw[1], fw[2], fw[3] = out[0], out[1], out[2], out[3]
+    h = hw.write(t_ns, fw)
+    cyc[0], cyc[1], cyc[2], cyc[3], cyc[4], cyc[5] = g, t, dt, cs, hs, h
+    tel.append(cyc, zs, fw, out)
+    t3 = clock()
+    if stamped:
+        step_ns[i] = t2 - t1
+    else:
+        cyc_ns[i] = t3 - t0
+
+g = 0
+for _ in range(2000):
+    cycle(g, 0, False)
+    g += 1
 gc.collect()
 gc.disable()
 for i in range(n):
-    t0 = clock()
-    sim.cycle()
-    cyc[i] = clock() - t0
-k = sim.stamps.shape[0]
-step = []
-for _ in range(max(1, n // k)):
-    for i in range(k):
-        sim.cycle_stamped(i)
-    step.append(sim.stamps[:, 2] - sim.stamps[:, 1])
+    cycle(g, i, False)
+    g += 1
+for i in range(n):
+    cycle(g, i, True)
+    g += 1
 gc.enable()
-print(json.dumps({"sim_cycle": float(np.median(cyc)),
-                  "step": float(np.median(np.concatenate(step)))}))
+print(json.dumps({"sim_cycle": float(np.median(cyc_ns)), "step": float(np.median(step_ns))}))
 """
 
 

@@ -1,6 +1,8 @@
 """One whole simulated cycle, and a fast-mode run of 10 s of simulated control.
 
-* ``test_sim_cycle``: HAL read -> ``Core.step`` -> HAL write -> telemetry row, the closed loop
+* ``test_sim_cycle``: HAL read -> ``Core.step`` -> HAL write -> telemetry row (with the product
+  loop's buffers and calls, without its supervisor and bookkeeping: the lower bound of the
+  product's cycle), the closed loop
   of the default configuration on :class:`sim_hal.SimHardware` (lockstep), one cycle per round
   (median <= 10 us at 2 kHz). The same loop then runs with a clock read between the stages
   for the breakdown, and the plant's own integration (``plant_step``) is timed alone: the
@@ -38,7 +40,11 @@ class SimCycle:
         self.hw.configure()
         self.tel = T.Telemetry(None, capacity)
         self.tel.warm_up()
-        self.zs, self.fw, self.cyc = np.zeros(4), np.zeros(4), np.zeros(T.CYC_SIZE)
+        # the product loop's buffers and calls (rtctl.runtime.loop.Loop.run): the HAL reads
+        # into the core's input row, the forces are one array copy, the row one compiled call
+        self.zs, self.fw = self.core.zs_in, np.zeros(4)
+        self.fview = self.core.out[L.OUT_F:L.OUT_F + 4]
+        self.put = self.tel.cycle_writer(self.zs, self.fw, self.core.out)
         self.hw.read(0, self.zs)
         p0, _ = start_pose(self.core.model, self.zs, int(self.core.opts[L.OPT_FK_EXCLUDE]),
                            float(self.core.params[L.OFF_LIMITS + L.LIM_FK_TOL]))
@@ -53,13 +59,12 @@ class SimCycle:
         """One cycle: read, step, write, telemetry row (what the loop does, minus the wait)."""
         g = self.g
         t_ns, t = g * self.period_ns, g * self.dt
-        zs, fw, cyc, out = self.zs, self.fw, self.cyc, self.core.out
+        zs, fw, dt = self.zs, self.fw, self.dt
         hs = self.hw.read(t_ns, zs)
-        cs = self.core.step(zs, t, self.dt)
-        fw[0], fw[1], fw[2], fw[3] = out[0], out[1], out[2], out[3]
+        cs = self.core.step(zs, t, dt)
+        fw[...] = self.fview
         hw = self.hw.write(t_ns, fw)
-        cyc[0], cyc[1], cyc[2], cyc[3], cyc[4], cyc[5] = g, t, self.dt, cs, hs, hw
-        self.tel.append(cyc, zs, fw, out)
+        self.put(g, t, dt, cs, hs, hw, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         self.g = g + 1
 
     def cycle_stamped(self, i: int) -> None:
@@ -67,18 +72,17 @@ class SimCycle:
         clock = time.perf_counter_ns
         g = self.g
         t_ns, t = g * self.period_ns, g * self.dt
-        zs, fw, cyc, out = self.zs, self.fw, self.cyc, self.core.out
+        zs, fw, dt = self.zs, self.fw, self.dt
         s = self.stamps[i]
         s[0] = clock()
         hs = self.hw.read(t_ns, zs)
         s[1] = clock()
-        cs = self.core.step(zs, t, self.dt)
+        cs = self.core.step(zs, t, dt)
         s[2] = clock()
-        fw[0], fw[1], fw[2], fw[3] = out[0], out[1], out[2], out[3]
+        fw[...] = self.fview
         hw = self.hw.write(t_ns, fw)
         s[3] = clock()
-        cyc[0], cyc[1], cyc[2], cyc[3], cyc[4], cyc[5] = g, t, self.dt, cs, hs, hw
-        self.tel.append(cyc, zs, fw, out)
+        self.put(g, t, dt, cs, hs, hw, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         s[4] = clock()
         self.g = g + 1
 
@@ -91,7 +95,7 @@ def test_sim_cycle(bench, cfg):
 
     sim = SimCycle(cfg, SIM_ROUNDS + STAGE_CYCLES + 200)
     fig, entry = bench.run("sim_cycle", sim.cycle, None, SIM_ROUNDS, budget="sim_cycle",
-                           compiled=(control_step, plant_step, T.pack_row))
+                           compiled=(control_step, plant_step, T.pack_cycle))
     rows = sim.tel.rows()
     status = rows[:, T.COL["core_status"]].astype(np.int64)
     assert not np.any(status), f"core status {int(status[status != 0][0])} during the bench"
