@@ -99,10 +99,10 @@ def test_nothing_compiles_inside_the_loop(monkeypatch):
     """Every dispatcher used per cycle has the same signatures before and after the loop."""
     import rtctl.runtime.runner as runner
     from rtctl.control.core import control_step
-    from rtctl.runtime.telemetry import pack_row
-    from sim_hal.backend import saturate_forces
+    from rtctl.runtime.telemetry import pack_cycle
+    from sim_hal.backend import saturate_forces, sim_write
     from sim_hal.plant import plant_measure, plant_step
-    kernels = (control_step, pack_row, saturate_forces, plant_measure, plant_step)
+    kernels = (control_step, pack_cycle, sim_write, saturate_forces, plant_measure, plant_step)
     seen = {}
     original = runner.Loop.run
 

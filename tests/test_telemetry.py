@@ -77,7 +77,7 @@ def test_capacity_full_append_refused_and_bad_arguments_raise():
         T.Telemetry(None, 0)
     with pytest.raises(ValueError, match="block_cycles = -1"):
         T.Telemetry(None, 4, block_cycles=-1)
-    assert T.pack_row(*r, 5, tel.data) == L.ST_BAD_INPUT
+    assert T.pack_row(*r, 5, tel.data, tel.header, tel.block) == L.ST_BAD_INPUT
     put = _writer(T.Telemetry(None, 2))
     assert put(*r) == 0 and put(*r) == 1 and put(*r) == -1
 

@@ -1,4 +1,4 @@
-"""The run record's format: its columns, the compiled row writer :func:`pack_row`, the
+"""The run record's format: its columns, the compiled row writer :func:`pack_cycle`, the
 metadata helpers and :class:`Record`, the rows as read back.
 
 Columns (units in the names, as everywhere in the records)
@@ -31,8 +31,8 @@ from rtctl.model import layout as L
 from rtctl.model._jit import kernel
 
 __all__ = [
-    "COLUMNS", "OUT_COLUMNS", "NCOL", "COL", "CYC_NAMES", "CYC_SIZE", "Record", "pack_row", "pack_cycle", "ROW_BLOCK_END",
-    "versions", "partial_dir_for", "jsonable", "FORMAT_VERSION",
+    "COLUMNS", "OUT_COLUMNS", "NCOL", "COL", "CYC_NAMES", "CYC_SIZE", "Record", "pack_row",
+    "pack_cycle", "ROW_BLOCK_END", "versions", "partial_dir_for", "jsonable", "FORMAT_VERSION",
 ]
 
 FORMAT_VERSION = 1
@@ -95,34 +95,6 @@ ROW_BLOCK_END = 1 << 30
 
 
 @kernel
-def _store_row(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status, stop_state,
-               missed_total, overruns_total, lateness_ns, read_ns, compute_ns, write_ns,
-               wake_late_ns, start_ns, zs, f_cmd, core_out, row, data):
-    """One cycle into ``data[row]`` (``row`` in range), ``valid`` written last."""
-    data[row, CYC_CYCLE] = cycle
-    data[row, CYC_T] = t_s
-    data[row, CYC_DT] = dt_s
-    data[row, CYC_CORE_ST] = core_status
-    data[row, CYC_HAL_RD] = hal_read_status
-    data[row, CYC_HAL_WR] = hal_write_status
-    data[row, CYC_STOP] = stop_state
-    data[row, CYC_MISSED] = missed_total
-    data[row, CYC_OVERRUNS] = overruns_total
-    for i in range(4):
-        data[row, _C_ZS + i] = zs[i]
-        data[row, _C_FCMD + i] = f_cmd[i]
-    for i in range(L.OUT_SIZE):
-        data[row, _C_OUT + i] = core_out[i]
-    data[row, _C_TIMING] = lateness_ns
-    data[row, _C_TIMING + 1] = read_ns
-    data[row, _C_TIMING + 2] = compute_ns
-    data[row, _C_TIMING + 3] = write_ns
-    data[row, _C_TIMING + 4] = wake_late_ns
-    data[row, _C_TIMING + 5] = start_ns
-    data[row, _C_VALID] = 1.0
-
-
-@kernel
 def pack_cycle(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status, stop_state,
                missed_total, overruns_total, lateness_ns, read_ns, compute_ns, write_ns,
                wake_late_ns, start_ns, zs, f_cmd, core_out, row, data, header, block):
@@ -156,9 +128,27 @@ def pack_cycle(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status,
     """
     if row < 0 or row >= data.shape[0]:
         return L.ST_BAD_INPUT
-    _store_row(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status, stop_state,
-               missed_total, overruns_total, lateness_ns, read_ns, compute_ns, write_ns,
-               wake_late_ns, start_ns, zs, f_cmd, core_out, row, data)
+    data[row, CYC_CYCLE] = cycle
+    data[row, CYC_T] = t_s
+    data[row, CYC_DT] = dt_s
+    data[row, CYC_CORE_ST] = core_status
+    data[row, CYC_HAL_RD] = hal_read_status
+    data[row, CYC_HAL_WR] = hal_write_status
+    data[row, CYC_STOP] = stop_state
+    data[row, CYC_MISSED] = missed_total
+    data[row, CYC_OVERRUNS] = overruns_total
+    for i in range(4):
+        data[row, _C_ZS + i] = zs[i]
+        data[row, _C_FCMD + i] = f_cmd[i]
+    for i in range(L.OUT_SIZE):
+        data[row, _C_OUT + i] = core_out[i]
+    data[row, _C_TIMING] = lateness_ns
+    data[row, _C_TIMING + 1] = read_ns
+    data[row, _C_TIMING + 2] = compute_ns
+    data[row, _C_TIMING + 3] = write_ns
+    data[row, _C_TIMING + 4] = wake_late_ns
+    data[row, _C_TIMING + 5] = start_ns
+    data[row, _C_VALID] = 1.0
     if (row + 1) % block == 0:
         header[0] = row + 1
         return ROW_BLOCK_END
@@ -166,17 +156,12 @@ def pack_cycle(cycle, t_s, dt_s, core_status, hal_read_status, hal_write_status,
 
 
 @kernel
-def pack_row(cyc, zs, f_cmd, core_out, row, data):
-    """Copy one cycle into ``data[row]`` (``valid`` written last); the per-cycle scalars in
-    a (CYC_SIZE,) array ``cyc``, in the order of ``CYC_NAMES``.
-
-    Returns ST_OK, or ST_BAD_INPUT if ``row`` is out of range (the header is the caller's).
-    """
-    if row < 0 or row >= data.shape[0]:
-        return L.ST_BAD_INPUT
-    _store_row(cyc[0], cyc[1], cyc[2], cyc[3], cyc[4], cyc[5], cyc[6], cyc[7], cyc[8], cyc[9],
-               cyc[10], cyc[11], cyc[12], cyc[13], cyc[14], zs, f_cmd, core_out, row, data)
-    return L.ST_OK
+def pack_row(cyc, zs, f_cmd, core_out, row, data, header, block):
+    """:func:`pack_cycle` with the per-cycle scalars in a (CYC_SIZE,) array ``cyc``, in the
+    order of ``CYC_NAMES`` (:meth:`rtctl.runtime.telemetry.Telemetry.append`)."""
+    return pack_cycle(cyc[0], cyc[1], cyc[2], cyc[3], cyc[4], cyc[5], cyc[6], cyc[7], cyc[8],
+                      cyc[9], cyc[10], cyc[11], cyc[12], cyc[13], cyc[14], zs, f_cmd,
+                      core_out, row, data, header, block)
 
 
 # ----------------------------------------------------------------------------- metadata, paths

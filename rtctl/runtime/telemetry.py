@@ -137,12 +137,12 @@ class Telemetry:
 
     # -- before the loop -------------------------------------------------------------
     def warm_up(self) -> None:
-        """Compile :func:`pack_row` and :func:`pack_cycle` (float scalars, arrays of the loop's
-        types), then clear row 0."""
-        pack_row(self._cyc, self._z4, self._z4, self._o, 0, self.data)
-        pack_cycle(*self._cyc, self._z4, self._z4, self._o, 0, self.data, np.zeros(8, np.int64),
-                   2)
-        self.data[0, :] = 0.0
+        """Compile (or load) :func:`pack_row` and :func:`pack_cycle` (float scalars, arrays of
+        the loop's types); row -1: nothing is written."""
+        pack_row(self._cyc, self._z4, self._z4, self._o, -1, self.data, self.header,
+                 self.block)
+        pack_cycle(*self._cyc, self._z4, self._z4, self._o, -1, self.data, self.header,
+                   self.block)
 
     def cycle_writer(self, zs: np.ndarray, f_cmd: np.ndarray, core_out: np.ndarray):
         """The loop's row writer for these very arrays: ``put(*scalars) -> row`` stores one
@@ -156,7 +156,8 @@ class Telemetry:
         such a call keeps a new block per call for its first 2000 calls.)
         """
         data, header, block = self.data, self.header, self.block
-        args = (0.0,) * CYC_SIZE + (zs, f_cmd, core_out, 0, data, header, block)
+        args = (0.0,) * CYC_SIZE + (zs, f_cmd, core_out, -1, data, header, block)
+        pack_cycle(*args)                 # compiled (or loaded) now, not in the cycle; row -1
         pack = compiled_entry(pack_cycle, args) or pack_cycle
 
         def put(cycle, t_s, dt_s, core_st, hal_rd, hal_wr, stop, missed, overruns, late,
@@ -178,13 +179,11 @@ class Telemetry:
         i = self.n
         if i >= self.capacity:
             return -1
-        pack_row(cyc, zs, f_cmd, core_out, i, self.data)
-        i += 1
-        self.n = i
-        if i % self.block == 0:
-            self.header[0] = i
+        if pack_row(cyc, zs, f_cmd, core_out, i, self.data, self.header,
+                    self.block) == ROW_BLOCK_END:
             self.flush_due = True
-        return i - 1
+        self.n = i + 1
+        return i
 
     def flush_blocks(self) -> None:
         """Start the writeback of the rows completed since the last call and of the header
