@@ -22,7 +22,7 @@ lines: about six blocks, released again) and can leave such blocks cached at one
 not at the other. Two such events between the samples bound it at 12 blocks, three orders of
 magnitude below a per-cycle leak.
 
-Counts, not times: part of the default run (about 10 s: 12,500 loopback exchanges).
+Counts, not times: part of the default run (about 17 s: 2 x 10,500 loopback exchanges).
 """
 
 from __future__ import annotations
@@ -36,15 +36,17 @@ from tests.alloc_probe import N_CYCLES, measure
 START = 500                # the first sample (past the start-up exchanges and the first cycles)
 
 SLACK_BLOCKS = 12
-RATE_HZ = 1000
+RATE_HZ = 100
 BASE = [f"loop.rate_hz={RATE_HZ}", "loop.mode=fast", "controller.type=pd_gravity",
         "trajectory.kind=circle", "trajectory.radius=0.0", "trajectory.frequency=0.0",
         "controller.gains.kp=[20000.0, 20000.0, 200.0]",
         "controller.gains.kd=[800.0, 800.0, 8.0]",
         "supervisor.following_error_max=[0.03, 0.03, 0.2]", "telemetry.csv=false",
-        # a 100 ms reply deadline against loopback replies of ~0.3 ms; a heartbeat timeout of
-        # 1.8 s of card time (card time runs one period per line, so no stall can reach it)
-        "hal.umac.exchange_timeout_fraction=100", "hal.umac.heartbeat.timeout_servo_cycles=4000",
+        # a 1 s reply deadline (100 periods of 10 ms) against loopback replies of ~0.3 ms: a
+        # 100 ms one was missed once under .ci/stress, the emulator starved by busy cores; a
+        # heartbeat timeout of 4.4 s of card time (card time runs one period per line, so no
+        # stall can reach it). The loop runs in fast mode: the rate sets card time, not wall time
+        "hal.umac.exchange_timeout_fraction=100", "hal.umac.heartbeat.timeout_servo_cycles=10000",
         "gain_check.enabled=false"]
 
 
